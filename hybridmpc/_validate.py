@@ -1,0 +1,83 @@
+"""Argument validation shared by the constructors (validate once, at the boundary)."""
+
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+
+from .errors import ModelError
+
+
+def as_matrix(value, name: str, shape: tuple[int | None, int | None] | None = None) -> np.ndarray:
+    """Return ``value`` as a finite 2-D float array, or raise :class:`ModelError` naming ``name``."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"{name}: expected a numeric matrix, got {value!r}") from exc
+    if arr.ndim == 0:
+        arr = arr.reshape(1, 1)
+    if arr.ndim != 2:
+        raise ModelError(f"{name}: expected a 2-D matrix, got an array of shape {arr.shape}")
+    if shape is not None:
+        expected = tuple(s if s is not None else arr.shape[i] for i, s in enumerate(shape))
+        if arr.shape != expected:
+            raise ModelError(f"{name}: expected shape {expected}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ModelError(f"{name}: every entry must be finite, got {arr.tolist()}")
+    return arr
+
+
+def as_vector(value, name: str, length: int | None = None, *, allow_inf: bool = False) -> np.ndarray:
+    """Return ``value`` as a 1-D float array (finite unless ``allow_inf``)."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ModelError(f"{name}: expected a numeric vector, got {value!r}") from exc
+    arr = np.atleast_1d(arr)
+    if arr.ndim == 2 and 1 in arr.shape:
+        arr = arr.ravel()
+    if arr.ndim != 1:
+        raise ModelError(f"{name}: expected a vector, got an array of shape {arr.shape}")
+    if length is not None and arr.shape != (length,):
+        raise ModelError(f"{name}: expected shape ({length},), got {arr.shape}")
+    bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)
+    if np.any(bad):
+        raise ModelError(f"{name}: every entry must be finite, got {arr.tolist()}")
+    return arr
+
+
+def as_scalar(value, name: str, *, positive: bool = False, negative: bool = False,
+              nonnegative: bool = False) -> float:
+    """Return ``value`` as a finite float with an optional sign condition."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.ndarray)):
+        raise ModelError(f"{name}: expected a real number, got {value!r}")
+    arr = np.asarray(value, dtype=float)
+    if arr.size != 1:
+        raise ModelError(f"{name}: expected a scalar, got an array of shape {arr.shape}")
+    x = float(arr.reshape(()))
+    if not np.isfinite(x):
+        raise ModelError(f"{name}: expected a finite number, got {x}")
+    if positive and not x > 0:
+        raise ModelError(f"{name}: expected a number > 0, got {x}")
+    if negative and not x < 0:
+        raise ModelError(f"{name}: expected a number < 0, got {x}")
+    if nonnegative and not x >= 0:
+        raise ModelError(f"{name}: expected a number >= 0, got {x}")
+    return x
+
+
+def as_psd(value, name: str, size: int) -> np.ndarray:
+    """Return a symmetric positive semidefinite ``size`` x ``size`` matrix (a scalar means s*I)."""
+    arr = np.array(value, dtype=float) if np.ndim(value) > 0 else None
+    if arr is None:
+        s = as_scalar(value, name, nonnegative=True)
+        return s * np.eye(size)
+    mat = as_matrix(value, name, (size, size))
+    if not np.allclose(mat, mat.T, rtol=1e-10, atol=1e-12):
+        raise ModelError(f"{name}: expected a symmetric matrix, got {mat.tolist()}")
+    mat = 0.5 * (mat + mat.T)
+    lam = np.linalg.eigvalsh(mat).min()
+    if lam < -1e-10 * max(1.0, np.abs(mat).max()):
+        raise ModelError(f"{name}: expected a positive semidefinite matrix, smallest eigenvalue {lam:.3g}")
+    return mat

@@ -1,0 +1,41 @@
+"""Exceptions raised by hybridmpc.
+
+One base class, :class:`HybridMPCError`; each subclass also inherits the built-in exception a
+caller would naturally catch (``ValueError`` for bad data, ``RuntimeError`` for solver faults).
+"""
+
+from __future__ import annotations
+
+__all__ = ["HybridMPCError", "ModelError", "InfeasibleError", "SolverError"]
+
+
+class HybridMPCError(Exception):
+    """Base class of every error raised by hybridmpc."""
+
+
+class ModelError(HybridMPCError, ValueError):
+    """Bad model or problem data: wrong shape, non-finite value, unstable plant, bad option.
+
+    The message names the offending argument and says what was expected and what came.
+    """
+
+
+class InfeasibleError(HybridMPCError):
+    """No input sequence meets the constraints (rate limit (10), bounds, terminal set (12)).
+
+    Attributes
+    ----------
+    x0, u_prev : the state and previous input for which the problem is infeasible.
+    """
+
+    def __init__(self, message: str, *, x0=None, u_prev=None) -> None:
+        super().__init__(message)
+        self.x0 = x0
+        self.u_prev = u_prev
+
+
+class SolverError(HybridMPCError, RuntimeError):
+    """A numerical backend failed, or returned an answer that fails the library's own checks.
+
+    The backend's exception, when there is one, is chained as ``__cause__``.
+    """

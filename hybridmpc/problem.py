@@ -1,0 +1,271 @@
+"""The fixed-horizon problem (7)-(14) and the solution every method returns."""
+
+from __future__ import annotations
+
+import numbers
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any, Iterable
+
+import numpy as np
+
+from ._validate import as_psd, as_scalar, as_vector
+from .errors import ModelError
+from .systems import BacklashSystem, PWASystem
+
+__all__ = ["HorizonProblem", "Solution", "Evaluation", "STATUSES"]
+
+#: Closed set of solution statuses.
+STATUSES = ("optimal", "feasible", "user_limit", "infeasible", "solver_error")
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """An input sequence re-simulated through the true system (not the solver's model).
+
+    Attributes
+    ----------
+    cost : V_N of (13) along the simulated trajectory.
+    states : (N + 1, nx) simulated states.
+    violation : largest violation of the rate limit (10), the bounds and the terminal set (12).
+    """
+
+    cost: float
+    states: np.ndarray
+    violation: float
+
+
+@dataclass(frozen=True)
+class Solution:
+    """Result of one horizon solve.
+
+    Attributes
+    ----------
+    inputs : (N,) input sequence u_0 ... u_{N-1}.
+    states : (N + 1, nx) predicted states x_0 ... x_N (re-simulated through the true system).
+    modes : (N,) mode numbers, 1-based (the paper's regions 1, 2, 3 for the backlash).
+    cost : V_N of (13) for these inputs, evaluated by simulation.
+    status : one of :data:`STATUSES`.
+    method, solver : what computed it.
+    solve_time : seconds spent in the method (model building excluded).
+    n_sequences : mode sequences in the problem; n_pruned : sequences discarded without a QP;
+    n_qp : QPs solved; extra : method-specific information (nodes, native status, big-M, ...).
+    violation : constraint violation found when re-simulating ``inputs``.
+    """
+
+    inputs: np.ndarray
+    states: np.ndarray
+    modes: np.ndarray
+    cost: float
+    status: str
+    method: str
+    solver: str
+    solve_time: float
+    n_sequences: int = 0
+    n_pruned: int = 0
+    n_qp: int = 0
+    violation: float = 0.0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def first_input(self) -> float:
+        """The input a receding-horizon controller applies, ``u_0``."""
+        return float(self.inputs[0])
+
+
+class HorizonProblem:
+    """The horizon-N problem (7)-(14) for a PWA system with a scalar input.
+
+    Parameters
+    ----------
+    system : PWASystem
+        E.g. a :class:`~hybridmpc.BacklashSystem` (state ``x = [z; xi]``).
+    horizon : int
+        N >= 1.
+    Q : (nx, nx) symmetric PSD matrix, or a scalar (times the identity)
+        Stage weight on x in (13).
+    R : float > 0
+        Input weight in (13).
+    rate_limit : float > 0
+        Delta of (10): ``|u_j - u_{j-1}| <= Delta`` with ``u_{-1}`` given (11).
+    input_bounds : (lo, hi), optional
+        Magnitude bounds ``lo <= u_j <= hi`` (footnote 1); ``None`` or infinite for none.
+    P : (nx, nx) matrix, optional
+        Terminal weight. Default: the system's, ``blkdiag(0, Pbar)`` of (14) for the backlash.
+    terminal : (k, nx) matrix, None or "system"
+        Terminal equality ``T x_N = 0``; "system" (default) takes the system's, (12) for the
+        backlash; None drops it.
+    exclude_modes : iterable of int
+        Modes (1-based) excluded at every stage, e.g. ``{2}``: the paper's 2^N restriction
+        (no dead zone), valid as a simplification when Delta > r - l.
+    exclude_last_modes : iterable of int
+        Modes excluded at the last stage only, e.g. ``{2}``: the paper's assumption that
+        ``(u_{N-1}, z_{N-1})`` is not in R_2, so that (15) fixes ``u_{N-1}``.
+
+    Notes
+    -----
+    By default the problem is exact: every mode at every stage (3^N sequences for the backlash).
+    The restrictions are options that can only raise the optimal value.
+    """
+
+    def __init__(self, system: PWASystem, horizon: int, Q, R, rate_limit, input_bounds=None, *,
+                 P=None, terminal="system", exclude_modes: Iterable[int] = (),
+                 exclude_last_modes: Iterable[int] = ()) -> None:
+        if not isinstance(system, PWASystem):
+            raise ModelError(f"system: expected a PWASystem, got {type(system).__name__}")
+        if isinstance(horizon, (bool, np.bool_)) or not isinstance(horizon, numbers.Integral) or horizon < 1:
+            raise ModelError(f"horizon: expected a positive integer, got {horizon!r}")
+        self.system = system
+        self.horizon = int(horizon)
+        nx = system.nx
+        self.Q = as_psd(Q, "Q", nx)
+        self.R = as_scalar(R, "R", positive=True)
+        self.rate_limit = as_scalar(rate_limit, "rate_limit", positive=True)
+        if input_bounds is None:
+            lo, hi = -np.inf, np.inf
+        else:
+            b = as_vector(input_bounds, "input_bounds", 2, allow_inf=True)
+            lo, hi = float(b[0]), float(b[1])
+            if not lo <= hi or lo == np.inf or hi == -np.inf:
+                raise ModelError(f"input_bounds: expected lo <= hi with a non-empty interval, got ({lo}, {hi})")
+        self.input_bounds = (lo, hi)
+        if P is None:
+            P = system.terminal_weight(self.Q)
+        self.P = np.zeros((nx, nx)) if P is None else as_psd(P, "P", nx)
+        if isinstance(terminal, str):
+            if terminal != "system":
+                raise ModelError(f"terminal: expected 'system', None or a matrix, got {terminal!r}")
+            terminal = system.terminal_constraint()
+        if terminal is not None:
+            T = np.atleast_2d(np.asarray(terminal, dtype=float))
+            if T.ndim != 2 or T.shape[1] != nx or not np.all(np.isfinite(T)):
+                raise ModelError(f"terminal: expected a finite (k, {nx}) matrix, got shape {T.shape}")
+            terminal = T
+        self.terminal = terminal
+        self.exclude_modes = self._mode_set(exclude_modes, "exclude_modes")
+        self.exclude_last_modes = self._mode_set(exclude_last_modes, "exclude_last_modes")
+        for j in (0, self.horizon - 1):
+            if not self.allowed_modes(j):
+                raise ModelError(f"exclude_modes/exclude_last_modes: no mode is left at stage {j}")
+        self.cache: dict[str, Any] = {}
+
+    def _mode_set(self, modes, name: str) -> frozenset[int]:
+        out = set()
+        for m in modes:
+            if isinstance(m, bool) or not isinstance(m, numbers.Integral) or not 1 <= m <= self.system.n_modes:
+                raise ModelError(f"{name}: expected mode numbers in 1..{self.system.n_modes}, got {m!r}")
+            out.add(int(m))
+        return frozenset(out)
+
+    # structure ----------------------------------------------------------------------------------
+    def allowed_modes(self, stage: int) -> tuple[int, ...]:
+        """Allowed modes (0-based) at ``stage``."""
+        excluded = set(self.exclude_modes)
+        if stage == self.horizon - 1:
+            excluded |= self.exclude_last_modes
+        return tuple(i for i in range(self.system.n_modes) if i + 1 not in excluded)
+
+    @property
+    def n_sequences(self) -> int:
+        """Number of allowed mode sequences (3^N for the exact backlash problem)."""
+        return int(np.prod([len(self.allowed_modes(j)) for j in range(self.horizon)]))
+
+    @cached_property
+    def condenser(self):
+        """The cache of condensed QPs (16)-(17), shared by every method."""
+        from .condense import Condenser
+
+        return Condenser(self)
+
+    def replace(self, **changes) -> "HorizonProblem":
+        """A new problem with some arguments changed (caches are not shared)."""
+        args = dict(system=self.system, horizon=self.horizon, Q=self.Q, R=self.R,
+                    rate_limit=self.rate_limit, input_bounds=self.input_bounds, P=self.P,
+                    terminal=self.terminal, exclude_modes=self.exclude_modes,
+                    exclude_last_modes=self.exclude_last_modes)
+        if "Q" in changes and "P" not in changes:
+            args["P"] = None
+        args.update(changes)
+        return HorizonProblem(**args)
+
+    def restricted(self, no_deadzone: bool | None = None) -> "HorizonProblem":
+        """The paper's restricted problem for a backlash system.
+
+        The last mode is never the dead zone (so (15) fixes ``u_{N-1}``), and, when
+        ``no_deadzone`` (default: when Delta > r - l), no stage uses it (2^N sequences).
+        """
+        if not isinstance(self.system, BacklashSystem):
+            raise ModelError("restricted: only defined for a BacklashSystem")
+        dz = BacklashSystem.DEADZONE
+        if no_deadzone is None:
+            no_deadzone = self.rate_limit > self.system.backlash.width
+        return self.replace(exclude_modes={dz} if no_deadzone else set(), exclude_last_modes={dz})
+
+    # data at a state ----------------------------------------------------------------------------
+    def theta(self, x0, u_prev) -> np.ndarray:
+        """Validated parameter ``theta = [u_{-1}; x_0]`` of (17)."""
+        x0 = as_vector(x0, "x0", self.system.nx)
+        u_prev = as_scalar(u_prev, "u_prev")
+        return np.concatenate([[u_prev], x0])
+
+    def stage_cost(self, x, u: float) -> float:
+        """``x'Qx + R u^2``, one term of (13)."""
+        x = np.asarray(x, dtype=float)
+        return float(x @ self.Q @ x + self.R * u * u)
+
+    def evaluate(self, x0, u_prev, inputs) -> Evaluation:
+        """Re-simulate ``inputs`` through the true system and evaluate (13), (10), (12)."""
+        theta = self.theta(x0, u_prev)
+        u = as_vector(inputs, "inputs", self.horizon)
+        x = np.empty((self.horizon + 1, self.system.nx))
+        x[0] = theta[1:]
+        cost = 0.0
+        for j in range(self.horizon):
+            cost += self.stage_cost(x[j], u[j])
+            x[j + 1] = self.system.step(x[j], u[j])
+        cost += float(x[-1] @ self.P @ x[-1])
+        du = np.diff(np.concatenate([[theta[0]], u]))
+        viol = [np.max(np.abs(du)) - self.rate_limit]
+        lo, hi = self.input_bounds
+        viol += [np.max(lo - u), np.max(u - hi)]
+        if self.terminal is not None:
+            viol.append(np.max(np.abs(self.terminal @ x[-1])))
+        return Evaluation(cost, x, max(0.0, float(np.max(viol))))
+
+    def feasibility_tol(self, x0, u_prev) -> float:
+        """Tolerance on re-simulated constraint violations: 1e-6 relative to the data's scale."""
+        scale = max(1.0, float(np.max(np.abs(x0))), abs(float(u_prev)), self.rate_limit)
+        return 1e-6 * scale
+
+    # solving ------------------------------------------------------------------------------------
+    def solve(self, x0, u_prev=0.0, method: str = "enumerate", solver: str | None = None,
+              **options) -> Solution:
+        """Solve (7)-(14) at state ``x0`` (``[z_0; xi_0]`` for the backlash) and ``u_{-1} = u_prev``.
+
+        Parameters
+        ----------
+        method : str
+            One of :data:`hybridmpc.METHODS`: 'enumerate' (one QP per mode sequence, the
+            paper's RHOptC), 'miqp' (MLD with big-M, one MIQP in CVXPY), ...
+        solver : str, optional
+            Backend; the method's default when None.
+        **options
+            Method options (e.g. ``prune`` for 'enumerate').
+
+        Raises
+        ------
+        InfeasibleError
+            When no input sequence meets the constraints.
+        ModelError
+            For bad arguments.
+        """
+        from .methods import METHODS
+
+        if method not in METHODS:
+            raise ModelError(f"method: expected one of {sorted(METHODS)}, got {method!r}")
+        theta = self.theta(x0, u_prev)
+        return METHODS[method](self, theta, solver=solver, **options)
+
+    def __repr__(self) -> str:
+        return (f"HorizonProblem({self.system!r}, horizon={self.horizon}, R={self.R}, "
+                f"rate_limit={self.rate_limit}, n_sequences={self.n_sequences})")

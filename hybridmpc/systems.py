@@ -1,0 +1,396 @@
+"""Plants and piecewise-affine systems.
+
+* :class:`LinearPlant` -- the stable linear plant (1), ``xi+ = A xi + B v``, ``y = C xi``.
+* :class:`Backlash` -- the backlash nonlinearity (3) and its PWA form (4)-(6).
+* :class:`PWAMode`, :class:`PWASystem` -- a general PWA system with a scalar input: each mode has
+  affine dynamics ``x+ = A x + B u + c`` and a polyhedral region ``Ex x + Eu u <= e``.
+* :class:`BacklashSystem` -- backlash in series with a linear plant, state ``x = [z; xi]`` with
+  ``z_k = v_{k-1}`` (Section 2).
+* :class:`LinearSystem` -- the linear plant alone as a one-mode PWA system (the uncompensated
+  baseline of Figs 3-4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import scipy.linalg
+
+from ._validate import as_matrix, as_scalar, as_vector
+from .errors import ModelError
+
+__all__ = ["LinearPlant", "Backlash", "PWAMode", "PWASystem", "BacklashSystem", "LinearSystem"]
+
+#: Tolerance used to decide region membership when simulating a PWA system.
+REGION_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class LinearPlant:
+    """Stable single-input linear plant (1): ``xi_{k+1} = A xi_k + B v_k``, ``y_k = C xi_k``.
+
+    Parameters
+    ----------
+    A : (n, n) array_like
+        State matrix; must be Schur stable (the terminal weight (14) needs it).
+    B : (n,) array_like
+        Input vector.
+    C : (n,) array_like, optional
+        Output vector; defaults to the first state, ``[1, 0, ..., 0]``.
+
+    Raises
+    ------
+    ModelError
+        If a matrix has the wrong shape, a non-finite entry, or ``A`` is not Schur stable.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray = None  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        A = as_matrix(self.A, "A")
+        if A.shape[0] != A.shape[1]:
+            raise ModelError(f"A: expected a square matrix, got shape {A.shape}")
+        n = A.shape[0]
+        B = as_vector(self.B, "B", n)
+        C = np.eye(n)[0] if self.C is None else as_vector(self.C, "C", n)
+        rho = float(np.max(np.abs(np.linalg.eigvals(A))))
+        if not rho < 1.0:
+            raise ModelError(
+                f"A: expected a Schur stable matrix (all eigenvalues inside the unit circle, "
+                f"needed by the terminal weight (14)), got spectral radius {rho:.4g}"
+            )
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "B", B)
+        object.__setattr__(self, "C", C)
+
+    @property
+    def n(self) -> int:
+        """Number of plant states."""
+        return self.A.shape[0]
+
+    @classmethod
+    def from_statespace(cls, sys) -> "LinearPlant":
+        """Build a plant from a discrete-time single-input, single-output ``control.StateSpace``."""
+        A, B, C, D = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
+        if B.ndim != 2 or B.shape[1] != 1:
+            raise ModelError(f"sys: expected a single-input system, got B of shape {B.shape}")
+        if C.shape[0] != 1:
+            raise ModelError(f"sys: expected a single-output system, got C of shape {C.shape}")
+        if np.any(D != 0):
+            raise ModelError("sys: expected D = 0 (the paper's plant (1) has no feedthrough)")
+        if getattr(sys, "dt", 1) in (0, None):
+            raise ModelError("sys: expected a discrete-time system (dt > 0), got a continuous one")
+        return cls(A, B[:, 0], C[0])
+
+    def terminal_weight(self, Q_xi: np.ndarray) -> np.ndarray:
+        """``Pbar`` solving the Lyapunov equation ``Pbar = A' Pbar A + Q_xi`` of (14)."""
+        P = scipy.linalg.solve_discrete_lyapunov(self.A.T, Q_xi)
+        return 0.5 * (P + P.T)
+
+
+@dataclass(frozen=True)
+class Backlash:
+    """Backlash nonlinearity (3) with slope ``m > 0``, right crossing ``r > 0``, left ``l < 0``.
+
+    ``v_k = B(v_{k-1}, u_k)``: the output follows ``m (u - l)`` when pushed down, ``m (u - r)``
+    when pushed up, and holds ``v_{k-1}`` in the dead zone between.
+    """
+
+    slope: float
+    right: float
+    left: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "slope", as_scalar(self.slope, "slope", positive=True))
+        object.__setattr__(self, "right", as_scalar(self.right, "right", positive=True))
+        object.__setattr__(self, "left", as_scalar(self.left, "left", negative=True))
+
+    @property
+    def width(self) -> float:
+        """Width ``r - l`` of the dead zone in ``u``."""
+        return self.right - self.left
+
+    def __call__(self, v_prev: float, u: float) -> float:
+        """Apply (3): the backlash output for previous output ``v_prev`` and input ``u``."""
+        m = self.slope
+        return float(min(max(v_prev, m * (u - self.right)), m * (u - self.left)))
+
+    def region(self, v_prev: float, u: float) -> int:
+        """The region number 1, 2 or 3 of (6) that ``(u, v_prev)`` lies in (1 and 3 win ties)."""
+        m = self.slope
+        if m * (u - self.left) <= v_prev:
+            return 1
+        if m * (u - self.right) >= v_prev:
+            return 3
+        return 2
+
+    def pwa(self) -> list[dict[str, np.ndarray]]:
+        """The PWA form (4)-(6): for i = 1, 2, 3 the scalars/arrays A_i, B_i, G_i, L_i, J_i, W_i.
+
+        ``z+ = A_i z + B_i u + G_i`` and ``v = C_i z + D_i u + E_i`` with ``C_i = A_i`` etc., valid
+        on ``R_i = {(u, z) : L_i u + J_i z <= W_i}``.
+        """
+        m, r, l = self.slope, self.right, self.left
+        return [
+            dict(A=np.array(0.0), B=np.array(m), G=np.array(-m * l),
+                 L=np.array([m]), J=np.array([-1.0]), W=np.array([m * l])),
+            dict(A=np.array(1.0), B=np.array(0.0), G=np.array(0.0),
+                 L=np.array([m, -m]), J=np.array([-1.0, 1.0]), W=np.array([m * r, -m * l])),
+            dict(A=np.array(0.0), B=np.array(m), G=np.array(-m * r),
+                 L=np.array([-m]), J=np.array([1.0]), W=np.array([-m * r])),
+        ]
+
+
+@dataclass(frozen=True)
+class PWAMode:
+    """One mode of a PWA system: ``x+ = A x + B u + c`` on ``{(x, u) : Ex x + Eu u <= e}``."""
+
+    A: np.ndarray
+    B: np.ndarray
+    c: np.ndarray
+    Ex: np.ndarray
+    Eu: np.ndarray
+    e: np.ndarray
+    label: str = ""
+
+    def __post_init__(self) -> None:
+        A = as_matrix(self.A, "A")
+        n = A.shape[0]
+        if A.shape != (n, n):
+            raise ModelError(f"A: expected a square matrix, got shape {A.shape}")
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "B", as_vector(self.B, "B", n))
+        object.__setattr__(self, "c", as_vector(self.c, "c", n))
+        e = as_vector(self.e, "e")
+        object.__setattr__(self, "e", e)
+        object.__setattr__(self, "Ex", as_matrix(self.Ex, "Ex", (e.size, n)))
+        object.__setattr__(self, "Eu", as_vector(self.Eu, "Eu", e.size))
+
+    def contains(self, x: np.ndarray, u: float, tol: float = REGION_TOL) -> bool:
+        """Whether ``(x, u)`` lies in the region (up to ``tol`` scaled by the data)."""
+        lhs = self.Ex @ x + self.Eu * u
+        return bool(np.all(lhs <= self.e + tol * (1.0 + np.abs(self.e))))
+
+    def step(self, x: np.ndarray, u: float) -> np.ndarray:
+        """The affine successor ``A x + B u + c``."""
+        return self.A @ x + self.B * u + self.c
+
+
+class PWASystem:
+    """A piecewise-affine system with a scalar input.
+
+    Parameters
+    ----------
+    modes : sequence of PWAMode
+        The modes, numbered 1, 2, ... in the order given. Regions may share boundaries; where
+        they overlap, :meth:`step` uses the first mode that contains the point.
+    state_names : sequence of str, optional
+        Names of the state components (``x1 ... xn`` by default).
+
+    Notes
+    -----
+    The horizon machinery (condensing, MLD, enumeration) works for any such system. Subclasses
+    can supply a terminal weight, a terminal constraint and tighter reachable bounds.
+    """
+
+    def __init__(self, modes: Sequence[PWAMode], state_names: Sequence[str] | None = None) -> None:
+        modes = tuple(modes)
+        if not modes:
+            raise ModelError("modes: expected at least one PWAMode, got none")
+        for i, mode in enumerate(modes):
+            if not isinstance(mode, PWAMode):
+                raise ModelError(f"modes[{i}]: expected a PWAMode, got {type(mode).__name__}")
+        nx = modes[0].A.shape[0]
+        for i, mode in enumerate(modes):
+            if mode.A.shape[0] != nx:
+                raise ModelError(f"modes[{i}]: expected {nx} states like modes[0], got {mode.A.shape[0]}")
+        self.modes = modes
+        self.nx = nx
+        names = tuple(state_names) if state_names is not None else tuple(f"x{i + 1}" for i in range(nx))
+        if len(names) != nx:
+            raise ModelError(f"state_names: expected {nx} names, got {len(names)}")
+        self.state_names = names
+
+    @property
+    def n_modes(self) -> int:
+        """Number of modes."""
+        return len(self.modes)
+
+    def mode_of(self, x: np.ndarray, u: float, tol: float = REGION_TOL) -> int:
+        """The (1-based) number of the first mode whose region contains ``(x, u)``.
+
+        Raises
+        ------
+        ModelError
+            If ``(x, u)`` lies in no region.
+        """
+        for i, mode in enumerate(self.modes):
+            if mode.contains(x, u, tol):
+                return i + 1
+        raise ModelError(f"(x, u) = ({np.asarray(x).tolist()}, {u}) lies in no region of the PWA system")
+
+    def step(self, x: np.ndarray, u: float) -> np.ndarray:
+        """The true successor state ``f(x, u)``."""
+        return self.modes[self.mode_of(x, u) - 1].step(np.asarray(x, dtype=float), float(u))
+
+    def terminal_weight(self, Q: np.ndarray) -> np.ndarray | None:
+        """Default terminal weight ``P`` for stage weight ``Q`` (None: no terminal cost)."""
+        return None
+
+    def terminal_constraint(self) -> np.ndarray | None:
+        """Default terminal equality ``T x_N = 0`` as the matrix ``T`` (None: no constraint)."""
+        return None
+
+    def state_box(self, x0: np.ndarray, u_lo: np.ndarray, u_hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Interval bounds on ``x_0 ... x_N`` valid on every trajectory with ``u_j`` in its box.
+
+        Interval arithmetic of each mode's affine map, hulled over the modes. Valid for any PWA
+        system, but loose when ``|A|`` expands boxes; subclasses override it with tighter bounds.
+
+        Returns
+        -------
+        lo, hi : (N + 1, nx) arrays
+        """
+        N = len(u_lo)
+        lo = np.empty((N + 1, self.nx))
+        hi = np.empty((N + 1, self.nx))
+        lo[0] = hi[0] = x0
+        for j in range(N):
+            xc, xr = 0.5 * (lo[j] + hi[j]), 0.5 * (hi[j] - lo[j])
+            uc, ur = 0.5 * (u_lo[j] + u_hi[j]), 0.5 * (u_hi[j] - u_lo[j])
+            cands = [(m.A @ xc + m.B * uc + m.c, np.abs(m.A) @ xr + np.abs(m.B) * ur) for m in self.modes]
+            lo[j + 1] = np.min([c - r for c, r in cands], axis=0)
+            hi[j + 1] = np.max([c + r for c, r in cands], axis=0)
+        return lo, hi
+
+    def input_box(self, u_lo: np.ndarray, u_hi: np.ndarray, rate_limit: float) -> tuple[np.ndarray, np.ndarray]:
+        """Tighten the input box with what the terminal constraint implies (none by default)."""
+        return u_lo, u_hi
+
+    def infeasibility_hint(self, x0: np.ndarray, u_prev: float, horizon: int, rate_limit: float) -> str:
+        """A sentence that explains why the horizon problem can be infeasible ('' if unknown)."""
+        return ""
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(n_modes={self.n_modes}, nx={self.nx})"
+
+
+class BacklashSystem(PWASystem):
+    """Backlash (3) at the input of a linear plant (1): the PWA system of Section 2.
+
+    State ``x = [z; xi]`` with ``z_k = v_{k-1}``; mode ``i`` combines (4)-(6) with (1):
+    ``z+ = A_i z + B_i u + G_i`` and ``xi+ = A xi + B (A_i z + B_i u + G_i)``.
+
+    Modes are numbered as the paper's regions: 1 (pushing down), 2 (dead zone), 3 (pushing up).
+    """
+
+    #: The dead-zone mode (region R_2).
+    DEADZONE = 2
+
+    def __init__(self, plant: LinearPlant, backlash: Backlash) -> None:
+        if not isinstance(plant, LinearPlant):
+            raise ModelError(f"plant: expected a LinearPlant, got {type(plant).__name__}")
+        if not isinstance(backlash, Backlash):
+            raise ModelError(f"backlash: expected a Backlash, got {type(backlash).__name__}")
+        self.plant = plant
+        self.backlash = backlash
+        n = plant.n
+        labels = ("1: pushing down, v = m(u - l)", "2: dead zone, v = z", "3: pushing up, v = m(u - r)")
+        modes = []
+        for data, label in zip(backlash.pwa(), labels):
+            Ai, Bi, Gi = float(data["A"]), float(data["B"]), float(data["G"])
+            A = np.zeros((n + 1, n + 1))
+            A[0, 0] = Ai
+            A[1:, 0] = plant.B * Ai
+            A[1:, 1:] = plant.A
+            B = np.concatenate([[Bi], plant.B * Bi])
+            c = np.concatenate([[Gi], plant.B * Gi])
+            Ex = np.zeros((data["L"].size, n + 1))
+            Ex[:, 0] = data["J"]
+            modes.append(PWAMode(A, B, c, Ex, data["L"], data["W"], label))
+        super().__init__(modes, ("z",) + tuple(f"xi{i + 1}" for i in range(n)))
+
+    def step(self, x: np.ndarray, u: float) -> np.ndarray:
+        """The true successor: backlash (3), then the plant (1)."""
+        v = self.backlash(float(x[0]), float(u))
+        return np.concatenate([[v], self.plant.A @ x[1:] + self.plant.B * v])
+
+    def output(self, x: np.ndarray) -> float:
+        """Plant output ``y = C xi``."""
+        return float(self.plant.C @ np.asarray(x)[1:])
+
+    def terminal_weight(self, Q: np.ndarray) -> np.ndarray:
+        """``P = blkdiag(0, Pbar)`` of (14), with ``Pbar = A' Pbar A + Q_xi`` (the xi block of Q)."""
+        P = np.zeros_like(Q)
+        P[1:, 1:] = self.plant.terminal_weight(Q[1:, 1:])
+        return P
+
+    def terminal_constraint(self) -> np.ndarray:
+        """The terminal constraint (12), ``[1 0 ... 0] x_N = 0`` (``z_N = 0``)."""
+        T = np.zeros((1, self.nx))
+        T[0, 0] = 1.0
+        return T
+
+    def input_box(self, u_lo, u_hi, rate_limit):
+        """Tighten with (12): ``z_N = v_{N-1} = 0`` needs ``l <= u_{N-1} <= r``, and the rate limit."""
+        N = len(u_lo)
+        back = rate_limit * np.arange(N - 1, -1, -1)
+        return (np.maximum(u_lo, self.backlash.left - back),
+                np.minimum(u_hi, self.backlash.right + back))
+
+    def state_box(self, x0, u_lo, u_hi):
+        """Bounds from the band ``m(u - r) <= v <= m(u - l)`` and exact linear superposition.
+
+        Every backlash output lies in the band, so ``z_{j+1} = v_j`` is bounded by the input box
+        and ``xi_j = A^j xi_0 + sum_k A^(j-1-k) B v_k`` is bounded without the wrapping effect of
+        step-by-step interval arithmetic.
+        """
+        m, r, l = self.backlash.slope, self.backlash.right, self.backlash.left
+        A, B = self.plant.A, self.plant.B
+        N = len(u_lo)
+        v_lo, v_hi = m * (np.asarray(u_lo) - r), m * (np.asarray(u_hi) - l)
+        lo = np.empty((N + 1, self.nx))
+        hi = np.empty((N + 1, self.nx))
+        lo[0] = hi[0] = x0
+        lo[1:, 0], hi[1:, 0] = v_lo, v_hi
+        vc, vr = 0.5 * (v_lo + v_hi), 0.5 * (v_hi - v_lo)
+        xi0 = np.asarray(x0[1:], dtype=float)
+        Ak = [np.eye(A.shape[0])]
+        for _ in range(N):
+            Ak.append(A @ Ak[-1])
+        for j in range(1, N + 1):
+            centre = Ak[j] @ xi0 + sum(Ak[j - 1 - k] @ B * vc[k] for k in range(j))
+            radius = sum(np.abs(Ak[j - 1 - k] @ B) * vr[k] for k in range(j))
+            lo[j, 1:], hi[j, 1:] = centre - radius, centre + radius
+        return lo, hi
+
+    def infeasibility_hint(self, x0, u_prev, horizon, rate_limit):
+        m, r, l = self.backlash.slope, self.backlash.right, self.backlash.left
+        reach_lo, reach_hi = u_prev - horizon * rate_limit, u_prev + horizon * rate_limit
+        if reach_lo > r:
+            return (f"z_N = v_(N-1) >= m(u_(N-1) - r) >= m(u_prev - N*Delta - r) = {m * (reach_lo - r):.6g} > 0: "
+                    f"the rate limit cannot bring u into [l, r] = [{l}, {r}] within N = {horizon} steps")
+        if reach_hi < l:
+            return (f"z_N = v_(N-1) <= m(u_(N-1) - l) <= m(u_prev + N*Delta - l) = {m * (reach_hi - l):.6g} < 0: "
+                    f"the rate limit cannot bring u into [l, r] = [{l}, {r}] within N = {horizon} steps")
+        return ""
+
+
+class LinearSystem(PWASystem):
+    """The linear plant alone as a one-mode PWA system: state ``xi``, input ``v`` (no backlash)."""
+
+    def __init__(self, plant: LinearPlant) -> None:
+        if not isinstance(plant, LinearPlant):
+            raise ModelError(f"plant: expected a LinearPlant, got {type(plant).__name__}")
+        self.plant = plant
+        n = plant.n
+        mode = PWAMode(plant.A, plant.B, np.zeros(n), np.zeros((0, n)), np.zeros(0), np.zeros(0), "linear")
+        super().__init__([mode], tuple(f"xi{i + 1}" for i in range(n)))
+
+    def terminal_weight(self, Q: np.ndarray) -> np.ndarray:
+        """``Pbar = A' Pbar A + Q`` of (14)."""
+        return self.plant.terminal_weight(Q)
