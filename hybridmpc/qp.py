@@ -32,11 +32,9 @@ def _clarabel(H, q, L, rhs, time_limit):
 
     settings = clarabel.DefaultSettings()
     settings.verbose = False
-    settings.tol_gap_abs = 1e-10
-    settings.tol_gap_rel = 1e-10
-    settings.tol_feas = 1e-10
-    settings.tol_infeas_abs = 1e-10
-    settings.tol_infeas_rel = 1e-10
+    settings.tol_gap_abs = 1e-9
+    settings.tol_gap_rel = 1e-9
+    settings.tol_feas = 1e-9
     settings.presolve_enable = False
     if time_limit is not None:
         settings.time_limit = float(time_limit)
@@ -56,6 +54,10 @@ def _clarabel(H, q, L, rhs, time_limit):
         return QPResult("infeasible", None, np.inf)
     if status == "MaxTime":
         return QPResult("user_limit", None, np.inf)
+    if status in ("NumericalError", "InsufficientProgress"):
+        # degenerate QPs (feasible set of one point, e.g. near the origin): an active-set
+        # method decides them exactly
+        return _daqp(H, q, L, rhs, time_limit)
     raise SolverError(f"Clarabel returned status {status} on a {H.shape[0]}-variable QP")
 
 

@@ -1,0 +1,133 @@
+"""Receding-horizon controllers: one call per sampling instant, ``controller(x, u_prev)``.
+
+* :class:`RecedingHorizonController` -- any method of :meth:`HorizonProblem.solve`; applies
+  the first input of each horizon solution (the paper's RHOptC with an exact method).
+* :class:`LinearMPCController` -- the uncompensated baseline of Figs 3-4: MPC for the linear
+  plant alone under the same rate limit, cost ``sum xi'Q xi + R v^2 + xi_N' Pbar xi_N``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import scipy.linalg
+
+from .problem import HorizonProblem, Solution
+from .systems import BacklashSystem, LinearPlant, LinearSystem
+
+__all__ = ["ControlStep", "Controller", "RecedingHorizonController", "LinearMPCController"]
+
+
+@dataclass(frozen=True)
+class ControlStep:
+    """What a controller returns at one step.
+
+    Attributes
+    ----------
+    u : the input applied now.
+    solve_time : seconds spent computing it.
+    modes : the planned mode sequence as a string of mode numbers (e.g. '13311'), '' if none.
+    solution : the horizon solution behind ``u`` (None for a fallback move).
+    info : extra columns for the simulation frame (e.g. ``lyapunov``, ``fallback``).
+    """
+
+    u: float
+    solve_time: float
+    modes: str = ""
+    solution: Solution | None = None
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+class Controller(Protocol):
+    """The controller protocol used by :func:`hybridmpc.simulate`."""
+
+    name: str
+    Q: np.ndarray  # stage weight on the true system's state, for the closed-loop cost
+    R: float
+
+    def reset(self) -> None:
+        """Forget any state kept between steps."""
+
+    def __call__(self, x: np.ndarray, u_prev: float) -> ControlStep:
+        """The input for state ``x`` (the true system's state) and previous input ``u_prev``."""
+
+
+def _modes_str(modes) -> str:
+    return "".join(str(int(m)) for m in modes)
+
+
+class RecedingHorizonController:
+    """Apply the first input of ``problem.solve(x, u_prev, method, solver, **options)``.
+
+    Parameters
+    ----------
+    problem : HorizonProblem
+    method : str
+        Any name in :data:`hybridmpc.METHODS`.
+    solver : str, optional
+    name : str, optional
+        Label in simulation frames; defaults to the method name.
+    """
+
+    def __init__(self, problem: HorizonProblem, method: str = "enumerate", solver: str | None = None,
+                 name: str | None = None, **options) -> None:
+        self.problem = problem
+        self.method = method
+        self.solver = solver
+        self.options = options
+        self.name = name or method
+        self.Q, self.R = problem.Q, problem.R
+
+    def reset(self) -> None:
+        """Nothing is kept between steps."""
+
+    def __call__(self, x, u_prev) -> ControlStep:
+        sol = self.problem.solve(x, u_prev, method=self.method, solver=self.solver, **self.options)
+        return ControlStep(sol.first_input, sol.solve_time, _modes_str(sol.modes), sol)
+
+
+class LinearMPCController:
+    """MPC for the linear plant alone (no backlash model) under the rate limit (Figs 3-4).
+
+    Solves ``min sum_{j<N} (xi_j'Q xi_j + R v_j^2) + xi_N'Pbar xi_N`` subject to
+    ``|v_j - v_{j-1}| <= Delta``, a single QP (the one-mode PWA system :class:`LinearSystem`).
+    Called with the backlash system's state ``x = [z; xi]``, it uses ``xi``.
+
+    Parameters
+    ----------
+    plant : LinearPlant
+    horizon, Q_xi, R, rate_limit, input_bounds : as in :class:`HorizonProblem` (``Q_xi`` weights xi).
+    name : str
+    """
+
+    def __init__(self, plant: LinearPlant, horizon: int, Q_xi, R, rate_limit, input_bounds=None,
+                 name: str = "linear") -> None:
+        self.problem = HorizonProblem(LinearSystem(plant), horizon, Q_xi, R, rate_limit, input_bounds,
+                                      terminal=None)
+        self.name = name
+        self.Q = scipy.linalg.block_diag(0.0, self.problem.Q)
+        self.R = self.problem.R
+
+    @classmethod
+    def like(cls, problem: HorizonProblem, name: str = "linear") -> "LinearMPCController":
+        """The baseline with the horizon, weights and limits of a backlash ``problem``.
+
+        The closed-loop stage cost then uses the backlash problem's ``Q`` and ``R``.
+        """
+        if not isinstance(problem.system, BacklashSystem):
+            from .errors import ModelError
+
+            raise ModelError("problem: expected a problem on a BacklashSystem")
+        ctrl = cls(problem.system.plant, problem.horizon, problem.Q[1:, 1:], problem.R,
+                   problem.rate_limit, problem.input_bounds, name=name)
+        ctrl.Q = problem.Q
+        return ctrl
+
+    def reset(self) -> None:
+        """Nothing is kept between steps."""
+
+    def __call__(self, x, u_prev) -> ControlStep:
+        sol = self.problem.solve(np.asarray(x, dtype=float)[1:], u_prev, method="enumerate", prune=False)
+        return ControlStep(sol.first_input, sol.solve_time, "", sol)

@@ -1,0 +1,95 @@
+"""Closed-loop simulation: the controller in the loop with the true system, one row per step."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from ._validate import as_scalar, as_vector
+from .control import Controller
+from .errors import HybridMPCError, ModelError
+from .systems import Backlash, BacklashSystem, PWASystem
+
+__all__ = ["simulate", "SimulationError"]
+
+
+class SimulationError(HybridMPCError):
+    """The closed loop could not go on; ``frame`` holds every row recorded before the failure."""
+
+    def __init__(self, message: str, frame: pd.DataFrame) -> None:
+        super().__init__(message)
+        self.frame = frame
+
+
+def simulate(system: PWASystem, controller: Controller, x0, u_prev: float = 0.0, steps: int = 40, *,
+             backlash_in_loop: bool = True, true_backlash: Backlash | None = None,
+             disturbance=None) -> pd.DataFrame:
+    """Simulate the closed loop for ``steps`` steps.
+
+    Parameters
+    ----------
+    system : PWASystem
+        The true system. For a :class:`BacklashSystem` the state is ``x = [z; xi]``.
+    controller : Controller
+        E.g. a :class:`~hybridmpc.control.RecedingHorizonController`.
+    x0 : array_like
+        Initial state (``[z_0, xi_0]`` for the backlash).
+    u_prev : float
+        ``u_{-1}``.
+    backlash_in_loop : bool
+        Backlash systems only: False bypasses the backlash (``v = u``), as in Fig 3.
+    true_backlash : Backlash, optional
+        Backlash systems only: the backlash actually in the loop when it differs from the
+        controller's model (robustness studies).
+    disturbance : (steps, n) array_like, optional
+        Backlash systems only: additive disturbance on ``xi_{k+1}``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per step ``k``: ``k, y, u, v, z, xi1 ... xin`` (backlash) or ``k, u, x1 ...``
+        (other PWA systems), ``stage_cost`` (``x_k'Q x_k + R u_k^2`` with the controller's
+        weights), ``solve_time``, ``modes`` (the planned sequence), and the controller's extras.
+
+    Raises
+    ------
+    SimulationError
+        When the controller fails; its ``frame`` keeps the rows recorded so far.
+    """
+    if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise ModelError(f"steps: expected a positive integer, got {steps!r}")
+    x = as_vector(x0, "x0", system.nx).copy()
+    u_prev = as_scalar(u_prev, "u_prev")
+    is_backlash = isinstance(system, BacklashSystem)
+    if not is_backlash and (true_backlash is not None or disturbance is not None or not backlash_in_loop):
+        raise ModelError("true_backlash/disturbance/backlash_in_loop: only for a BacklashSystem")
+    if is_backlash:
+        blk = true_backlash if true_backlash is not None else system.backlash
+        plant = system.plant
+        dist = np.zeros((steps, plant.n)) if disturbance is None else np.asarray(disturbance, dtype=float)
+        if dist.shape != (steps, plant.n):
+            raise ModelError(f"disturbance: expected shape ({steps}, {plant.n}), got {dist.shape}")
+    Q, R = np.asarray(controller.Q, dtype=float), float(controller.R)
+    controller.reset()
+    rows = []
+    for k in range(steps):
+        try:
+            step = controller(x, u_prev)
+        except HybridMPCError as exc:
+            frame = pd.DataFrame(rows)
+            raise SimulationError(f"controller {controller.name!r} failed at step {k}: {exc}", frame) from exc
+        u = float(step.u)
+        row = {"k": k}
+        if is_backlash:
+            v = blk(x[0], u) if backlash_in_loop else u
+            row |= {"y": system.output(x), "u": u, "v": v, "z": x[0]}
+            row |= {f"xi{i + 1}": x[1 + i] for i in range(plant.n)}
+            x_next = np.concatenate([[v], plant.A @ x[1:] + plant.B * v + dist[k]])
+        else:
+            row |= {"u": u} | {name: x[i] for i, name in enumerate(system.state_names)}
+            x_next = system.step(x, u)
+        row |= {"stage_cost": float(x @ Q @ x + R * u * u), "solve_time": step.solve_time, "modes": step.modes}
+        row |= step.info
+        rows.append(row)
+        x, u_prev = x_next, u
+    return pd.DataFrame(rows)
