@@ -54,7 +54,7 @@ def _clarabel(H, q, L, rhs, time_limit):
         return QPResult("infeasible", None, np.inf)
     if status == "MaxTime":
         return QPResult("user_limit", None, np.inf)
-    if status in ("NumericalError", "InsufficientProgress"):
+    if status in ("NumericalError", "InsufficientProgress", "MaxIterations"):
         # degenerate QPs (feasible set of one point, e.g. near the origin): an active-set
         # method decides them exactly
         return _daqp(H, q, L, rhs, time_limit)

@@ -1,0 +1,90 @@
+"""``hybridmpc bench``: run benchmark suites into a directory of CSV tables, plots and machine.json.
+
+Examples
+--------
+``hybridmpc bench --quick --out /tmp/q`` -- every suite on a small grid (well under a minute).
+``hybridmpc bench --suite all --out benchmarks/results --jobs 2`` -- the full run.
+``hybridmpc bench --suite scaling --out big --dask tcp://scheduler:8786`` -- on a Dask cluster.
+
+A run stopped at any point (Ctrl-C, kill) keeps every finished row; the same command on the same
+``--out`` finishes the rest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from typing import Sequence
+
+__all__ = ["add_parser", "run", "specs_from_args"]
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Add the ``bench`` subcommand to an ``argparse`` subparsers object."""
+    p = subparsers.add_parser(
+        "bench", help="benchmark the methods (CSV tables, summary, plots, machine.json)",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--suite", choices=("openloop", "closedloop", "scaling", "all"), default="all",
+                   help="suite to run (default: all)")
+    p.add_argument("--quick", action="store_true",
+                   help="small deterministic grid of every selected suite (< 1 min on 2 cores)")
+    p.add_argument("--out", required=True, help="output directory; rerun on it to resume")
+    p.add_argument("--jobs", type=int, default=1, help="worker processes on this machine (default 1)")
+    p.add_argument("--dask", metavar="ADDRESS", default=None,
+                   help="run the tasks on the Dask scheduler at ADDRESS (e.g. tcp://host:8786)")
+    p.add_argument("--horizons", type=int, nargs="+", default=None, help="horizons N (override the suite's)")
+    p.add_argument("--methods", nargs="+", default=None,
+                   help="methods as name or name:solver (e.g. enumerate:daqp miqp:SCIP svd bnb linear); "
+                        "default: every registered method with each installed solver")
+    p.add_argument("--variants", nargs="+", choices=("exact", "restricted"), default=None,
+                   help="problem variants (default: both)")
+    p.add_argument("--instances", type=int, default=None, help="initial states per configuration")
+    p.add_argument("--time-limit", type=float, default=None,
+                   help="per-solve time limit in seconds (scaling suite; default 10, 5 with --quick)")
+    p.add_argument("--steps", type=int, default=None, help="closed-loop steps T (default 40, 10 with --quick)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sampled initial states (default 0)")
+    p.add_argument("--sequence-cap", type=int, default=None,
+                   help="skip enumeration-like methods above this many mode sequences (default 3^8)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-plots", action="store_true", help="no PNG plots")
+    p.add_argument("--verbose-solvers", action="store_true", help="let native solvers print")
+    return p
+
+
+def specs_from_args(args: argparse.Namespace) -> list:
+    """The :class:`~hybridmpc.bench.suites.SuiteSpec` list a parsed command line asks for."""
+    from .suites import SUITES, default_spec
+
+    names = SUITES if args.suite == "all" else (args.suite,)
+    out = []
+    for name in names:
+        out.append(default_spec(
+            name, quick=args.quick, horizons=args.horizons, instances=args.instances, methods=args.methods,
+            variants=args.variants, seed=args.seed, steps=args.steps,
+            time_limit=args.time_limit if name == "scaling" else None, sequence_cap=args.sequence_cap))
+    return out
+
+
+def run(args: argparse.Namespace, argv: Sequence[str] | None = None) -> int:
+    """Run ``hybridmpc bench``; 0 on success, 130 when interrupted (rerun to resume)."""
+    from ..errors import ModelError
+    from .runner import run_benchmark
+
+    if args.jobs < 1:
+        raise ModelError(f"--jobs: expected a positive integer, got {args.jobs}")
+    specs = specs_from_args(args)
+    t0 = time.perf_counter()
+    try:
+        res = run_benchmark(args.out, specs, jobs=args.jobs, dask=args.dask, progress=not args.no_progress,
+                            quiet=not args.verbose_solvers, plots=not args.no_plots,
+                            argv=list(argv) if argv is not None else sys.argv)
+    except KeyboardInterrupt:
+        print(f"\nhybridmpc bench: interrupted after {time.perf_counter() - t0:.1f} s; finished rows are kept "
+              f"in {args.out}; run the same command again to finish the rest", file=sys.stderr)
+        return 130
+    print(f"hybridmpc bench: {res.ran} rows run, {res.resumed} already done, {res.skipped} skipped, "
+          f"{res.references} references ({res.backend}) in {res.wall_time:.1f} s")
+    for name, path in res.files.items():
+        print(f"  {name:20s} {path}")
+    return 0

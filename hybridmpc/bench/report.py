@@ -1,0 +1,382 @@
+"""Summaries of a benchmark directory: summary and ratio tables, machine.json, PNG plots.
+
+Everything here reads the CSVs the runner wrote, so it can be re-run on its own
+(:func:`write_report`) and from the notebooks.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from .suites import EPS, SETTLE_TOL
+
+__all__ = ["load", "summarize", "ratios", "machine_info", "write_report", "plot_time", "plot_gap",
+           "plot_closedloop", "OK_STATUSES", "BASELINE"]
+
+#: Statuses of rows that produced a valid answer.
+OK_STATUSES = ("optimal", "feasible", "completed")
+#: The configuration time ratios are taken against: the paper's RHOptC by enumeration (Clarabel).
+BASELINE = ("enumerate", "clarabel")
+_SUITES = ("openloop", "closedloop", "scaling")
+_PACKAGES = ("hybridmpc", "numpy", "scipy", "pandas", "cvxpy", "clarabel", "daqp", "pyscipopt", "highspy",
+             "gurobipy", "cplex", "xpress", "mosek", "matplotlib", "tqdm", "dask", "distributed", "control")
+
+
+def load(out: str | os.PathLike, suite: str) -> pd.DataFrame | None:
+    """The CSV of a suite (or 'references', 'closedloop_trajectories') as a DataFrame, None if absent."""
+    path = Path(out) / f"{suite}.csv"
+    if not path.exists():
+        return None
+    df = pd.read_csv(path, keep_default_na=True, dtype={"solver": str, "method": str, "variant": str,
+                                                         "status": str, "modes": str, "message": str})
+    return df
+
+
+def _q(p: float):
+    def f(s: pd.Series) -> float:
+        s = pd.to_numeric(s, errors="coerce").dropna()
+        return float(np.percentile(s, p)) if len(s) else float("nan")
+
+    f.__name__ = f"p{p:g}"
+    return f
+
+
+def summarize(df: pd.DataFrame) -> pd.DataFrame:
+    """Median and p95 by suite x method x solver x variant x horizon (x controller, closed loop).
+
+    Columns: ``n`` rows, ``n_ok`` (status optimal/feasible/completed), ``n_time_limit``,
+    ``n_skipped``, ``n_failed`` (any other status); ``solve_time_median_s`` and
+    ``solve_time_p95_s`` over rows that ran (ok or time_limit; per-step medians for closed
+    loops); ``gap_median``, ``gap_p95``, ``gap_max``, ``gap_min`` over ok rows;
+    ``build_time_median_s``; closed loops also ``cost_median``, ``settle_steps_median``,
+    ``step_time_p95_median_s``, ``step_time_max_s`` and ``fallback_rate_mean``.
+    """
+    keys = ["suite", "method", "solver", "variant", "horizon"]
+    if "controller" in df and df["controller"].notna().any():
+        keys.insert(2, "controller")
+    rows = []
+    for k, g in df.groupby(keys, sort=False, dropna=False):
+        ok = g[g["status"].isin(OK_STATUSES)]
+        ran = g[g["status"].isin(OK_STATUSES + ("time_limit",))]
+        t = pd.to_numeric(ran["solve_time_s"], errors="coerce")
+        gp = pd.to_numeric(ok["gap"], errors="coerce").dropna()
+        r = dict(zip(keys, k if isinstance(k, tuple) else (k,)))
+        r.update(n=len(g), n_ok=len(ok), n_time_limit=int((g["status"] == "time_limit").sum()),
+                 n_skipped=int((g["status"] == "skipped").sum()))
+        r["n_failed"] = r["n"] - r["n_ok"] - r["n_time_limit"] - r["n_skipped"]
+        r.update(solve_time_median_s=float(t.median()) if t.notna().any() else np.nan,
+                 solve_time_p95_s=_q(95)(t),
+                 gap_median=float(gp.median()) if len(gp) else np.nan, gap_p95=_q(95)(gp),
+                 gap_max=float(gp.max()) if len(gp) else np.nan, gap_min=float(gp.min()) if len(gp) else np.nan,
+                 build_time_median_s=float(pd.to_numeric(g["build_time_s"], errors="coerce").median()))
+        if "settle_steps" in g:
+            r.update(cost_median=float(pd.to_numeric(ok["cost"], errors="coerce").median()),
+                     settle_steps_median=float(pd.to_numeric(ok["settle_steps"], errors="coerce").median()),
+                     step_time_p95_median_s=float(pd.to_numeric(ok["step_time_p95_s"], errors="coerce").median()),
+                     step_time_max_s=float(pd.to_numeric(ok["step_time_max_s"], errors="coerce").max()),
+                     fallback_rate_mean=float(pd.to_numeric(ok["fallback_rate"], errors="coerce").mean()))
+        rows.append(r)
+    return pd.DataFrame(rows)
+
+
+def ratios(summary: pd.DataFrame, baseline: tuple[str, str] = BASELINE) -> pd.DataFrame:
+    """Median solve time of every configuration relative to ``baseline`` in the same run.
+
+    One row per (suite, variant, horizon, method, solver) of the open-loop suites where the
+    baseline ran: ``ratio`` = median time / baseline median time (below 1 is faster) and its
+    inverse ``speedup``. Absolute times drift on a shared machine; these ratios do much less.
+    """
+    s = summary[summary["suite"].isin(["openloop", "scaling"])]
+    out = []
+    for (suite, variant, N), g in s.groupby(["suite", "variant", "horizon"], sort=False):
+        base = g[(g["method"] == baseline[0]) & (g["solver"] == baseline[1])]["solve_time_median_s"]
+        if base.empty or not np.isfinite(base.iloc[0]) or base.iloc[0] <= 0:
+            continue
+        b = float(base.iloc[0])
+        for _, r in g.iterrows():
+            t = r["solve_time_median_s"]
+            out.append({"suite": suite, "variant": variant, "horizon": N, "method": r["method"],
+                        "solver": r["solver"], "solve_time_median_s": t, "baseline": "/".join(baseline),
+                        "baseline_median_s": b, "ratio": t / b, "speedup": b / t if t and t > 0 else np.nan})
+    return pd.DataFrame(out)
+
+
+# ----------------------------------------------------------------------------------------------
+# machine.json
+# ----------------------------------------------------------------------------------------------
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _memory_gb() -> float | None:
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemTotal:"):
+                return round(int(line.split()[1]) / 1024 ** 2, 2)
+    except (OSError, ValueError):
+        pass
+    return None
+
+
+def _git() -> dict[str, Any]:
+    root = Path(__file__).resolve().parents[2]
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
+                              timeout=10)
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return {}
+    if head.returncode != 0:
+        return {}
+    return {"commit": head.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
+
+
+def machine_info() -> dict[str, Any]:
+    """CPU, cores, memory, OS, Python, package and solver versions of this machine."""
+    try:
+        affinity = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        affinity = None
+    packages = {}
+    for name in _PACKAGES:
+        try:
+            packages[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            continue
+    solvers: dict[str, Any] = {}
+    try:
+        import cvxpy as cp
+
+        solvers["cvxpy_installed"] = sorted(cp.installed_solvers())
+    except Exception:  # pragma: no cover
+        pass
+    try:
+        from ..methods.miqp import installed_miqp_solvers
+
+        solvers["miqp"] = installed_miqp_solvers()
+    except Exception:  # pragma: no cover
+        pass
+    try:
+        import pyscipopt
+
+        solvers["scip"] = str(pyscipopt.Model().version())
+    except Exception:
+        pass
+    try:
+        from ..methods import EXACT_METHODS, METHODS
+
+        solvers["methods"] = list(METHODS)
+        solvers["exact_methods"] = list(EXACT_METHODS)
+    except Exception:  # pragma: no cover
+        pass
+    return {
+        "cpu": _cpu_model(), "machine": platform.machine(), "cores_logical": os.cpu_count(),
+        "cores_available": affinity, "memory_gb": _memory_gb(), "os": platform.platform(),
+        "python": sys.version.split()[0], "python_implementation": platform.python_implementation(),
+        "packages": packages, "solvers": solvers, "git": _git(),
+        "eps_gap": EPS, "settle_tol": SETTLE_TOL,
+    }
+
+
+# ----------------------------------------------------------------------------------------------
+# plots
+# ----------------------------------------------------------------------------------------------
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _label(method: str, solver: str) -> str:
+    return f"{method} ({solver})"
+
+
+def plot_time(df: pd.DataFrame, path: str | os.PathLike, title: str = "") -> Path:
+    """Median solve time vs N on a log axis, one line per method/solver, one panel per variant.
+
+    The band spans the 5th-95th percentiles; hollow markers: some instance hit the time limit.
+    """
+    plt = _plt()
+    from matplotlib.ticker import MaxNLocator
+
+    variants = [v for v in ("exact", "restricted") if v in set(df["variant"])]
+    fig, axes = plt.subplots(1, max(1, len(variants)), figsize=(5.5 * max(1, len(variants)), 4.2),
+                             sharey=True, squeeze=False)
+    ran = df[df["status"].isin(OK_STATUSES + ("time_limit",))].copy()
+    ran["solve_time_s"] = pd.to_numeric(ran["solve_time_s"], errors="coerce")
+    for ax, variant in zip(axes[0], variants):
+        d = ran[ran["variant"] == variant]
+        for (m, s), g in d.groupby(["method", "solver"], sort=False):
+            st = g.groupby("horizon")["solve_time_s"]
+            med, lo, hi = st.median(), st.quantile(0.05), st.quantile(0.95)
+            tl = g.groupby("horizon")["status"].apply(lambda x: (x == "time_limit").any())
+            line, = ax.plot(med.index, med.values, marker="o", label=_label(m, s))
+            ax.fill_between(med.index, lo.values, hi.values, color=line.get_color(), alpha=0.15)
+            if tl.any():
+                ax.plot(med.index[tl.values], med.values[tl.values], "o", mfc="white", color=line.get_color())
+        ax.set_yscale("log")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_xlabel("horizon N")
+        ax.set_title(f"{variant} ({'3^N' if variant == 'exact' else '2^N'} sequences)")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].set_ylabel("solve time per horizon problem [s]")
+    axes[0][-1].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_gap(df: pd.DataFrame, path: str | os.PathLike, title: str = "") -> Path:
+    """Distribution of the relative gap per method/solver and variant (symmetric log axis)."""
+    plt = _plt()
+    ok = df[df["status"].isin(OK_STATUSES)].copy()
+    ok["gap"] = pd.to_numeric(ok["gap"], errors="coerce")
+    ok = ok.dropna(subset=["gap"])
+    configs = list(dict.fromkeys(zip(ok["method"], ok["solver"])))
+    variants = [v for v in ("exact", "restricted") if v in set(ok["variant"])]
+    fig, ax = plt.subplots(figsize=(max(5.0, 1.3 * len(configs) + 2), 4.2))
+    width = 0.8 / max(1, len(variants))
+    rng = np.random.default_rng(0)
+    for j, variant in enumerate(variants):
+        for i, cfg in enumerate(configs):
+            g = ok[(ok["variant"] == variant) & (ok["method"] == cfg[0]) & (ok["solver"] == cfg[1])]["gap"]
+            if g.empty:
+                continue
+            x = i + (j - (len(variants) - 1) / 2) * width
+            ax.boxplot([g.values], positions=[x], widths=width * 0.8, showfliers=False)
+            ax.plot(x + rng.uniform(-width / 4, width / 4, len(g)), g.values, ".", alpha=0.5,
+                    color=f"C{j}", label=variant if i == 0 else None)
+    ax.set_yscale("symlog", linthresh=1e-9)
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_xticks(range(len(configs)), [_label(*c) for c in configs], rotation=20, ha="right")
+    ax.set_ylabel(f"gap = (cost - exact) / max(|exact|, {EPS:g})")
+    ax.legend(title="variant", fontsize=8)
+    ax.grid(True, axis="y", alpha=0.3)
+    if title:
+        ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_closedloop(traj: pd.DataFrame, path: str | os.PathLike, instance: int = 0,
+                    horizon: int | None = None, x0: str = "") -> Path | None:
+    """Closed-loop output y and input u of every controller for one instance and horizon.
+
+    Controllers of the same kind and variant whose outputs agree to 1e-6 (e.g. RHOptC by
+    enumeration, MIQP and branch and bound) are drawn once, with the others named in the label.
+    """
+    plt = _plt()
+    d = traj[traj["instance"] == instance]
+    if d.empty:
+        return None
+    horizon = int(d["horizon"].min()) if horizon is None else horizon
+    d = d[d["horizon"] == horizon]
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7.5, 6.0), sharex=True)
+    for (ctrl, variant), grp in d.groupby(["controller", "variant"], sort=False):
+        drawn: list[tuple[np.ndarray, list[str], Any]] = []
+        for (m, s), g in grp.groupby(["method", "solver"], sort=False):
+            y = g["y"].to_numpy(dtype=float)
+            for ref_y, names, _ in drawn:
+                if len(ref_y) == len(y) and np.allclose(ref_y, y, rtol=0, atol=1e-6):
+                    names.append(f"{m}/{s}")
+                    break
+            else:
+                drawn.append((y, [f"{m}/{s}"], g))
+        for y, names, g in drawn:
+            label = f"{ctrl}" + ("" if variant == "none" else f" {variant}") + f" ({', '.join(names)})"
+            line, = ax1.plot(g["k"], y, drawstyle="steps-post", label=label)
+            ax2.plot(g["k"], g["u"], drawstyle="steps-post", color=line.get_color())
+    ax1.axhspan(-SETTLE_TOL, SETTLE_TOL, color="0.85", zorder=0)
+    ax1.set_ylabel("output y")
+    ax2.set_ylabel("backlash input u")
+    ax2.set_xlabel("step k")
+    state = f" (x0 = [{x0}])" if x0 else ""
+    ax1.set_title(f"closed loop, N = {horizon}, instance {instance}{state}")
+    ax1.legend(fontsize=7)
+    for ax in (ax1, ax2):
+        ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def write_report(out: str | os.PathLike, *, plots: bool = True,
+                 run_info: dict[str, Any] | None = None) -> dict[str, Path]:
+    """Write ``summary.csv``, ``ratios.csv``, ``machine.json`` and the PNG plots into ``out``.
+
+    ``machine.json`` keeps the list of runs made into ``out`` (``runs``), each with its
+    ``run_info``, and describes the machine of the latest one.
+    """
+    out = Path(out)
+    files: dict[str, Path] = {}
+    frames = {s: load(out, s) for s in _SUITES}
+    frames = {s: f for s, f in frames.items() if f is not None and len(f)}
+    if frames:
+        summary = pd.concat([summarize(f) for f in frames.values()], ignore_index=True)
+        summary.to_csv(out / "summary.csv", index=False)
+        files["summary"] = out / "summary.csv"
+        rt = ratios(summary)
+        rt.to_csv(out / "ratios.csv", index=False)
+        files["ratios"] = out / "ratios.csv"
+    mpath = out / "machine.json"
+    runs = []
+    if mpath.exists():
+        try:
+            runs = json.loads(mpath.read_text()).get("runs", [])
+        except (OSError, ValueError):
+            runs = []
+    info = machine_info()
+    if run_info is not None:
+        runs.append(run_info | {"host": platform.node(), "cpu": info["cpu"]})
+    info["written"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    info["runs"] = runs
+    tmp = mpath.with_name("machine.json.tmp")
+    tmp.write_text(json.dumps(info, indent=2, default=str))
+    os.replace(tmp, mpath)
+    files["machine"] = mpath
+    if plots:
+        for suite in ("openloop", "scaling"):
+            if suite in frames:
+                files[f"{suite}_time"] = plot_time(frames[suite], out / f"{suite}_time.png",
+                                                   title=f"{suite}: median solve time (5-95 % band)")
+        if "openloop" in frames:
+            files["openloop_gap"] = plot_gap(frames["openloop"], out / "openloop_gap.png",
+                                             title="open loop: relative gap to the exact optimum")
+        traj = load(out, "closedloop_trajectories")
+        if traj is not None and len(traj):
+            x0 = ""
+            closed = frames.get("closedloop")
+            if closed is not None:
+                hit = closed[closed["instance"] == 0]["x0"]
+                x0 = ", ".join(str(hit.iloc[0]).split()) if len(hit) else ""
+            p = plot_closedloop(traj, out / "closedloop_outputs.png", x0=x0)
+            if p is not None:
+                files["closedloop_outputs"] = p
+    return files

@@ -1,0 +1,103 @@
+import numpy as np
+import pytest
+
+import hybridmpc as hm
+from hybridmpc.systems import BacklashSystem
+
+
+@pytest.fixture
+def backlash():
+    return hm.Backlash(slope=1.5, right=0.3, left=-0.2)
+
+
+def test_backlash_function_regions(backlash):
+    m, r, l = 1.5, 0.3, -0.2
+    # pushing up: v = m(u - r)
+    assert backlash(0.0, 1.0) == pytest.approx(m * (1.0 - r))
+    assert backlash.region(0.0, 1.0) == 3
+    # pushing down: v = m(u - l)
+    assert backlash(0.0, -1.0) == pytest.approx(m * (-1.0 - l))
+    assert backlash.region(0.0, -1.0) == 1
+    # dead zone: v holds
+    assert backlash(0.1, 0.2) == pytest.approx(0.1)
+    assert backlash.region(0.1, 0.2) == 2
+
+
+def test_pwa_form_matches_backlash_on_grid(backlash):
+    """(4)-(6) with the paper's A_i ... W_i reproduce (3), boundaries included."""
+    data = backlash.pwa()
+    for z in np.linspace(-1, 1, 21):
+        for u in np.concatenate([np.linspace(-1.5, 1.5, 31), [z / 1.5 + 0.3, z / 1.5 - 0.2]]):
+            inside = [i for i, d in enumerate(data) if np.all(d["L"] * u + d["J"] * z <= d["W"] + 1e-12)]
+            assert inside, (z, u)
+            for i in inside:
+                d = data[i]
+                v = float(d["A"]) * z + float(d["B"]) * u + float(d["G"])
+                assert v == pytest.approx(backlash(z, u), abs=1e-12)
+
+
+def test_paper_matrices():
+    b = hm.Backlash(1.0, 0.3, -0.3)
+    d1, d2, d3 = b.pwa()
+    assert (float(d1["A"]), float(d1["B"]), float(d1["G"])) == (0.0, 1.0, 0.3)
+    np.testing.assert_allclose(d2["L"], [1.0, -1.0])
+    np.testing.assert_allclose(d2["J"], [-1.0, 1.0])
+    np.testing.assert_allclose(d2["W"], [0.3, 0.3])
+    assert float(d3["G"]) == pytest.approx(-0.3)
+    np.testing.assert_allclose(d3["W"], [-0.3])
+
+
+def test_backlash_system_step_is_plant_after_backlash():
+    plant = hm.examples.seron2005_plant()
+    sys = BacklashSystem(plant, hm.examples.seron2005_backlash())
+    x = np.array([0.1, 0.5, -0.2])
+    for u in (-1.0, 0.2, 1.0):
+        v = sys.backlash(0.1, u)
+        np.testing.assert_allclose(sys.step(x, u), np.r_[v, plant.A @ x[1:] + plant.B * v])
+        # and the PWA mode that contains (x, u) gives the same successor
+        mode = sys.modes[sys.mode_of(x, u) - 1]
+        np.testing.assert_allclose(mode.step(x, u), sys.step(x, u), atol=1e-12)
+
+
+def test_terminal_weight_is_lyapunov_solution():
+    problem = hm.examples.seron2005(3)
+    A = problem.system.plant.A
+    Pbar = problem.P[1:, 1:]
+    np.testing.assert_allclose(A.T @ Pbar @ A + np.eye(2), Pbar, atol=1e-10)
+    assert np.all(problem.P[0] == 0) and np.all(problem.P[:, 0] == 0)
+
+
+def test_linear_plant_defaults_and_statespace():
+    plant = hm.LinearPlant([[0.5, 0.1], [0.0, 0.3]], [1.0, 0.0])
+    np.testing.assert_allclose(plant.C, [1.0, 0.0])
+    control = pytest.importorskip("control")
+    ss = control.ss([[0.5, 0.1], [0.0, 0.3]], [[1.0], [0.0]], [[1.0, 0.2]], [[0.0]], 1.0)
+    p2 = hm.LinearPlant.from_statespace(ss)
+    np.testing.assert_allclose(p2.C, [1.0, 0.2])
+    np.testing.assert_allclose(p2.A, plant.A)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(A=[[1.1, 0], [0, 0.5]], B=[1, 0]), "A: expected a Schur stable"),
+    (dict(A=[[0.5, 0, 0], [0, 0.5, 0]], B=[1, 0]), "A: expected a square"),
+    (dict(A=[[0.5, 0], [0, 0.5]], B=[1, 0, 0]), r"B: expected shape \(2,\)"),
+    (dict(A=[[0.5, 0], [0, 0.5]], B=[1, 0], C=[1]), r"C: expected shape \(2,\)"),
+    (dict(A=[[np.nan, 0], [0, 0.5]], B=[1, 0]), "A: every entry must be finite"),
+    (dict(A=[[0.5, 0], [0, 0.5]], B=[np.inf, 0]), "B: every entry must be finite"),
+])
+def test_linear_plant_rejects_bad_data(kwargs, match):
+    with pytest.raises(hm.ModelError, match=match):
+        hm.LinearPlant(**kwargs)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(slope=0.0, right=0.3, left=-0.3), "slope"),
+    (dict(slope=-1.0, right=0.3, left=-0.3), "slope"),
+    (dict(slope=1.0, right=0.0, left=-0.3), "right"),
+    (dict(slope=1.0, right=0.3, left=0.1), "left"),
+    (dict(slope=np.nan, right=0.3, left=-0.3), "slope"),
+    (dict(slope=1.0, right=np.inf, left=-0.3), "right"),
+])
+def test_backlash_rejects_bad_data(kwargs, match):
+    with pytest.raises(hm.ModelError, match=match):
+        hm.Backlash(**kwargs)
