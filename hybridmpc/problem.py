@@ -129,6 +129,12 @@ class HorizonProblem:
             if not lo <= hi or lo == np.inf or hi == -np.inf:
                 raise ModelError(f"input_bounds: expected lo <= hi with a non-empty interval, got ({lo}, {hi})")
         self.input_bounds = (lo, hi)
+        if isinstance(system, BacklashSystem) and terminal is not None:
+            bl = system.backlash
+            if hi < bl.left or lo > bl.right:
+                raise ModelError(
+                    f"input_bounds: ({lo}, {hi}) excludes [l, r] = [{bl.left}, {bl.right}], where u_(N-1) "
+                    f"must lie for z_N = 0 (12); the terminal constraint could never be met")
         if P is None:
             P = system.terminal_weight(self.Q)
         self.P = np.zeros((nx, nx)) if P is None else as_psd(P, "P", nx)

@@ -727,11 +727,14 @@ def run_benchmark(out: str | os.PathLike, specs: Sequence[SuiteSpec], *, jobs: i
                 result.files["trajectories"] = traj.path
             order = [store.key(_row_base(t)) for w in waves for t in w]
             for wave in waves:
-                pending = []
+                pending, done = [], []
                 for t in wave:
-                    if store.key(_row_base(t)) in store:
+                    row = store.rows.get(store.key(_row_base(t)))
+                    if row is not None:
                         result.resumed += 1
                         bar.update(1)
+                        if row["status"] != "skipped":
+                            done.append(t)
                     else:
                         pending.append(_scaling_stop(t, store) if spec.name == "scaling" else t)
                 for t in [t for t in pending if t.kind == "skip"]:
@@ -740,7 +743,7 @@ def run_benchmark(out: str | os.PathLike, specs: Sequence[SuiteSpec], *, jobs: i
                     bar.update(1)
                 work = [t for t in pending if t.kind != "skip"]
                 needed: dict[tuple[str, ...], Task] = {}
-                for t in work:
+                for t in work + done:  # (references of done rows: only missing if the file was damaged)
                     ref = reference_task(t)
                     k = _ref_key(refs, ref)
                     if k not in refs and k not in needed:

@@ -1,0 +1,234 @@
+"""The benchmark harness on tiny cases: CSV schema, gaps, resume, local/process/Dask backends, CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hybridmpc.bench import (CLOSED_COLUMNS, EPS, OPEN_COLUMNS, TIMING_COLUMNS, CsvStore, default_spec, gap,
+                             run_benchmark, runner, sample_instances)
+from hybridmpc.cli import main
+from hybridmpc.methods import EXACT_METHODS, METHODS
+
+REQUIRED = ["suite", "method", "solver", "variant", "horizon", "instance", "cost", "exact_cost", "gap",
+            "solve_time_s", "build_time_s", "status", "n_qp", "nodes"]
+SUITE_FILES = ("openloop", "closedloop", "scaling")
+
+
+def _tiny_specs(closed: bool = True):
+    methods = ["enumerate:daqp", "miqp"] + [m for m in ("bnb", "svd") if m in METHODS]
+    specs = [default_spec("openloop", quick=True, horizons=[2, 3], instances=2, methods=methods)]
+    if closed:
+        specs.append(default_spec("closedloop", quick=True, horizons=[2], instances=1, steps=4,
+                                  methods=["enumerate:daqp", "linear"] + (["svd"] if "svd" in METHODS else [])))
+    return specs
+
+
+def _frame(path) -> pd.DataFrame:
+    df = pd.read_csv(path)
+    return df.drop(columns=[c for c in df.columns if c in TIMING_COLUMNS])
+
+
+def _assert_same(dir_a, dir_b, names=("openloop", "closedloop", "references", "closedloop_trajectories")):
+    for name in names:
+        a, b = dir_a / f"{name}.csv", dir_b / f"{name}.csv"
+        if not a.exists():
+            assert not b.exists()
+            continue
+        pd.testing.assert_frame_equal(_frame(a), _frame(b), check_exact=True, obj=name)
+
+
+@pytest.fixture(scope="module")
+def quick_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("quick")
+    assert main(["bench", "--quick", "--out", str(out), "--no-progress"]) == 0
+    return out
+
+
+@pytest.fixture(scope="module")
+def tiny_reference(tmp_path_factory):
+    """An uninterrupted serial run of the tiny suites."""
+    out = tmp_path_factory.mktemp("tiny_ref")
+    run_benchmark(out, _tiny_specs(), progress=False, report=False)
+    return out
+
+
+# ------------------------------------------------------------------------------------------------
+# the quick run (also the CLI entry point)
+# ------------------------------------------------------------------------------------------------
+def test_quick_writes_every_table(quick_dir):
+    for name in SUITE_FILES:
+        df = pd.read_csv(quick_dir / f"{name}.csv")
+        assert len(df) > 0
+        assert set(REQUIRED) - {"n_qp", "nodes"} <= set(df.columns) if name == "closedloop" else \
+            set(REQUIRED) <= set(df.columns)
+        assert list(df.columns) == (CLOSED_COLUMNS if name == "closedloop" else OPEN_COLUMNS)
+    ol = pd.read_csv(quick_dir / "openloop.csv")
+    wanted = {"enumerate", "miqp"} | ({"svd"} if "svd" in METHODS else set())
+    assert wanted <= set(ol["method"])
+    assert set(ol["variant"]) == {"exact", "restricted"}
+    for name in ("summary.csv", "ratios.csv", "references.csv", "closedloop_trajectories.csv",
+                 "openloop_time.png", "scaling_time.png", "openloop_gap.png", "closedloop_outputs.png"):
+        assert (quick_dir / name).stat().st_size > 0, name
+    info = json.loads((quick_dir / "machine.json").read_text())
+    for key in ("cpu", "cores_logical", "python", "packages", "solvers", "runs"):
+        assert key in info
+    assert "cvxpy" in info["packages"] and info["runs"]
+    summary = pd.read_csv(quick_dir / "summary.csv")
+    assert {"solve_time_median_s", "solve_time_p95_s", "gap_median", "gap_p95"} <= set(summary.columns)
+
+
+def test_quick_gaps(quick_dir):
+    for name in ("openloop", "scaling"):
+        df = pd.read_csv(quick_dir / f"{name}.csv")
+        ok = df[df["status"].isin(["optimal", "feasible"])]
+        assert len(ok) == len(df[df["status"] != "skipped"]), df[~df["status"].isin(["optimal", "feasible"])]
+        assert ok["gap"].notna().all()
+        exact = ok[ok["method"].isin(EXACT_METHODS)]
+        assert (exact["gap"].abs() <= 1e-6).all(), exact[["method", "variant", "horizon", "gap"]]
+        if "svd" in METHODS:
+            svd = ok[ok["method"] == "svd"]
+            assert len(svd) and (svd["gap"] >= -1e-9).all()
+        # the gap column is what the documented formula gives
+        expect = (ok["cost"] - ok["exact_cost"]) / np.maximum(ok["exact_cost"].abs(), EPS)
+        np.testing.assert_allclose(ok["gap"], expect, rtol=1e-12, atol=0)
+
+
+def test_quick_closedloop(quick_dir):
+    df = pd.read_csv(quick_dir / "closedloop.csv")
+    assert (df["status"] == "completed").all(), df[["method", "status", "message"]]
+    assert "linear" in set(df["controller"]) and "rhoptc" in set(df["controller"])
+    rh = df[(df["controller"] == "rhoptc") & (df["variant"] == "exact")]
+    assert (rh["gap"].abs() <= 1e-6).all()
+    assert (df["steps_done"] == df["steps"]).all()
+    if "svd" in METHODS:
+        svd = df[df["method"] == "svd"]
+        assert svd["fallback_rate"].between(0, 1).all()
+    traj = pd.read_csv(quick_dir / "closedloop_trajectories.csv")
+    assert len(traj) == int(df["steps"].sum())
+
+
+# ------------------------------------------------------------------------------------------------
+# resume
+# ------------------------------------------------------------------------------------------------
+def test_resume_after_truncation_gives_the_uninterrupted_rows(tmp_path, tiny_reference):
+    out = tmp_path / "run"
+    run_benchmark(out, _tiny_specs(), progress=False, report=False)
+    for name in ("openloop", "closedloop", "references", "closedloop_trajectories"):
+        path = out / f"{name}.csv"
+        raw = path.read_bytes()
+        cut = int(len(raw) * 0.55)
+        if raw[cut - 1:cut] == b"\n":
+            cut -= 3
+        path.write_bytes(raw[:cut])  # mid-way, ending in a torn partial line
+        assert not path.read_bytes().endswith(b"\n")
+    res = run_benchmark(out, _tiny_specs(), progress=False, report=False)
+    assert res.resumed > 0 and res.ran > 0
+    _assert_same(tiny_reference, out)
+    for name in ("openloop", "closedloop"):
+        text = (out / f"{name}.csv").read_text()
+        assert text.endswith("\n")
+        df = pd.read_csv(out / f"{name}.csv")
+        key = [c for c in runner.KEY_COLUMNS[name]]
+        assert not df.duplicated(key).any()
+    # a third run finds everything done
+    again = run_benchmark(out, _tiny_specs(), progress=False, report=False)
+    assert again.ran == 0 and again.references == 0
+    _assert_same(tiny_reference, out)
+
+
+def test_resume_after_interrupt(tmp_path, tiny_reference, monkeypatch):
+    out = tmp_path / "run"
+    real = runner.run_task
+    calls = {"n": 0}
+
+    def flaky(task):
+        calls["n"] += 1
+        if calls["n"] == 15:
+            raise KeyboardInterrupt
+        return real(task)
+
+    monkeypatch.setattr(runner, "run_task", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        run_benchmark(out, _tiny_specs(), progress=False, report=False)
+    monkeypatch.setattr(runner, "run_task", real)
+    partial = pd.read_csv(out / "openloop.csv")
+    assert 0 < len(partial) < len(pd.read_csv(tiny_reference / "openloop.csv"))
+    run_benchmark(out, _tiny_specs(), progress=False, report=False)
+    _assert_same(tiny_reference, out)
+
+
+def test_csvstore_repairs_a_damaged_file(tmp_path):
+    path = tmp_path / "t.csv"
+    path.write_text("a,b,c\n1,x,2\n2,y\n1,x,3\n3,z,4\n4,w,")  # short row, duplicate key, torn line
+    store = CsvStore(path, ["a", "b", "c"], ["a", "b"])
+    assert list(store.rows) == [("1", "x"), ("3", "z")]
+    assert store.append({"a": 4, "b": "w", "c": 5.5})
+    assert not store.append({"a": 1, "b": "x", "c": 9})
+    store.close()
+    assert path.read_text() == "a,b,c\n1,x,2\n3,z,4\n4,w,5.5\n"
+    # a file whose very header is torn starts again
+    path.write_text("a,b")
+    store = CsvStore(path, ["a", "b", "c"], ["a"])
+    store.close()
+    assert path.read_text() == "a,b,c\n"
+
+
+# ------------------------------------------------------------------------------------------------
+# backends
+# ------------------------------------------------------------------------------------------------
+def test_jobs_give_the_same_rows(tmp_path, tiny_reference):
+    res = run_benchmark(tmp_path, _tiny_specs(), jobs=2, progress=False, report=False)
+    assert res.backend == "processes"
+    _assert_same(tiny_reference, tmp_path)
+
+
+def test_dask_gives_the_same_rows(tmp_path, tiny_reference):
+    distributed = pytest.importorskip("distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) \
+            as cluster:
+        res = run_benchmark(tmp_path, _tiny_specs(), dask=cluster.scheduler_address, progress=False,
+                            report=False)
+    assert res.backend == "dask"
+    _assert_same(tiny_reference, tmp_path)
+
+
+# ------------------------------------------------------------------------------------------------
+# suites
+# ------------------------------------------------------------------------------------------------
+def test_scaling_skips_and_time_limits(tmp_path):
+    spec = default_spec("scaling", quick=True, horizons=[2, 3], instances=1, methods=["enumerate:daqp", "bnb"]
+                        if "bnb" in METHODS else ["enumerate:daqp"], time_limit=1e-7, sequence_cap=10)
+    run_benchmark(tmp_path, [spec], progress=False, report=False)
+    df = pd.read_csv(tmp_path / "scaling.csv")
+    n2 = df[df["horizon"] == 2]
+    assert (n2["status"] == "time_limit").all()  # every solve takes longer than 1e-7 s
+    assert n2["cost"].notna().all()  # ... and its answer is kept
+    n3 = df[df["horizon"] == 3]
+    assert (n3["status"] == "skipped").all()
+    enum_exact = n3[(n3["method"] == "enumerate") & (n3["variant"] == "exact")]["message"].iloc[0]
+    assert "27 mode sequences" in enum_exact and "cap 10" in enum_exact
+    enum_restr = n3[(n3["method"] == "enumerate") & (n3["variant"] == "restricted")]["message"].iloc[0]
+    assert "time limit at N = 2" in enum_restr
+
+
+def test_instances_are_deterministic_and_extend():
+    a = sample_instances(4, seed=3)
+    b = sample_instances(2, seed=3)
+    assert a[:2] == b
+    assert a[0].x0 == (0.0, 1.0, 1.0) and a[0].u_prev == 0.0
+    assert sample_instances(4, seed=4)[1:] != a[1:]
+
+
+def test_gap_definition():
+    assert gap(2.0, 1.0) == pytest.approx(1.0)
+    assert gap(1e-12, 0.0) == pytest.approx(1e-12 / EPS)
+    assert math.isnan(gap(float("nan"), 1.0)) and math.isnan(gap(1.0, None))
+
+
+def test_bad_arguments_are_reported():
+    assert main(["bench", "--quick", "--out", "/nonexistent/never", "--methods", "nosuch"]) == 2

@@ -1,0 +1,81 @@
+"""One table-driven catalogue of bad inputs: each gets ModelError naming the argument."""
+
+import numpy as np
+import pytest
+
+import hybridmpc as hm
+from hybridmpc.examples import seron2005, seron2005_backlash, seron2005_plant
+
+
+def _system():
+    return hm.BacklashSystem(seron2005_plant(), seron2005_backlash())
+
+
+def _hp(**kw):
+    args = dict(system=_system(), horizon=3, Q=np.eye(3), R=0.01, rate_limit=1.0)
+    args.update(kw)
+    return lambda: hm.HorizonProblem(**args)
+
+
+def _solve(*args, **kw):
+    return lambda: seron2005(3).solve(*args, **kw)
+
+
+CATALOGUE = [
+    # LinearPlant
+    ("A not square", lambda: hm.LinearPlant([[0.5, 0.1]], [1.0]), "A: expected a square"),
+    ("B wrong length", lambda: hm.LinearPlant(np.eye(2) * 0.5, [1.0, 0, 0]), r"B: expected shape \(2,\)"),
+    ("C wrong length", lambda: hm.LinearPlant(np.eye(2) * 0.5, [1.0, 0], [1.0]), r"C: expected shape \(2,\)"),
+    ("A with NaN", lambda: hm.LinearPlant([[np.nan, 0], [0, 0.5]], [1.0, 0]), "A: every entry must be finite"),
+    ("B with inf", lambda: hm.LinearPlant(np.eye(2) * 0.5, [np.inf, 0]), "B: every entry must be finite"),
+    ("A unstable", lambda: hm.LinearPlant([[1.0, 0.0], [0.0, 0.5]], [1.0, 0]), "A: expected a Schur stable"),
+    # Backlash
+    ("slope 0", lambda: hm.Backlash(0.0, 0.3, -0.3), "slope: expected a number > 0"),
+    ("slope negative", lambda: hm.Backlash(-1.0, 0.3, -0.3), "slope: expected a number > 0"),
+    ("right 0", lambda: hm.Backlash(1.0, 0.0, -0.3), "right: expected a number > 0"),
+    ("left positive", lambda: hm.Backlash(1.0, 0.3, 0.3), "left: expected a number < 0"),
+    ("left NaN", lambda: hm.Backlash(1.0, 0.3, np.nan), "left: expected a finite number"),
+    # HorizonProblem
+    ("horizon 0", _hp(horizon=0), "horizon: expected a positive integer"),
+    ("horizon float", _hp(horizon=2.5), "horizon: expected a positive integer"),
+    ("Q wrong size", _hp(Q=np.eye(2)), r"Q: expected shape \(3, 3\)"),
+    ("Q not symmetric", _hp(Q=[[1, 1, 0], [0, 1, 0], [0, 0, 1]]), "Q: expected a symmetric"),
+    ("Q indefinite", _hp(Q=np.diag([1.0, -1.0, 1.0])), "Q: expected a positive semidefinite"),
+    ("R zero", _hp(R=0.0), "R: expected a number > 0"),
+    ("R negative", _hp(R=-1.0), "R: expected a number > 0"),
+    ("rate_limit zero", _hp(rate_limit=0.0), "rate_limit: expected a number > 0"),
+    ("input bounds empty", _hp(input_bounds=(1.0, -1.0)), "input_bounds: expected lo <= hi"),
+    ("input bounds exclude [l, r]", _hp(input_bounds=(0.5, 2.0)), r"input_bounds: .* excludes \[l, r\]"),
+    ("exclude every mode", _hp(exclude_modes={1, 2, 3}), "no mode is left"),
+    ("exclude unknown mode", _hp(exclude_modes={4}), "exclude_modes: expected mode numbers in 1..3"),
+    # solve
+    ("x0 NaN", _solve([np.nan, 1, 1], 0.0), "x0: every entry must be finite"),
+    ("x0 wrong length", _solve([0.0, 1.0], 0.0), r"x0: expected shape \(3,\)"),
+    ("u_prev inf", _solve([0.0, 1, 1], np.inf), "u_prev: expected a finite number"),
+    ("unknown method", _solve([0.0, 1, 1], 0.0, method="magic"), r"method: expected one of \["),
+    ("unknown QP solver", _solve([0.0, 1, 1], 0.0, solver="osqp"), "solver: expected one of"),
+    ("unknown MIQP solver", _solve([0.0, 1, 1], 0.0, method="miqp", solver="glpk"),
+     r"solver: expected one of the MIQP solvers .* installed: \[.*SCIP"),
+    ("unknown option", _solve([0.0, 1, 1], 0.0, fast=True), "fast: unknown option of method 'enumerate'"),
+]
+
+
+@pytest.mark.parametrize("make, match", [c[1:] for c in CATALOGUE], ids=[c[0] for c in CATALOGUE])
+def test_bad_input_raises_model_error(make, match):
+    with pytest.raises(hm.ModelError, match=match):
+        make()
+
+
+def test_model_error_is_a_value_error():
+    assert issubclass(hm.ModelError, ValueError)
+    assert issubclass(hm.InfeasibleError, hm.HybridMPCError)
+    assert issubclass(hm.SolverError, hm.HybridMPCError)
+
+
+def test_uninstalled_miqp_solver_names_the_extra():
+    from hybridmpc.methods.miqp import installed_miqp_solvers
+
+    if "MOSEK" in installed_miqp_solvers():
+        pytest.skip("MOSEK is installed")
+    with pytest.raises(hm.ModelError, match=r"MOSEK is not installed .* `pip install mosek`"):
+        seron2005(2).solve([0.0, 1, 1], 0.0, method="miqp", solver="mosek")
