@@ -33,7 +33,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=1, help="worker processes on this machine (default 1)")
     p.add_argument("--dask", metavar="ADDRESS", default=None,
                    help="run the tasks on the Dask scheduler at ADDRESS (e.g. tcp://host:8786)")
-    p.add_argument("--horizons", type=int, nargs="+", default=None, help="horizons N (override the suite's)")
+    p.add_argument("--horizons", type=int, nargs="+", default=None,
+                   help="horizons N (override every selected suite's grid)")
     p.add_argument("--methods", nargs="+", default=None,
                    help="methods as name or name:solver (e.g. enumerate:daqp miqp:SCIP svd bnb linear); "
                         "default: every registered method with each installed solver")

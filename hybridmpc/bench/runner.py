@@ -590,7 +590,7 @@ class _Dask:
         from distributed import as_completed
 
         self.futures = [self.client.submit(run_task, t, pure=False) for t in tasks]
-        for f in as_completed(self.futures):
+        for f in as_completed(self.futures, loop=self.client.loop):
             yield f.result()
         self.futures = []
 

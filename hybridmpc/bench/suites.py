@@ -18,7 +18,7 @@ generator and kept only if both problem variants are feasible (:func:`sample_ins
 from __future__ import annotations
 
 import inspect
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Iterable, Sequence
 
@@ -309,7 +309,7 @@ def accepts_time_limit(method: str) -> bool:
 _DEFAULTS = {
     "openloop": {"full": ((2, 3, 4, 5, 6, 7, 8), 10, 0, None), "quick": ((2, 3), 2, 0, None)},
     "closedloop": {"full": ((5,), 5, 40, None), "quick": ((3,), 1, 10, None)},
-    "scaling": {"full": ((2, 3, 4, 5, 6, 7, 8, 10, 12, 14, 16), 3, 0, 10.0), "quick": ((2, 3, 4), 1, 0, 5.0)},
+    "scaling": {"full": ((2, 3, 4, 5, 6, 7, 8, 10, 12, 14, 16, 20), 3, 0, 10.0), "quick": ((2, 3, 4), 1, 0, 5.0)},
 }
 
 

@@ -1,42 +1,64 @@
 """Method 'bnb': exact best-first branch and bound over mode prefixes (the enumeration tree).
 
-A node of the tree is a mode prefix ``(s_0, ..., s_{k-1})``. Its lower bound is the optimal
-value of a convex QP: stages ``0 .. k-1`` follow the prefix's modes exactly (affine dynamics and
-regions (6)), and every later stage follows a *relaxation* that holds in every allowed mode
-(:func:`stage_relaxation`). For the backlash (Section 2) the later backlash outputs become free
-variables ``v_j`` in the band
+A node of the tree is a mode prefix ``(s_0, ..., s_{k-1})``; its lower bound is the optimal
+value of a convex QP in which stages ``0 .. k-1`` follow the prefix's modes exactly (dynamics and
+regions (6)) and every later stage follows a *relaxation* valid in every allowed mode
+(:func:`stage_relaxation`).
 
-    m (u_j - r) <= v_j <= m (u_j - l),        z_{j+1} = v_j,   xi_{j+1} = A xi_j + B v_j,
+Relaxation (why the bound is valid)
+-----------------------------------
+For the backlash (Section 2) a relaxed stage keeps ``z_{j+1} = v_j`` and the plant
+``xi_{j+1} = A xi_j + B v_j`` exactly and replaces (3) by the band
 
-which every mode of (3) satisfies, so the relaxed QP's feasible set contains every completion
-of the prefix and its minimum is a valid lower bound on their costs (13). The band is the convex
-hull of the graph of (3) over all ``z``: the tightest relaxation that ignores ``z_j``. For a
-general PWA system the relaxation keeps the directions in which every allowed mode's dynamics
-agree (exact linear equalities) and leaves the switching state rows free; the stage costs of the
-relaxed stages are kept (they are the true cost of the relaxed trajectory, so the bound is the
-minimum of the true cost over a superset of the true trajectories). A stage with one allowed mode
-is not relaxed at all.
+    m (u_j - r) <= v_j <= m (u_j - l),
 
-Leaves (full sequences) are the cached condensed QPs (16)-(17) of :mod:`hybridmpc.condense`,
-the same QPs that 'enumerate' solves. Every QP is solved by DAQP through a :class:`daqp.Model`
-that is set up once per node (Hessian factorized once) and only receives the state-dependent
-linear term and right-hand side at a solve (a few microseconds).
+which every mode satisfies: mode 1 has ``v = m(u - l)`` and ``m(u - l) <= z``, hence
+``v >= m(u - r)``; mode 3 symmetrically; mode 2 has ``v = z`` with ``z`` in the band. So each
+true trajectory that completes the prefix is feasible for the node's QP, with the same inputs,
+states and therefore the same cost (13); the QP's minimum is a lower bound on the cost of every
+sequence below the node. The band is the convex hull of the graph of (3) over all ``z``: the
+tightest relaxation that forgets ``z_j``. For a general PWA system a relaxed stage keeps the
+directions ``K`` in which all allowed modes' successors agree (``K x+ = K(A_i x + B_i u + c_i)``
+for every ``i``: exact equalities) and leaves the other state rows free. The relaxed stages'
+costs are kept: they are the true cost of the relaxed trajectory, and the relaxation only
+enlarges the feasible set, so nothing about the cost-to-go has to be bounded separately. A
+stage with one allowed mode is not relaxed.
 
-Search: best first on the parent's bound (lazy: a node's QP is solved when it is popped, so a
-node whose parent's bound already reaches the incumbent costs nothing). Two devices cut QPs:
+Lifted coordinates
+------------------
+Every QP of the tree is written in the same variables ``w = [u_0 .. u_{N-1}; v]``, with ``v``
+the relaxation variables of every stage (for the backlash ``v_j = z_{j+1}``). The states are the
+same affine maps of ``[w; theta; 1]`` at every node, so the cost ``w'Hw + 2 w'(F theta + a) +
+b(theta)`` is *one* quadratic for the whole tree: per step ``F theta + a`` and ``b(theta)`` are
+computed once. A node only selects rows: the rate limit (10)-(11) and bounds, the prefix's
+regions and the equalities ``v_j = f_{s_j}(x_j, u_j)`` of its exact stages, the relaxation rows
+of the others, and the terminal equality (12). A leaf is the node with every stage exact: the
+QP (16)-(17) of its sequence before the elimination of (12) (``leaves='condensed'`` solves the
+condenser's :class:`~hybridmpc.condense.ModeSequenceQP` instead; the two agree). Node data are
+row blocks cut from per-problem tables (no condensing per node), kept in ``problem.cache``, and
+each node keeps a :class:`daqp.Model` (factorizations done once) that only receives the linear
+term and the right-hand side at a solve.
 
-* *realizable runs*: when the relaxed optimum of a node is a true trajectory of some mode at
-  stage ``k`` (``x_{k+1} = f_i(x_k, u_k)`` and ``(x_k, u_k)`` in region ``i``), the child with
-  that mode has the same optimum; it inherits it without a QP. When the relaxed optimum is a
-  true trajectory to the end of the horizon, its leaf is solved at once, and it closes the node.
-* *incumbents*: the leaf whose modes best match the first relaxed optimum (cold start), or the
-  ``incumbent`` option (e.g. the previous step's optimal sequence shifted by one, as
-  :class:`BnBController` does), gives an upper bound before the search.
+Search
+------
+Best first, lazy: a node's QP is solved when it is popped, and it is not popped once its key
+reaches the incumbent. A child's key is a bound obtained from its parent's optimum without a
+QP: the child adds rows ``c'w <= d`` (its mode's region and dynamics at the branching stage) to
+the parent's QP, and by weak duality, with the parent's multipliers kept,
+``value + (c'w* - d)_+^2 / (c'H^-1 c)`` bounds the child (best row; :meth:`_Lifted.child_bounds`).
+When the relaxed optimum of a node is a true trajectory (each relaxed stage reproduces
+``x_{j+1} = f_i(x_j, u_j)`` for a mode ``i`` whose region holds ``(x_j, u_j)``), its leaf is
+solved at once and closes the node. The first upper bound comes from the ``incumbent`` option
+(e.g. the previous plan shifted, :class:`BnBController`) or from the leaf whose modes best match
+the first relaxed optimum.
 
-A node is pruned when its bound is at least ``UB - 1e-9 max(1, |UB|)``: the returned cost is
+Exactness: a node is pruned when its bound is at least ``UB - 1e-9 max(1, |UB|)``; the cost is
 within 1e-9 relative of the optimum over the allowed sequences (the exact 3^N problem by
-default). Pruning never depends on the realizability test or on the incumbent heuristics; they
-only change the order and the number of QPs.
+default). The heuristics (realizability, incumbents, order) change the work, never the pruning
+test. Where the lifted Hessian is singular (a relaxed state without cost, e.g. ``x_N`` with no
+terminal weight), ``1e-10 lambda_max`` is added on its null space only; node bounds then exceed
+the unregularized ones by at most ``1e-10 lambda_max |P_null w*|^2`` (reported as
+``extra['regularization']``) and leaves default to the condensed QPs, which are strictly convex.
 """
 
 from __future__ import annotations
@@ -44,7 +66,7 @@ from __future__ import annotations
 import heapq
 import time
 from dataclasses import dataclass
-from typing import Any, Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -54,14 +76,17 @@ from ..problem import HorizonProblem, Solution
 from ..systems import BacklashSystem, PWASystem
 from ._common import check_options, finish, raise_infeasible
 
-__all__ = ["solve_bnb", "BnBController", "StageRelaxation", "stage_relaxation", "NodeQP", "node_qp"]
+__all__ = ["solve_bnb", "BnBController", "StageRelaxation", "stage_relaxation", "PRUNE_TOL"]
 
 _ZERO_ROW_TOL = 1e-12
 #: Relative pruning tolerance: a node is pruned when its bound reaches UB - PRUNE_TOL max(1, |UB|).
 PRUNE_TOL = 1e-9
-#: Regularization added to a singular node Hessian, relative to its largest eigenvalue.
+#: Regularization added on the null space of a singular lifted Hessian, relative to its largest eigenvalue.
 REG_EPS = 1e-10
+#: DAQP's primal feasibility tolerance (as in :func:`hybridmpc.qp.solve_qp`).
+PRIMAL_TOL = 1e-9
 _CACHE_KEY = "bnb"
+LEAF_KINDS = ("lifted", "condensed")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -71,9 +96,10 @@ _CACHE_KEY = "bnb"
 class StageRelaxation:
     """A convex outer model of one stage, valid in every allowed mode.
 
-    ``x_{j+1} = Ax x_j + Bu u_j + Bv v_j + c`` with auxiliary variables ``v_j`` (``nv`` of them)
-    and ``Gx x_j + Gu u_j + Gv v_j <= g``. Every true transition of an allowed mode is such a
-    transition for some ``v_j``.
+    ``x_{j+1} = Ax x_j + Bu u_j + Bv v_j + c`` with auxiliary variables ``v_j = S x_{j+1}``
+    (``nv`` of them) and ``Gx x_j + Gu u_j + Gv v_j <= g``. Every true transition of an allowed
+    mode is such a transition for some ``v_j``, and mode ``i`` is the relaxed transition with
+    ``v_j = S (A_i x_j + B_i u_j + c_i)``.
     """
 
     nv: int
@@ -85,6 +111,7 @@ class StageRelaxation:
     Gu: np.ndarray
     Gv: np.ndarray
     g: np.ndarray
+    S: np.ndarray
     kind: str
 
 
@@ -103,7 +130,7 @@ def stage_relaxation(system: PWASystem, modes: Sequence[int]) -> StageRelaxation
     if len(modes) == 1:
         m = system.modes[modes[0]]
         return StageRelaxation(0, m.A, m.B, m.c, np.zeros((nx, 0)), m.Ex, m.Eu, np.zeros((m.e.size, 0)),
-                               m.e, "exact")
+                               m.e, np.zeros((0, nx)), "exact")
     if isinstance(system, BacklashSystem):
         bl, plant = system.backlash, system.plant
         mm, r, l = bl.slope, bl.right, bl.left
@@ -112,7 +139,7 @@ def stage_relaxation(system: PWASystem, modes: Sequence[int]) -> StageRelaxation
         Bv = np.concatenate([[1.0], plant.B])[:, None]
         Gx = np.zeros((2, nx))
         return StageRelaxation(1, Ax, np.zeros(nx), Bv, np.zeros(nx), Gx, np.array([-mm, mm]),
-                               np.array([[1.0], [-1.0]]), np.array([-mm * l, mm * r]), "band")
+                               np.array([[1.0], [-1.0]]), np.array([-mm * l, mm * r]), np.eye(nx)[:1], "band")
     base = np.column_stack([system.modes[modes[0]].A, system.modes[modes[0]].B, system.modes[modes[0]].c])
     diffs = np.hstack([np.column_stack([system.modes[i].A, system.modes[i].B, system.modes[i].c]) - base
                        for i in modes[1:]])
@@ -137,152 +164,7 @@ def stage_relaxation(system: PWASystem, modes: Sequence[int]) -> StageRelaxation
     c = Tinv[:, :nk] @ K @ m0.c
     Bv = Tinv[:, nk:]
     return StageRelaxation(nv, Ax, Bu, Bv, c, np.zeros((0, nx)), np.zeros(0), np.zeros((0, nv)), np.zeros(0),
-                           "agreeing-directions")
-
-
-# ----------------------------------------------------------------------------------------------
-# node QPs
-# ----------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class NodeQP:
-    """The relaxed QP of a mode prefix, in the form of (16)-(17) (see :class:`ModeSequenceQP`).
-
-    ``min w'Hw + 2 w'(F theta + a) + b(theta)`` subject to ``L w <= W - J theta``, with rows
-    ``J0 theta <= W0`` and ``E0 theta = e0`` that involve no variable; ``u = U [w; theta; 1]``
-    and ``x_j = X[j] [w; theta; 1]`` map back to the inputs and the (relaxed) states.
-    ``regularization`` is the multiple of the identity added to a singular ``H`` (0 if none).
-    ``children`` lists, for each mode allowed at the first relaxed stage, the rows
-    ``C [w; theta; 1] <= 0`` that turn this QP into the child's QP (the mode's region and its
-    dynamics at that stage): the child's feasible set is this one's intersected with them.
-    """
-
-    sequence: tuple[int, ...]
-    H: np.ndarray
-    F: np.ndarray
-    a: np.ndarray
-    Y: np.ndarray
-    y: np.ndarray
-    c: float
-    L: np.ndarray
-    J: np.ndarray
-    W: np.ndarray
-    J0: np.ndarray
-    W0: np.ndarray
-    E0: np.ndarray
-    e0: np.ndarray
-    U: np.ndarray
-    X: np.ndarray
-    regularization: float = 0.0
-    children: tuple[tuple[int, np.ndarray], ...] = ()
-
-
-def _eliminate(Eq: np.ndarray, n: int, nt: int) -> tuple[np.ndarray, np.ndarray]:
-    """Eliminate ``Eq [y; theta; 1] = 0`` (``n`` variables y): ``[y; theta; 1] = T [w; theta; 1]``.
-
-    Rows that fix one variable each are eliminated by deletion (structure kept); otherwise ``w``
-    are coordinates of an orthonormal null-space basis. Returns ``T`` and the rows left on
-    ``[theta; 1]`` alone.
-    """
-    D = n + nt + 1
-    if Eq.shape[0] == 0:
-        return np.eye(D), np.zeros((0, nt + 1))
-    Ey, Er = Eq[:, :n], Eq[:, n:]
-    tol = _ZERO_ROW_TOL * (1.0 + np.abs(Eq).max())
-    nz = np.abs(Ey) > tol
-    pivots = [int(np.flatnonzero(r)[0]) for r in nz if r.sum() == 1]
-    if len(pivots) == nz.any(axis=1).sum() and len(set(pivots)) == len(pivots):
-        Z = np.delete(np.eye(n), pivots, axis=1)
-    else:
-        import scipy.linalg
-
-        Z = scipy.linalg.null_space(Ey, rcond=1e-12)
-    Pt = -np.linalg.pinv(Ey, rcond=1e-12) @ Er
-    residual = Er + Ey @ Pt
-    keep = np.abs(residual).max(axis=1) > tol
-    nw = Z.shape[1]
-    T = np.zeros((D, nw + nt + 1))
-    T[:n, :nw] = Z
-    T[:n, nw:] = Pt
-    T[n:, nw:] = np.eye(nt + 1)
-    return T, residual[keep]
-
-
-def node_qp(problem: HorizonProblem, prefix: tuple[int, ...]) -> NodeQP:
-    """Build the relaxed QP of ``prefix`` (0-based modes, ``len(prefix) < N``).
-
-    Stages before ``len(prefix)`` use the prefix's modes (from ``problem.condenser``); later
-    stages use :func:`stage_relaxation` of their allowed modes. The cost is (13) of the relaxed
-    trajectory, the constraints are the rate limit (10)-(11), the bounds, the prefix's regions,
-    the relaxations' rows and the terminal equality (12).
-    """
-    cond = problem.condenser
-    sys, N, nx, nt = problem.system, problem.horizon, problem.system.nx, cond.ntheta
-    k = len(prefix)
-    if not 0 <= k < N:
-        raise ValueError(f"prefix: expected fewer than {N} modes, got {len(prefix)}")
-    rel = [_relaxation(problem, j) for j in range(k, N)]
-    offs = np.cumsum([0] + [r.nv for r in rel])
-    V = int(offs[-1])
-    n = N + V
-    D = n + nt + 1
-    # embed the prefix's coordinates [u; theta; 1] into [u; v; theta; 1]
-    S = np.zeros((cond.D, D))
-    S[:N, :N] = np.eye(N)
-    S[N:, n:] = np.eye(nt + 1)
-    node = cond.prefix(prefix)
-    Xs = [cond.prefix(prefix[:j]).X @ S for j in range(k + 1)]
-    M = S.T @ node.M @ S
-    rows = [np.vstack([cond.common_rows, node.rows]) @ S]
-    Q, R = problem.Q, problem.R
-    one = np.zeros(D)
-    one[-1] = 1.0
-    Xj = Xs[-1]
-    for i, j in enumerate(range(k, N)):
-        r = rel[i]
-        Uj = np.zeros(D)
-        Uj[j] = 1.0
-        Vj = np.zeros((r.nv, D))
-        Vj[:, N + offs[i]:N + offs[i + 1]] = np.eye(r.nv)
-        M = M + Xj.T @ Q @ Xj + R * np.outer(Uj, Uj)
-        if r.g.size:
-            rows.append(r.Gx @ Xj + np.outer(r.Gu, Uj) + r.Gv @ Vj - np.outer(r.g, one))
-        Xj = r.Ax @ Xj + np.outer(r.Bu, Uj) + r.Bv @ Vj + np.outer(r.c, one)
-        Xs.append(Xj)
-    M = M + Xj.T @ problem.P @ Xj
-    rows_all = np.vstack(rows)
-    Eq = problem.terminal @ Xj if problem.terminal is not None else np.zeros((0, D))
-    T, E0 = _eliminate(Eq, n, nt)
-    nw = T.shape[1] - nt - 1
-    Mw = T.T @ M @ T
-    Mw = 0.5 * (Mw + Mw.T)
-    rw = rows_all @ T
-    Lall, Jall, Wall = rw[:, :nw], rw[:, nw:nw + nt], -rw[:, -1]
-    scale = 1.0 + np.abs(rw).max(axis=1) if rw.size else np.ones(0)
-    free = np.abs(Lall).max(axis=1, initial=0.0) > _ZERO_ROW_TOL * scale
-    H = Mw[:nw, :nw].copy()
-    reg = 0.0
-    if nw:
-        lam = np.linalg.eigvalsh(H)
-        if lam[0] <= 1e-9 * max(1.0, lam[-1]):
-            reg = REG_EPS * max(1.0, lam[-1])
-            H = H + reg * np.eye(nw)
-    # rows that each child (mode i at stage k) adds: region (6) and x_{k+1} = f_i(x_k, u_k)
-    children = []
-    Uk = np.zeros(D)
-    Uk[k] = 1.0
-    for i in problem.allowed_modes(k):
-        mode = sys.modes[i]
-        gap = Xs[k + 1] - (mode.A @ Xs[k] + np.outer(mode.B, Uk) + np.outer(mode.c, one))
-        C = np.vstack([mode.Ex @ Xs[k] + np.outer(mode.Eu, Uk) - np.outer(mode.e, one), gap, -gap]) @ T
-        C = C[np.abs(C).max(axis=1, initial=0.0) > _ZERO_ROW_TOL * (1.0 + np.abs(C).max(initial=0.0))]
-        children.append((i, C))
-    return NodeQP(
-        sequence=tuple(prefix), H=H, F=Mw[:nw, nw:nw + nt], a=Mw[:nw, -1],
-        Y=Mw[nw:nw + nt, nw:nw + nt], y=Mw[nw:nw + nt, -1], c=float(Mw[-1, -1]),
-        L=Lall[free], J=Jall[free], W=Wall[free], J0=Jall[~free], W0=Wall[~free],
-        E0=E0[:, :nt], e0=-E0[:, -1], U=T[:N], X=np.stack([X @ T for X in Xs]), regularization=reg,
-        children=tuple(children),
-    )
+                           np.eye(nx)[switched], "agreeing-directions")
 
 
 def _relaxation(problem: HorizonProblem, stage: int) -> StageRelaxation:
@@ -294,156 +176,159 @@ def _relaxation(problem: HorizonProblem, stage: int) -> StageRelaxation:
     return rel
 
 
-# ----------------------------------------------------------------------------------------------
-# compiled QPs: one DAQP workspace each, one matrix-vector product per solve
-# ----------------------------------------------------------------------------------------------
-class _Compiled:
-    """A QP of the (16)-(17) form prepared for repeated solves at new ``theta``.
+def _nonzero(rows: np.ndarray) -> np.ndarray:
+    """Drop rows that are identically zero (e.g. the plant rows of a backlash mode's dynamics)."""
+    if not rows.size:
+        return rows
+    keep = np.abs(rows).max(axis=1) > _ZERO_ROW_TOL * (1.0 + np.abs(rows).max())
+    return rows[keep]
 
-    A solve multiplies one matrix ``K`` by ``s = [t; vec(t t')]`` with ``t = [theta; 1]``; the
-    product stacks DAQP's linear term ``2 (F theta + a)`` (n rows), the right-hand side
-    ``W - J theta`` (m), ``b(theta)`` (1), the fixed rows ``W0 - J0 theta`` and
-    ``e0 - E0 theta``, the children's rows' ``theta`` part, and the ``theta`` part of the
-    trajectory ``[u_k .. u_{N-1}; x_k .. x_N]`` (k: the node's depth), which is then
-    ``Z w + (K s)[i_ch:]`` together with the children's rows.
+
+def _independent(E: np.ndarray, n: int) -> np.ndarray:
+    """Equalities ``E zeta = 0`` rewritten so that their first ``n`` columns are independent.
+
+    DAQP needs independent equality rows; dependent ones (e.g. ``z_N = z_{N-1}`` and ``z_N = 0``
+    with ``z_{N-1}`` a state of the prefix) are replaced by rows on ``[theta; 1]`` alone, an
+    equivalent system (a rotation of the rows by the left singular vectors of the variable part).
+    """
+    if E.shape[0] <= 1:
+        return E
+    U, sv, _ = np.linalg.svd(E[:, :n])
+    rank = int(np.sum(sv > 1e-10 * max(1.0, sv.max(initial=0.0))))
+    if rank == E.shape[0]:
+        return E
+    R = U.T @ E
+    R[rank:, :n] = 0.0
+    return R
+
+
+# ----------------------------------------------------------------------------------------------
+# the lifted tables of one problem
+# ----------------------------------------------------------------------------------------------
+class _Lifted:
+    """Per-problem tables in the lifted coordinates ``zeta = [u (N); v (V); theta; 1]``.
+
+    Row blocks are ``(k, D)`` arrays ``G`` meaning ``G zeta <= 0`` (inequalities) or
+    ``G zeta = 0`` (equalities).
     """
 
-    __slots__ = ("sequence", "n", "m", "H2", "L", "K", "i_rhs", "i_off", "i_fix", "i_eq", "i_ch",
-                 "fix_tol", "eq_tol", "Z", "model", "leaf", "regularization", "ch_ginv", "ch_tol",
-                 "ch_groups", "ch_modes", "n_ch")
-
-    def __init__(self, qp, leaf: bool, depth: int) -> None:
-        self.sequence = tuple(qp.sequence)
-        self.leaf = leaf
-        n, m, nt = qp.H.shape[0], qp.L.shape[0], qp.F.shape[1]
-        self.n, self.m = n, m
-        H = np.array(qp.H, dtype=float)
-        self.regularization = float(getattr(qp, "regularization", 0.0))
-        if leaf and n:
-            lam = np.linalg.eigvalsh(H)
-            if lam[0] <= 1e-9 * max(1.0, lam[-1]):  # pragma: no cover - R > 0 makes leaves definite
-                self.regularization = REG_EPS * max(1.0, lam[-1])
-                H = H + self.regularization * np.eye(n)
+    def __init__(self, problem: HorizonProblem) -> None:
+        cond = problem.condenser
+        sys = problem.system
+        self.problem = problem
+        self.N = N = problem.horizon
+        self.nx = nx = sys.nx
+        self.nt = nt = cond.ntheta
+        self.allowed = [problem.allowed_modes(j) for j in range(N)]
+        rel = [_relaxation(problem, j) for j in range(N)]
+        voff = np.concatenate([[0], np.cumsum([r.nv for r in rel])]).astype(int) + N
+        self.n = n = int(voff[-1])
+        self.D = D = n + nt + 1
+        one = np.zeros(D)
+        one[-1] = 1.0
+        X = np.zeros((N + 1, nx, D))
+        X[0][:, n + 1:n + 1 + nx] = np.eye(nx)
+        Us = np.eye(D)[:N]
+        M = np.zeros((D, D))
+        self.relax, self.region, self.gap = [], [], []
+        for j, r in enumerate(rel):
+            Vj = np.eye(D)[voff[j]:voff[j + 1]]
+            Uj = Us[j]
+            M += X[j].T @ problem.Q @ X[j] + problem.R * np.outer(Uj, Uj)
+            X[j + 1] = r.Ax @ X[j] + np.outer(r.Bu, Uj) + r.Bv @ Vj + np.outer(r.c, one)
+            self.relax.append(r.Gx @ X[j] + np.outer(r.Gu, Uj) + r.Gv @ Vj - np.outer(r.g, one))
+            reg, gap = {}, {}
+            for i in self.allowed[j]:
+                mode = sys.modes[i]
+                reg[i] = mode.Ex @ X[j] + np.outer(mode.Eu, Uj) - np.outer(mode.e, one)
+                # v_j = S f_i(x_j, u_j): nv independent rows (the other directions agree already)
+                gap[i] = r.S @ (X[j + 1] - (mode.A @ X[j] + np.outer(mode.B, Uj) + np.outer(mode.c, one)))
+            self.region.append(reg)
+            self.gap.append(gap)
+        M += X[N].T @ problem.P @ X[N]
+        M = 0.5 * (M + M.T)
+        cr = cond.common_rows
+        common = np.zeros((cr.shape[0], D))
+        common[:, :N] = cr[:, :N]
+        common[:, n:] = cr[:, N:]
+        self.common = common
+        self.term = problem.terminal @ X[N] if problem.terminal is not None else np.zeros((0, D))
+        self.X = X
+        H = M[:n, :n].copy()
+        lam, V = np.linalg.eigh(H)
+        null = lam <= 1e-9 * max(1.0, lam[-1])
+        self.regularization = 0.0
+        if null.any():
+            self.regularization = REG_EPS * max(1.0, lam[-1])
+            H = H + self.regularization * (V[:, null] @ V[:, null].T)
+        self.H = H
         self.H2 = np.ascontiguousarray(2.0 * H)
-        self.L = np.ascontiguousarray(qp.L, dtype=float)
-        D = qp.U.shape[1]
-        # children's rows (nodes only): C [w; t] <= 0, one dummy row for a child without rows
-        ch_rows, ch_starts, ch_modes = [], [], []
-        for mode, C in getattr(qp, "children", ()):
-            ch_starts.append(sum(r.shape[0] for r in ch_rows))
-            ch_modes.append(mode)
-            ch_rows.append(C if C.shape[0] else np.zeros((1, D)))
-        C = np.vstack(ch_rows) if ch_rows else np.zeros((0, D))
-        traj = np.zeros((0, D)) if leaf else np.vstack([qp.U[depth:], qp.X[depth:].reshape(-1, D)])
-        lin = np.vstack([np.column_stack([2.0 * qp.F, 2.0 * qp.a]), np.column_stack([-qp.J, qp.W]),
-                         np.zeros((1, nt + 1)),
-                         np.column_stack([-qp.J0, qp.W0]), np.column_stack([-qp.E0, qp.e0]),
-                         C[:, n:], traj[:, n:]])
-        quad = np.zeros((lin.shape[0], (nt + 1) ** 2))
-        Yhat = np.block([[qp.Y, qp.y[:, None]], [qp.y[None, :], np.array([[qp.c]])]])
-        quad[n + m] = Yhat.ravel()
-        self.K = np.ascontiguousarray(np.hstack([lin, quad]))
-        self.i_rhs = n + m
-        self.i_off = n + m
-        self.i_fix = n + m + 1 + qp.W0.size
-        self.i_eq = self.i_fix + qp.e0.size
-        self.i_ch = self.i_eq
-        self.n_ch = C.shape[0]
-        self.fix_tol = 1e-9 * (1.0 + np.abs(qp.W0))
-        self.eq_tol = 1e-9 * (1.0 + np.abs(qp.e0))
-        # [children's rows; trajectory] = Z w + (K s)[i_ch:]
-        self.Z = np.ascontiguousarray(np.vstack([C[:, :n], traj[:, :n]]))
-        if C.shape[0] and n:
+        self.Kf = np.ascontiguousarray(2.0 * M[:n, n:])       # f = 2 (F theta + a) = Kf t
+        self.Yhat = np.ascontiguousarray(M[n:, n:])           # b(theta) = t' Yhat t
+        Hinv = np.linalg.inv(H)
+        # per branching stage k: the children's rows, then the trajectory [u_k..u_{N-1}; x_k..x_N]
+        self.Zw, self.Zt, self.groups, self.child_modes, self.ginv, self.ctol, self.n_ch = [], [], [], [], [], [], []
+        for k in range(N):
+            blocks, groups, modes = [], [], []
+            for i in self.allowed[k]:
+                gap = self.gap[k][i]
+                C = np.vstack([self.region[k][i], gap, -gap])
+                if not C.shape[0]:
+                    C = np.zeros((1, D))
+                groups.append((sum(b.shape[0] for b in blocks), sum(b.shape[0] for b in blocks) + C.shape[0]))
+                modes.append(i)
+                blocks.append(C)
+            C = np.vstack(blocks)
             Cw = C[:, :n]
-            G = np.einsum("ij,ij->i", Cw, np.linalg.solve(H, Cw.T).T)
+            G = np.einsum("ij,ij->i", Cw, Cw @ Hinv)
             big = np.abs(C).max(axis=1)
-            ok = G > 1e-12 * (1.0 + big) ** 2
-            ginv = np.where(ok, 1.0 / np.where(ok, G, 1.0), 0.0)
-            tol = 1e-9 * (1.0 + np.abs(C).sum(axis=1))
-        else:
-            ginv = tol = np.zeros(C.shape[0])
-        self.ch_ginv = ginv.tolist()
-        self.ch_tol = tol.tolist()
-        ends = ch_starts[1:] + [C.shape[0]]
-        self.ch_groups = tuple(zip(ch_starts, ends))
-        self.ch_modes = tuple(ch_modes)
-        self.model = None
+            ginv = np.where(G > 1e-12 * (1.0 + big) ** 2, 1.0 / np.maximum(G, 1e-300), 0.0)
+            # a row with no variable and a violation is an infeasible child
+            zero_w = np.abs(Cw).max(axis=1, initial=0.0) <= _ZERO_ROW_TOL * (1.0 + big)
+            ginv[zero_w & (big > 0)] = np.inf
+            traj = np.vstack([Us[k:], X[k:].reshape(-1, D)])
+            Z = np.vstack([C, traj])
+            self.Zw.append(np.ascontiguousarray(Z[:, :n]))
+            self.Zt.append(np.ascontiguousarray(Z[:, n:]))
+            self.groups.append(tuple(groups))
+            self.child_modes.append(tuple(modes))
+            self.ginv.append(ginv.tolist())
+            self.ctol.append((1e-9 * (1.0 + np.abs(C).sum(axis=1))).tolist())
+            self.n_ch.append(C.shape[0])
 
-    def solve(self, s: np.ndarray):
-        """``(value, w, K s)`` with the value of (13) including ``b(theta)``; None if infeasible."""
-        out = self.K @ s
-        n, i_rhs = self.n, self.i_rhs
-        if self.i_eq > i_rhs + 1:
-            if np.any(out[i_rhs + 1:self.i_fix] < -self.fix_tol):
-                return None
-            if np.any(np.abs(out[self.i_fix:self.i_eq]) > self.eq_tol):
-                return None
-        offset = out[i_rhs]
-        if n == 0 or self.m == 0:
-            res = self._solve_small(out)
-            return None if res is None else (res[0] + offset, res[1], out)
-        model = self.model
-        if model is None:
-            import daqp
+        # every block split once into rows with variables (A w <= / = Rt t) and rows without
+        self.s_common = self._split(self.common)
+        self.s_relax = [self._split(b) for b in self.relax]
+        self.s_region = [{i: self._split(b) for i, b in d.items()} for d in self.region]
+        self.s_gap = [{i: self._split(b) for i, b in d.items()} for d in self.gap]
+        self.s_term = self._split(self.term)
 
-            model = daqp.Model()
-            flag, _ = model.setup(self.H2, out[:n].copy(), self.L, out[n:i_rhs].copy())
-            if flag < 0:  # pragma: no cover - H2 is positive definite by construction
-                raise SolverError(f"DAQP setup failed (flag {flag}) on a {n}-variable node QP")
-            model.settings = {"primal_tol": 1e-9}
-            self.model = model
-        else:
-            model.update(f=out[:n], bupper=out[n:i_rhs])
-        x, fval, flag, _ = model.solve()
-        if flag == 1 or flag == 2:
-            return fval + offset, x, out
-        if flag == -1:
-            return None
-        res = self._fallback(out, flag)
-        return None if res is None else (res[0] + offset, res[1], out)
-
-    def _solve_small(self, out: np.ndarray):
+    def _split(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = self.n
-        rhs = out[n:self.i_rhs]
-        if n == 0:
-            if np.all(rhs >= -1e-9 * (1.0 + np.abs(rhs))):
-                return 0.0, np.zeros(0)
-            return None
-        w = np.linalg.solve(self.H2, -out[:n])  # no constraint rows
-        return float(0.5 * w @ self.H2 @ w + out[:n] @ w), w
+        big = np.abs(rows).max(axis=1, initial=0.0)
+        zero = np.abs(rows[:, :n]).max(axis=1, initial=0.0) <= _ZERO_ROW_TOL * (1.0 + big)
+        return rows[~zero, :n], -rows[~zero, n:], -rows[zero, n:]
 
-    def _fallback(self, out: np.ndarray, flag: int):
-        """A fresh DAQP solve (no workspace reuse) when the warm workspace reports a failure."""
-        import daqp
+    def rows(self, prefix: tuple[int, ...]) -> tuple[list, list]:
+        """The split row blocks of the node (or leaf) ``prefix``: inequalities, equalities."""
+        k = len(prefix)
+        ineq = [self.s_common] + [self.s_region[j][s] for j, s in enumerate(prefix)] + self.s_relax[k:]
+        eq = [self.s_gap[j][s] for j, s in enumerate(prefix)] + [self.s_term]
+        return ineq, eq
 
-        n = self.n
-        x, fval, flag2, _ = daqp.solve(self.H2, out[:n].copy(), self.L, out[n:self.i_rhs].copy(), primal_tol=1e-9)
-        if flag2 in (1, 2):
-            return fval, x
-        if flag2 == -1:
-            return None
-        raise SolverError(f"DAQP returned exit flags {flag} and {flag2} on the {n}-variable QP of the mode "
-                          f"{'sequence' if self.leaf else 'prefix'} {[s + 1 for s in self.sequence]}")
+    def child_bounds(self, k: int, value: float, aux: list[float], scale: float) -> list[float]:
+        """Lower bounds on the children of a node at depth ``k`` from the node's optimum ``w*``.
 
-    def expand(self, w: np.ndarray, out: np.ndarray) -> list[float]:
-        """The children's rows ``C [w; t]`` followed by the trajectory
-        ``[u_k .. u_{N-1}, x_k (nx), ..., x_N (nx)]`` at the QP's solution (k: the depth)."""
-        aux = self.Z @ w
-        aux += out[self.i_ch:]
-        return aux.tolist()
-
-    def child_bounds(self, value: float, aux: list[float], scale: float) -> list[float]:
-        """Lower bounds on the children's QPs from this QP's optimum, without solving them.
-
-        With ``w*`` optimal here and ``lambda*`` its multipliers, the Lagrangian is
-        ``value + (w - w*)'H(w - w*)``; a child adds rows ``c'w <= d``, and the dual function
-        at ``(lambda*, mu)`` for one added row is ``value + mu (c'w* - d) - mu^2 c'H^-1 c / 4``,
-        maximal at ``value + (c'w* - d)_+^2 / c'H^-1 c``: a valid bound by weak duality. The best
-        row of each child is taken (its violation reduced by a round-off margin).
+        With the node's multipliers ``lambda*`` the Lagrangian equals ``value + (w - w*)'H(w -
+        w*)``. A child adds rows ``c'w <= d``; the dual function at ``(lambda*, mu)`` for one
+        row is ``value + mu (c'w* - d) - mu^2 c'H^-1 c / 4``, largest at
+        ``value + (c'w* - d)_+^2 / c'H^-1 c``: a lower bound by weak duality. Each child takes
+        its best row, the violation reduced by a round-off margin. (Combining the rows with the
+        exact small NNQP was measured: no gain on the backlash.)
         """
-        ginv, tol = self.ch_ginv, self.ch_tol
+        ginv, tol = self.ginv[k], self.ctol[k]
         bounds = []
-        for a, b in self.ch_groups:
+        for a, b in self.groups[k]:
             gain = 0.0
             for i in range(a, b):
                 v = aux[i] - tol[i] * scale
@@ -455,18 +340,203 @@ class _Compiled:
         return bounds
 
 
+class _Solve:
+    """The per-step data shared by every QP of the tree at one ``theta``."""
+
+    __slots__ = ("t", "f", "offset", "scale", "zt", "s")
+
+    def __init__(self, lifted: _Lifted, theta: np.ndarray) -> None:
+        t = np.empty(theta.size + 1)
+        t[:-1] = theta
+        t[-1] = 1.0
+        self.t = t
+        self.f = lifted.Kf @ t
+        self.offset = float(t @ lifted.Yhat @ t)
+        self.scale = max(1.0, float(np.abs(t).max()))
+        self.zt = [None] * lifted.N
+        self.s = None
+
+
+class _QP:
+    """A node or lifted leaf: the lifted QP with the rows of ``prefix``, solved by DAQP."""
+
+    __slots__ = ("sequence", "depth", "A", "Rt", "sense", "fix", "fix_eq", "fix_tol", "model", "lifted",
+                 "independent")
+
+    def __init__(self, lifted: _Lifted, prefix: tuple[int, ...]) -> None:
+        self.sequence = prefix
+        self.depth = len(prefix)
+        self.lifted = lifted
+        self.independent = False
+        self._build(*lifted.rows(prefix))
+
+    def _build(self, ineq: list, eq: list) -> None:
+        """Stack the split blocks: ``A w <= Rt t`` then ``A w = Rt t`` (DAQP sense 5), and the
+        rows without variables, ``fix t >= 0`` (``= 0`` where ``fix_eq``)."""
+        A = [b[0] for b in ineq] + [b[0] for b in eq]
+        Rt = [b[1] for b in ineq] + [b[1] for b in eq]
+        fi = [b[2] for b in ineq]
+        fe = [b[2] for b in eq]
+        mi = sum(a.shape[0] for a in A[:len(ineq)])
+        self.A = np.ascontiguousarray(np.vstack(A))
+        self.Rt = np.ascontiguousarray(np.vstack(Rt))
+        sense = np.zeros(self.A.shape[0], dtype=np.intc)
+        sense[mi:] = 5
+        self.sense = sense
+        fix = np.vstack(fi + fe)
+        self.fix = np.ascontiguousarray(fix) if fix.shape[0] else None
+        self.fix_eq = np.arange(fix.shape[0]) >= sum(f.shape[0] for f in fi)
+        self.fix_tol = 1e-9 * (1.0 + np.abs(fix).sum(axis=1))
+        self.model = None
+
+    def _make_independent(self) -> None:
+        """Rewrite dependent equalities (DAQP exit flag -6) as an equivalent independent set."""
+        lifted = self.lifted
+        eq = self.sense == 5
+        rows = np.hstack([self.A[eq], -self.Rt[eq]])
+        ineq_rows = (self.A[~eq], self.Rt[~eq], np.zeros((0, self.Rt.shape[1])))
+        fix_i = self.fix[~self.fix_eq] if self.fix is not None else np.zeros((0, self.Rt.shape[1]))
+        fix_e = self.fix[self.fix_eq] if self.fix is not None else np.zeros((0, self.Rt.shape[1]))
+        eq_rows = lifted._split(_independent(rows, lifted.n))
+        self._build([ineq_rows, (np.zeros((0, lifted.n)), np.zeros((0, self.Rt.shape[1])), fix_i)],
+                    [eq_rows, (np.zeros((0, lifted.n)), np.zeros((0, self.Rt.shape[1])), fix_e)])
+        self.independent = True
+
+    def solve(self, ctx: _Solve):
+        """``(value, w)``: the optimal value of (13) over the node's set and the lifted ``w``; None
+        if the set is empty."""
+        t = ctx.t
+        if self.fix is not None:
+            r = self.fix @ t
+            tol = self.fix_tol * ctx.scale
+            if np.any((r < -tol) | (self.fix_eq & (np.abs(r) > tol))):
+                return None
+        rhs = self.Rt @ t
+        model = self.model
+        if model is None:
+            import daqp
+
+            model = daqp.Model()
+            flag, _ = model.setup(self.lifted.H2, ctx.f.copy(), self.A, rhs, None, self.sense)
+            if flag == -6 and not self.independent:
+                self._make_independent()
+                return self.solve(ctx)
+            if flag < 0:  # pragma: no cover - H2 is positive definite by construction
+                raise SolverError(f"DAQP setup failed (flag {flag}) on the QP of {self._name()}")
+            model.settings = {"primal_tol": PRIMAL_TOL}
+            self.model = model
+        else:
+            model.update(f=ctx.f, bupper=rhs)
+        x, fval, flag, _ = model.solve()
+        if flag == 1 or flag == 2:
+            return fval + ctx.offset, x
+        if flag == -1:
+            return None
+        if flag == -6 and not self.independent:
+            self._make_independent()
+            return self.solve(ctx)
+        return self._fallback(ctx, rhs, flag)
+
+    def _name(self) -> str:
+        kind = "mode sequence" if self.depth == self.lifted.N else "mode prefix"
+        return f"the {kind} {[s + 1 for s in self.sequence]}"
+
+    def _fallback(self, ctx: _Solve, rhs: np.ndarray, flag: int):
+        """Clarabel on the same QP (equalities as two inequalities) when DAQP reports a failure."""
+        from ..qp import solve_qp
+
+        eq = self.sense == 5
+        L = np.vstack([self.A, -self.A[eq]])
+        b = np.concatenate([rhs, -rhs[eq]])
+        res = solve_qp(self.lifted.H, 0.5 * ctx.f, L, b, solver="clarabel")
+        if res.status == "optimal":
+            return res.value + ctx.offset, res.w
+        if res.status == "infeasible":
+            return None
+        raise SolverError(f"DAQP (exit flag {flag}) and Clarabel ({res.status}) failed on the QP of "
+                          f"{self._name()}")  # pragma: no cover
+
+    def inputs(self, w: np.ndarray, ctx: _Solve) -> np.ndarray:
+        return np.asarray(w[:self.lifted.N], dtype=float)
+
+
+class _CondensedLeaf:
+    """A leaf solved as the condenser's :class:`~hybridmpc.condense.ModeSequenceQP` (16)-(17)."""
+
+    __slots__ = ("sequence", "qp", "H2", "L", "K", "n", "m", "nt", "i_fix", "i_eq", "fix_tol", "eq_tol", "model")
+
+    def __init__(self, problem: HorizonProblem, sequence: tuple[int, ...]) -> None:
+        qp = problem.condenser.qp(sequence)
+        self.sequence = sequence
+        self.qp = qp
+        n, m, nt = qp.H.shape[0], qp.L.shape[0], qp.F.shape[1]
+        self.n, self.m, self.nt = n, m, nt
+        self.H2 = np.ascontiguousarray(2.0 * qp.H)
+        self.L = np.ascontiguousarray(qp.L)
+        # [f; rhs; fixed rows; equalities] = K t, t = [theta; 1]
+        self.K = np.ascontiguousarray(np.vstack([
+            np.column_stack([2.0 * qp.F, 2.0 * qp.a]), np.column_stack([-qp.J, qp.W]),
+            np.column_stack([-qp.J0, qp.W0]), np.column_stack([-qp.E0, qp.e0])]))
+        self.i_fix = n + m + qp.W0.size
+        self.i_eq = self.i_fix + qp.e0.size
+        self.fix_tol = 1e-9 * (1.0 + np.abs(qp.W0))
+        self.eq_tol = 1e-9 * (1.0 + np.abs(qp.e0))
+        self.model = None
+
+    def solve(self, ctx: _Solve):
+        t = ctx.t
+        out = self.K @ t
+        n, m = self.n, self.m
+        if self.i_eq > n + m:
+            if np.any(out[n + m:self.i_fix] < -self.fix_tol) or np.any(np.abs(out[self.i_fix:]) > self.eq_tol):
+                return None
+        offset = self.qp.offset(t[:-1])
+        if n == 0 or m == 0:
+            from ..qp import solve_qp
+
+            res = solve_qp(self.H2 / 2.0, out[:n] / 2.0, self.L, out[n:n + m], solver="daqp")
+            return None if res.status != "optimal" else (res.value + offset, res.w)
+        if self.model is None:
+            import daqp
+
+            self.model = daqp.Model()
+            self.model.setup(self.H2, out[:n].copy(), self.L, out[n:n + m].copy())
+            self.model.settings = {"primal_tol": PRIMAL_TOL}
+        else:
+            self.model.update(f=out[:n], bupper=out[n:n + m])
+        x, fval, flag, _ = self.model.solve()
+        if flag == 1 or flag == 2:
+            return fval + offset, x
+        if flag == -1:
+            return None
+        from ..qp import solve_qp
+
+        res = solve_qp(self.qp.H, out[:n] / 2.0, self.L, out[n:n + m], solver="clarabel")
+        if res.status == "optimal":
+            return res.value + offset, res.w
+        if res.status == "infeasible":
+            return None
+        raise SolverError(f"DAQP (exit flag {flag}) and Clarabel ({res.status}) failed on the condensed QP of "
+                          f"the mode sequence {[s + 1 for s in sequence]}")  # pragma: no cover
+
+    def inputs(self, w: np.ndarray, ctx: _Solve) -> np.ndarray:
+        return self.qp.inputs(w, ctx.t[:-1])
+
+
 class _Tree:
-    """Everything 'bnb' keeps for one problem (in ``problem.cache['bnb']``): compiled QPs."""
+    """Everything 'bnb' keeps for one problem (in ``problem.cache['bnb']``)."""
 
     def __init__(self, problem: HorizonProblem) -> None:
         self.problem = problem
+        self.lifted = _Lifted(problem)
         sys = problem.system
         self.N = N = problem.horizon
         self.nx = sys.nx
-        self.nodes: dict[tuple[int, ...], _Compiled] = {}
-        self.leaves: dict[tuple[int, ...], _Compiled] = {}
-        self.allowed = [problem.allowed_modes(j) for j in range(N)]
-        self.n_modes = nm = sys.n_modes
+        self.nodes: dict[tuple[int, ...], _QP] = {}
+        self.leaves: dict[tuple[str, tuple[int, ...]], object] = {}
+        self.allowed = self.lifted.allowed
+        self.default_leaves = "condensed" if self.lifted.regularization else "lifted"
+        nm = sys.n_modes
         mask = np.zeros((N, nm), dtype=bool)
         for j, modes in enumerate(self.allowed):
             mask[j, list(modes)] = True
@@ -475,31 +545,33 @@ class _Tree:
         self.B = np.stack([m.B for m in sys.modes])            # (nm, nx)
         self.c = np.stack([m.c for m in sys.modes])            # (nm, nx)
         self.regions = [(np.column_stack([m.Ex, m.Eu]), m.e, 1e-7 * (1.0 + np.abs(m.e))) for m in sys.modes]
-        self.backlash = None
         if isinstance(sys, BacklashSystem) and nm == 3:
             bl = sys.backlash
             self.backlash = (bl.slope, bl.right, bl.left)
             self.match = self._match_backlash
 
-    def node(self, prefix: tuple[int, ...]) -> _Compiled:
-        c = self.nodes.get(prefix)
-        if c is None:
-            c = self.nodes[prefix] = _Compiled(node_qp(self.problem, prefix), False, len(prefix))
-        return c
+    def node(self, prefix: tuple[int, ...]) -> _QP:
+        node = self.nodes.get(prefix)
+        if node is None:
+            node = self.nodes[prefix] = _QP(self.lifted, prefix)
+        return node
 
-    def leaf(self, sequence: tuple[int, ...]) -> _Compiled:
-        c = self.leaves.get(sequence)
-        if c is None:
-            c = self.leaves[sequence] = _Compiled(self.problem.condenser.qp(sequence), True, self.N)
-        return c
+    def leaf(self, sequence: tuple[int, ...], kind: str):
+        key = (kind, sequence)
+        leaf = self.leaves.get(key)
+        if leaf is None:
+            leaf = _QP(self.lifted, sequence) if kind == "lifted" else _CondensedLeaf(self.problem, sequence)
+            self.leaves[key] = leaf
+        return leaf
 
     def match(self, traj: list[float], k: int, guess: bool) -> tuple[bool, list[int]]:
         """Whether the relaxed trajectory from stage ``k`` on is a true one, and its modes.
 
-        Returns ``(realizable, modes)``: ``modes[i]`` is, for stage ``k + i``, the allowed mode
-        whose region holds ``(x_j, u_j)`` with the smallest dynamics error (any allowed mode if
-        none holds); ``realizable`` says whether each of them reproduces ``x_{j+1}`` (up to
-        1e-7 relative). Without ``guess`` the modes may stop at the first failing stage.
+        ``traj = [u_k .. u_{N-1}, x_k, ..., x_N]``. Returns ``(realizable, modes)``:
+        ``modes[i]`` is, for stage ``k + i``, the allowed mode whose region holds
+        ``(x_j, u_j)`` with the smallest dynamics error (the allowed mode with the smallest
+        error if no region holds); ``realizable`` says whether each reproduces ``x_{j+1}`` (up
+        to 1e-7 relative). Without ``guess`` the modes may stop after the first failing stage.
         """
         N, nx = self.N, self.nx
         S = N - k
@@ -525,7 +597,7 @@ class _Tree:
         return bool(ok.all()), best.tolist()
 
     def _match_backlash(self, traj: list[float], k: int, guess: bool) -> tuple[bool, list[int]]:
-        """:meth:`match` for the backlash: only ``z`` switches, ``z+ = B(z, u)`` of (3) decides."""
+        """:meth:`match` for the backlash: only ``z`` switches, and ``z+ = B(z, u)`` of (3) decides."""
         m, r, l = self.backlash
         S = self.N - k
         u = traj[:S]
@@ -593,8 +665,9 @@ def _incumbents(problem: HorizonProblem, incumbent) -> list[tuple[int, ...]]:
 
 
 def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = None,
-              incumbent=None, max_nodes: int | None = None, **options) -> Solution:
-    """Exact branch and bound over mode prefixes with relaxed-stage QP bounds (DAQP).
+              incumbent=None, max_nodes: int | None = None, leaves: str | None = None,
+              **options) -> Solution:
+    """Exact best-first branch and bound over mode prefixes with relaxed-stage QP bounds (DAQP).
 
     Parameters
     ----------
@@ -604,16 +677,19 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         Mode sequences (1-based modes, length N) solved first for an upper bound, e.g. the
         previous step's optimal sequence shifted by one. They change the work, not the result.
     max_nodes : int, optional
-        Stop after this many nodes with the best sequence found (status 'user_limit'), or raise
-        :class:`SolverError` if none was found.
+        Stop after this many nodes with the best sequence found (status 'user_limit'); a
+        :class:`SolverError` if none was found by then.
+    leaves : {'lifted', 'condensed'}, optional
+        How a full sequence is solved: the lifted QP (default) or the condenser's
+        :class:`~hybridmpc.condense.ModeSequenceQP` (default when the lifted Hessian is singular).
 
     Returns
     -------
     Solution
-        ``n_qp`` QPs solved; ``extra['nodes']`` nodes processed, ``extra['child_pruned']``
-        children pruned by their dual bound without a QP, ``extra['lower_bound']`` the root bound,
-        ``extra['qp_value']`` the optimal QP value, ``extra['incumbent_value']`` the first upper
-        bound, ``extra['regularization']`` the largest Hessian regularization used.
+        ``n_qp`` QPs solved (nodes and leaves); ``extra``: ``nodes`` (nodes popped),
+        ``child_pruned`` (children discarded by their dual bound without a QP),
+        ``lower_bound`` (the root relaxation), ``qp_value`` (the optimum as the QP gives it),
+        ``incumbent_value`` (the first upper bound), ``regularization`` (see the module notes).
 
     Raises
     ------
@@ -625,33 +701,35 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     check_options("bnb", options, ())
     if solver not in (None, "daqp"):
         raise ModelError(f"solver: expected 'daqp' (or None) for method 'bnb', got {solver!r}")
-    if max_nodes is not None and (isinstance(max_nodes, bool) or not isinstance(max_nodes, (int, np.integer))
+    if max_nodes is not None and (isinstance(max_nodes, (bool, np.bool_)) or not isinstance(max_nodes, (int, np.integer))
                                   or max_nodes < 1):
         raise ModelError(f"max_nodes: expected a positive integer, got {max_nodes!r}")
+    if leaves is not None and leaves not in LEAF_KINDS:
+        raise ModelError(f"leaves: expected one of {LEAF_KINDS}, got {leaves!r}")
     seeds = _incumbents(problem, incumbent)
     tree = _tree(problem)
+    leaf_kind = leaves or tree.default_leaves
     t0 = time.perf_counter()
-    t = np.append(theta, 1.0)
-    s = np.concatenate([t, np.outer(t, t).ravel()])
-    scale = float(np.abs(t).max())
+    lifted = tree.lifted
+    ctx = _Solve(lifted, theta)
+    t, scale, zt = ctx.t, ctx.scale, ctx.zt
     N = tree.N
-    allowed = tree.allowed
+    Zw, Zt, n_ch, child_modes = lifted.Zw, lifted.Zt, lifted.n_ch, lifted.child_modes
+    nodes_cache, match, child_bounds = tree.nodes, tree.match, lifted.child_bounds
     best_value, best, cut = np.inf, None, np.inf
     n_qp = nodes = child_pruned = 0
     solved_leaves: set[tuple[int, ...]] = set()
-    max_reg = 0.0
 
     def try_leaf(seq):
-        nonlocal best_value, best, cut, n_qp, max_reg
+        nonlocal best_value, best, cut, n_qp
         if seq in solved_leaves:
             return None
         solved_leaves.add(seq)
-        leaf = tree.leaf(seq)
-        res = leaf.solve(s)
+        leaf = tree.leaf(seq, leaf_kind)
+        res = leaf.solve(ctx)
         n_qp += 1
         if res is None:
             return None
-        max_reg = max(max_reg, leaf.regularization)
         if res[0] < best_value:
             best_value, best = res[0], (leaf, res[1])
             cut = best_value - PRUNE_TOL * max(1.0, abs(best_value))
@@ -676,40 +754,45 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         if k == N:
             try_leaf(prefix)
             continue
-        node = tree.node(prefix)
-        res = node.solve(s)
+        node = nodes_cache.get(prefix)
+        if node is None:
+            node = tree.node(prefix)
+        res = node.solve(ctx)
         n_qp += 1
         if res is None:
             continue
-        value, w, out = res
-        if node.regularization > max_reg:
-            max_reg = node.regularization
+        value, w = res
         if root_bound is None:
             root_bound = value
         if value >= cut:
             continue
-        aux = node.expand(w, out)
-        nch = node.n_ch
-        realizable, modes = tree.match(aux[nch:], k, best is None)
+        z = zt[k]
+        if z is None:
+            z = zt[k] = Zt[k] @ t
+        aux = Zw[k] @ w
+        aux += z
+        aux = aux.tolist()
+        realizable, modes = match(aux[n_ch[k]:], k, best is None)
         if realizable or best is None:
             leaf_value = try_leaf(prefix + tuple(modes))
             if first_ub == np.inf:
                 first_ub = best_value
             if realizable and leaf_value is not None and leaf_value <= value + PRUNE_TOL * max(1.0, abs(value)):
                 continue  # the relaxed optimum is a true trajectory: the node is closed
-        bounds = node.child_bounds(value, aux, scale)
         guess = modes[0]
         # ties on the bound pop last-in first (depth first), the guessed mode first
-        for mode, cb in zip(node.ch_modes, bounds):
+        later = None
+        for mode, cb in zip(child_modes[k], child_bounds(k, value, aux, scale)):
             if cb >= cut:
                 child_pruned += 1
-            elif mode != guess:
+            elif mode == guess:
+                later = cb
+            else:
                 order += 1
                 heapq.heappush(heap, (cb, -order, prefix + (mode,)))
-        for mode, cb in zip(node.ch_modes, bounds):
-            if mode == guess and cb < cut:
-                order += 1
-                heapq.heappush(heap, (cb, -order, prefix + (mode,)))
+        if later is not None:
+            order += 1
+            heapq.heappush(heap, (later, -order, prefix + (guess,)))
     elapsed = time.perf_counter() - t0
     if best is None:
         if status == "user_limit":
@@ -717,10 +800,9 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         raise_infeasible(problem, theta, f"branch and bound over the {problem.n_sequences} mode sequences "
                                          f"found none feasible")
     leaf, w = best
-    qp = problem.condenser.qp(leaf.sequence)
     extra = {"nodes": nodes, "child_pruned": child_pruned, "lower_bound": root_bound, "qp_value": best_value,
-             "incumbent_value": first_ub, "regularization": max_reg}
-    return finish(problem, theta, qp.inputs(w, theta), leaf.sequence, method="bnb", solver="daqp",
+             "incumbent_value": first_ub, "regularization": lifted.regularization, "leaves": leaf_kind}
+    return finish(problem, theta, leaf.inputs(w, ctx), leaf.sequence, method="bnb", solver="daqp",
                   status=status, solve_time=elapsed, n_sequences=problem.n_sequences, n_qp=n_qp, extra=extra)
 
 

@@ -2,9 +2,9 @@
 
 SCIP (shipped by the ``pyscipopt`` wheel, no licence) is the default; Gurobi, CPLEX, Xpress and
 MOSEK are used when named and installed. The relative and absolute MIP gaps are tightened to
-1e-9, and SCIP's feasibility tolerance to 1e-8, so that the answer is exact to about 1e-7
+1e-9, and SCIP's feasibility tolerance to 1e-7, so that the answer is exact to about 1e-7
 relative: with SCIP's defaults, relative errors of 1e-5 were measured on states near the origin
-(small costs), at no gain in speed.
+(small costs); at 1e-8 SCIP stalls on some states of the two-mode PWA example.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ __all__ = ["solve_miqp", "MIQP_SOLVERS", "installed_miqp_solvers"]
 
 #: MIQP solvers known to the library, the options that tighten their gap, and the pip extra.
 MIQP_SOLVERS = {
-    "SCIP": ({"scip_params": {"limits/gap": 1e-9, "limits/absgap": 1e-10, "numerics/feastol": 1e-8}},
+    "SCIP": ({"scip_params": {"limits/gap": 1e-9, "limits/absgap": 1e-10, "numerics/feastol": 1e-7}},
              "pyscipopt"),
     "GUROBI": ({"MIPGap": 1e-9, "MIPGapAbs": 1e-10}, "gurobipy"),
     "CPLEX": ({"cplex_params": {"mip.tolerances.mipgap": 1e-9, "mip.tolerances.absmipgap": 1e-10}}, "cplex"),

@@ -1,0 +1,213 @@
+"""Fast exact methods ('bnb', ...) against enumeration: same optimum, feasible inputs, same errors.
+
+Enumeration (one Clarabel QP per mode sequence) is the reference wherever it runs. Random states
+are drawn with a fixed seed; states that enumeration finds infeasible must be infeasible for the
+fast methods too.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import hybridmpc
+from hybridmpc import InfeasibleError, ModelError, examples
+from hybridmpc.control import RecedingHorizonController
+from hybridmpc.methods.bnb import BnBController
+from hybridmpc.simulate import simulate
+
+#: The methods this file covers (every fast exact method registered by the library).
+FAST = [m for m in hybridmpc.EXACT_METHODS if m not in ("enumerate", "miqp")]
+RTOL = 1e-6
+
+
+def _states(problem, n, seed):
+    """``n`` random (x0, u_prev) pairs with the enumeration reference, plus infeasible ones seen."""
+    rng = np.random.default_rng(seed)
+    nx = problem.system.nx
+    backlash = isinstance(problem.system, hybridmpc.BacklashSystem)
+    feasible, infeasible = [], []
+    while len(feasible) < n:
+        x0 = rng.uniform(-2.0, 2.0, nx)
+        if backlash:
+            x0[0] = rng.uniform(-1.0, 1.0)
+        u_prev = float(rng.uniform(-1.5, 1.5))
+        try:
+            ref = problem.solve(x0, u_prev, method="enumerate")
+        except InfeasibleError:
+            infeasible.append((x0, u_prev))
+            continue
+        feasible.append((x0, u_prev, ref))
+    return feasible, infeasible
+
+
+def _check(problem, method, n, seed, **options):
+    feasible, infeasible = _states(problem, n, seed)
+    for x0, u_prev, ref in feasible:
+        sol = problem.solve(x0, u_prev, method=method, **options)
+        assert sol.status == "optimal"
+        assert sol.method == method
+        assert abs(sol.cost - ref.cost) <= RTOL * max(1.0, abs(ref.cost)), (x0, u_prev, sol.modes, ref.modes)
+        assert sol.violation <= problem.feasibility_tol(x0, u_prev)
+        assert len(sol.inputs) == problem.horizon
+        for j, mode in enumerate(sol.modes):
+            assert mode - 1 in problem.allowed_modes(j)
+        assert sol.n_qp >= 1 and sol.extra["nodes"] >= 1
+    for x0, u_prev in infeasible[:5]:
+        with pytest.raises(InfeasibleError):
+            problem.solve(x0, u_prev, method=method, **options)
+
+
+def test_registered():
+    assert "bnb" in hybridmpc.METHODS
+    assert "bnb" in hybridmpc.EXACT_METHODS
+    assert FAST
+
+
+@pytest.mark.parametrize("method", FAST)
+@pytest.mark.parametrize("N, n", [(2, 30), (3, 30), (4, 30), (5, 30), (6, 8)])
+def test_seron2005_exact(method, N, n):
+    _check(examples.seron2005(N), method, n, seed=100 + N)
+
+
+@pytest.mark.parametrize("method", FAST)
+@pytest.mark.parametrize("N", [2, 3, 4, 5, 6])
+def test_seron2005_restricted(method, N):
+    _check(examples.seron2005(N, restricted=True), method, 15, seed=200 + N)
+
+
+@pytest.mark.parametrize("method", FAST)
+@pytest.mark.parametrize("N", [2, 3, 4, 5, 6])
+def test_two_mode_pwa(method, N):
+    _check(examples.two_mode_pwa(N), method, 12, seed=300 + N)
+
+
+@pytest.mark.parametrize("method", FAST)
+@pytest.mark.parametrize("N", [2, 3, 4, 5])
+def test_saturated_input(method, N):
+    _check(examples.saturated_input(N), method, 10, seed=400 + N)
+
+
+def test_seron2005_with_bounds_and_slow_rate():
+    # magnitude bounds and a rate limit below the dead-zone width exercise other rows
+    problem = examples.seron2005(4, rate_limit=0.5, input_bounds=(-1.2, 1.0))
+    _check(problem, "bnb", 15, seed=7)
+
+
+def test_random_pwa_systems():
+    """Two-mode systems split by a random hyperplane, random (stable-ish) dynamics, N = 3."""
+    rng = np.random.default_rng(11)
+    for _ in range(6):
+        A1, A2 = (0.6 * rng.standard_normal((2, 2)) for _ in range(2))
+        B1, B2 = rng.standard_normal(2), rng.standard_normal(2)
+        c = 0.3 * rng.standard_normal(2)
+        h = rng.standard_normal(2)
+        modes = [hybridmpc.PWAMode(A1, B1, c, [h], [0.5], [0.0]),
+                 hybridmpc.PWAMode(A2, B2, -c, [-h], [-0.5], [0.0])]
+        problem = hybridmpc.HorizonProblem(hybridmpc.PWASystem(modes), 3, np.eye(2), 0.1, 1.0, (-2.0, 2.0))
+        _check(problem, "bnb", 6, seed=int(rng.integers(1 << 30)))
+
+
+@pytest.mark.parametrize("leaves", ["lifted", "condensed"])
+def test_leaf_kinds_agree(leaves):
+    _check(examples.seron2005(4), "bnb", 10, seed=500, leaves=leaves)
+    _check(examples.two_mode_pwa(4), "bnb", 6, seed=501, leaves=leaves)
+
+
+def test_regularization_only_where_singular():
+    # the backlash lifted Hessian is definite: nothing added, lifted leaves
+    sol = examples.seron2005(4).solve([0.1, 1.0, -0.5], 0.2, method="bnb")
+    assert sol.extra["regularization"] == 0.0 and sol.extra["leaves"] == "lifted"
+    # x_N of the two-mode system has no cost: its null space is regularized, leaves stay condensed
+    problem = examples.two_mode_pwa(4)
+    sol = problem.solve([1.0, -0.5], 0.0, method="bnb")
+    assert 0.0 < sol.extra["regularization"] < 1e-8 and sol.extra["leaves"] == "condensed"
+    # the effect on the cost is far below the tolerance: lifted (regularized) leaves agree
+    lifted = problem.solve([1.0, -0.5], 0.0, method="bnb", leaves="lifted")
+    assert abs(lifted.cost - sol.cost) <= 1e-9 * max(1.0, sol.cost)
+
+
+@pytest.mark.parametrize("method", FAST)
+def test_infeasible_state(method):
+    problem = examples.seron2005(5)
+    with pytest.raises(InfeasibleError, match="rate limit"):
+        problem.solve([10.0, 0.0, 0.0], 10.3, method=method)
+
+
+def test_incumbent_changes_work_not_result():
+    problem = examples.seron2005(5)
+    x0, u_prev = [0.2, 1.5, -0.7], 0.4
+    cold = problem.solve(x0, u_prev, method="bnb")
+    for incumbent in (cold.modes, [1, 1, 1, 1, 1], [[3, 3, 3, 3, 3], tuple(cold.modes)]):
+        warm = problem.solve(x0, u_prev, method="bnb", incumbent=incumbent)
+        assert warm.cost == pytest.approx(cold.cost, rel=1e-9, abs=1e-12)
+        np.testing.assert_allclose(warm.inputs, cold.inputs, atol=1e-7)
+    warm = problem.solve(x0, u_prev, method="bnb", incumbent=cold.modes)
+    assert warm.extra["incumbent_value"] == pytest.approx(cold.extra["qp_value"], rel=1e-9)
+
+
+def test_warm_and_cold_closed_loops_agree():
+    problem = examples.seron2005(5)
+    rng = np.random.default_rng(5)
+    dist = rng.normal(0.0, 0.2, (25, 2))
+    frames = {}
+    for name, ctrl in [("warm", BnBController(problem)),
+                       ("cold", BnBController(problem, warm_start=False)),
+                       ("rhc", RecedingHorizonController(problem, "bnb"))]:
+        frames[name] = simulate(problem.system, ctrl, [0.0, 2.0, -1.0], 0.0, steps=25, disturbance=dist)
+    np.testing.assert_allclose(frames["warm"].u, frames["cold"].u, atol=1e-8)
+    np.testing.assert_allclose(frames["warm"].u, frames["rhc"].u, atol=1e-8)
+    assert (frames["warm"].modes == frames["cold"].modes).all()
+    assert {"nodes", "n_qp"} <= set(frames["warm"].columns)
+    # the controller matches the enumeration controller too
+    ref = simulate(problem.system, RecedingHorizonController(problem, "enumerate"), [0.0, 2.0, -1.0], 0.0,
+                   steps=6, disturbance=dist[:6])
+    np.testing.assert_allclose(frames["warm"].u[:6], ref.u, atol=1e-6)
+
+
+def test_controller_protocol_and_reset():
+    problem = examples.seron2005(4)
+    ctrl = BnBController(problem)
+    assert ctrl.name == "bnb" and ctrl.R == problem.R and ctrl.Q is problem.Q
+    assert ctrl.candidates() is None
+    step = ctrl([0.0, 1.0, 1.0], 0.0)
+    assert step.solution is not None and len(step.modes) == 4
+    cands = ctrl.candidates()
+    assert cands and all(len(c) == 4 for c in cands)
+    ctrl.reset()
+    assert ctrl.candidates() is None
+    with pytest.raises(ModelError, match="incumbent"):
+        BnBController(problem, incumbent=[1, 1, 1, 1])
+    with pytest.raises(ModelError, match="bogus"):
+        BnBController(problem, bogus=1)
+
+
+def test_max_nodes():
+    problem = examples.seron2005(6)
+    x0, u_prev = [0.3, -1.2, 0.8], -0.2
+    exact = problem.solve(x0, u_prev, method="bnb")
+    limited = problem.solve(x0, u_prev, method="bnb", max_nodes=1)
+    assert limited.status in ("user_limit", "optimal")
+    assert limited.cost >= exact.cost - 1e-9 * max(1.0, exact.cost)
+
+
+@pytest.mark.parametrize("options, match", [
+    (dict(bogus=1), "bogus"),
+    (dict(solver="clarabel"), "solver"),
+    (dict(max_nodes=0), "max_nodes"),
+    (dict(leaves="dense"), "leaves"),
+    (dict(incumbent=[1, 2, 3]), "incumbent"),
+    (dict(incumbent=[1, 2, 3, 4, 5]), "incumbent"),
+    (dict(incumbent=[1.5, 1, 1, 1]), "incumbent"),
+    (dict(incumbent="1111"), "incumbent"),
+])
+def test_bad_options(options, match):
+    problem = examples.seron2005(4, restricted=True)
+    with pytest.raises(ModelError, match=match):
+        problem.solve([0.0, 1.0, 1.0], 0.0, method="bnb", **options)
+
+
+def test_restricted_incumbent_must_be_allowed():
+    problem = examples.seron2005(4, restricted=True)  # no dead zone (mode 2) anywhere
+    with pytest.raises(ModelError, match="not allowed"):
+        problem.solve([0.0, 1.0, 1.0], 0.0, method="bnb", incumbent=[1, 2, 3, 1])
