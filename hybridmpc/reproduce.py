@@ -137,7 +137,7 @@ def reproduce(out, horizon: int = 5, steps: int = 40, x0=None, u_prev: float | N
             files.append(out / fname)
     compare = {n: frames[n] for n in ("linear-with-backlash", "rhoptc", "svd") if n in frames}
     if compare:
-        fig = plot_outputs(compare, f"Fig 7: output under each controller ({state})")
+        fig = plot_outputs(compare, f"Fig 7: output under each controller\n{state}")
         fig.savefig(out / "fig7_outputs.png", dpi=120)
         files.append(out / "fig7_outputs.png")
     return ReproduceResult(traj, summary, files)

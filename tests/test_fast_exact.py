@@ -7,18 +7,27 @@ fast methods too.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
 import hybridmpc
 from hybridmpc import InfeasibleError, ModelError, examples
 from hybridmpc.control import RecedingHorizonController
-from hybridmpc.methods.bnb import BnBController
+from hybridmpc.methods.bnb import BnBController, prepare
 from hybridmpc.simulate import simulate
 
 #: The methods this file covers (every fast exact method registered by the library).
 FAST = [m for m in hybridmpc.EXACT_METHODS if m not in ("enumerate", "miqp")]
 RTOL = 1e-6
+
+
+@functools.lru_cache(maxsize=None)
+def _reference(kind, N, n, seed, **kwargs):
+    """A problem of ``examples.<kind>`` and its :func:`_states` (shared by every method)."""
+    problem = getattr(examples, kind)(N, **kwargs)
+    return problem, _states(problem, n, seed)
 
 
 def _states(problem, n, seed):
@@ -41,8 +50,8 @@ def _states(problem, n, seed):
     return feasible, infeasible
 
 
-def _check(problem, method, n, seed, **options):
-    feasible, infeasible = _states(problem, n, seed)
+def _check(problem, method, n, seed, states=None, **options):
+    feasible, infeasible = states if states is not None else _states(problem, n, seed)
     for x0, u_prev, ref in feasible:
         sol = problem.solve(x0, u_prev, method=method, **options)
         assert sol.status == "optimal"
@@ -67,25 +76,29 @@ def test_registered():
 @pytest.mark.parametrize("method", FAST)
 @pytest.mark.parametrize("N, n", [(2, 30), (3, 30), (4, 30), (5, 30), (6, 8)])
 def test_seron2005_exact(method, N, n):
-    _check(examples.seron2005(N), method, n, seed=100 + N)
+    problem, states = _reference("seron2005", N, n, 100 + N)
+    _check(problem, method, n, 100 + N, states)
 
 
 @pytest.mark.parametrize("method", FAST)
 @pytest.mark.parametrize("N", [2, 3, 4, 5, 6])
 def test_seron2005_restricted(method, N):
-    _check(examples.seron2005(N, restricted=True), method, 15, seed=200 + N)
+    problem, states = _reference("seron2005", N, 15, 200 + N, restricted=True)
+    _check(problem, method, 15, 200 + N, states)
 
 
 @pytest.mark.parametrize("method", FAST)
 @pytest.mark.parametrize("N", [2, 3, 4, 5, 6])
 def test_two_mode_pwa(method, N):
-    _check(examples.two_mode_pwa(N), method, 12, seed=300 + N)
+    problem, states = _reference("two_mode_pwa", N, 12, 300 + N)
+    _check(problem, method, 12, 300 + N, states)
 
 
 @pytest.mark.parametrize("method", FAST)
 @pytest.mark.parametrize("N", [2, 3, 4, 5])
 def test_saturated_input(method, N):
-    _check(examples.saturated_input(N), method, 10, seed=400 + N)
+    problem, states = _reference("saturated_input", N, 10, 400 + N)
+    _check(problem, method, 10, 400 + N, states)
 
 
 def test_seron2005_with_bounds_and_slow_rate():
@@ -110,8 +123,26 @@ def test_random_pwa_systems():
 
 @pytest.mark.parametrize("leaves", ["lifted", "condensed"])
 def test_leaf_kinds_agree(leaves):
-    _check(examples.seron2005(4), "bnb", 10, seed=500, leaves=leaves)
-    _check(examples.two_mode_pwa(4), "bnb", 6, seed=501, leaves=leaves)
+    _check(*_reference("seron2005", 4, 10, 500)[:1], "bnb", 10, 500, _reference("seron2005", 4, 10, 500)[1],
+           leaves=leaves)
+    _check(*_reference("two_mode_pwa", 4, 6, 501)[:1], "bnb", 6, 501, _reference("two_mode_pwa", 4, 6, 501)[1],
+           leaves=leaves)
+
+
+@pytest.mark.parametrize("method", FAST)
+def test_horizon_one(method):
+    # N = 1: the dead-zone leaf has two equalities on one variable (z_1 = z_0 and z_1 = 0)
+    _check(examples.seron2005(1), method, 10, 600)
+    _check(examples.seron2005(1, rate_limit=0.2), method, 5, 601)
+
+
+def test_prepare_changes_timing_not_results():
+    problem = examples.seron2005(4)
+    assert prepare(problem) == 1 + 3 + 9 + 27 + 81  # every node and leaf of 3^4
+    assert prepare(examples.seron2005(4), max_qps=10) == 1 + 3
+    _check(problem, "bnb", 10, 602)
+    with pytest.raises(ModelError, match="max_qps"):
+        prepare(problem, max_qps=-1)
 
 
 def test_regularization_only_where_singular():
@@ -189,6 +220,10 @@ def test_max_nodes():
     limited = problem.solve(x0, u_prev, method="bnb", max_nodes=1)
     assert limited.status in ("user_limit", "optimal")
     assert limited.cost >= exact.cost - 1e-9 * max(1.0, exact.cost)
+    timed = problem.solve(x0, u_prev, method="bnb", time_limit=1e-9, incumbent=exact.modes)
+    assert timed.status == "user_limit" and timed.cost == pytest.approx(exact.cost, rel=1e-9)
+    with pytest.raises(hybridmpc.SolverError, match="time_limit"):
+        problem.solve(x0, u_prev, method="bnb", time_limit=1e-9)
 
 
 @pytest.mark.parametrize("options, match", [
@@ -196,6 +231,8 @@ def test_max_nodes():
     (dict(solver="clarabel"), "solver"),
     (dict(max_nodes=0), "max_nodes"),
     (dict(leaves="dense"), "leaves"),
+    (dict(time_limit=0), "time_limit"),
+    (dict(time_limit="1"), "time_limit"),
     (dict(incumbent=[1, 2, 3]), "incumbent"),
     (dict(incumbent=[1, 2, 3, 4, 5]), "incumbent"),
     (dict(incumbent=[1.5, 1, 1, 1]), "incumbent"),

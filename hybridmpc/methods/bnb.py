@@ -76,7 +76,7 @@ from ..problem import HorizonProblem, Solution
 from ..systems import BacklashSystem, PWASystem
 from ._common import check_options, finish, raise_infeasible
 
-__all__ = ["solve_bnb", "BnBController", "StageRelaxation", "stage_relaxation", "PRUNE_TOL"]
+__all__ = ["solve_bnb", "BnBController", "prepare", "StageRelaxation", "stage_relaxation", "PRUNE_TOL"]
 
 _ZERO_ROW_TOL = 1e-12
 #: Relative pruning tolerance: a node is pruned when its bound reaches UB - PRUNE_TOL max(1, |UB|).
@@ -87,6 +87,9 @@ REG_EPS = 1e-10
 PRIMAL_TOL = 1e-9
 _CACHE_KEY = "bnb"
 LEAF_KINDS = ("lifted", "condensed")
+#: Nodes (and, separately, leaves) kept with their DAQP workspaces per problem (about 30 kB each
+#: at N = 15); past it the cache is emptied and refilled on demand.
+MAX_CACHED = 20000
 
 
 # ----------------------------------------------------------------------------------------------
@@ -176,14 +179,6 @@ def _relaxation(problem: HorizonProblem, stage: int) -> StageRelaxation:
     return rel
 
 
-def _nonzero(rows: np.ndarray) -> np.ndarray:
-    """Drop rows that are identically zero (e.g. the plant rows of a backlash mode's dynamics)."""
-    if not rows.size:
-        return rows
-    keep = np.abs(rows).max(axis=1) > _ZERO_ROW_TOL * (1.0 + np.abs(rows).max())
-    return rows[keep]
-
-
 def _independent(E: np.ndarray, n: int) -> np.ndarray:
     """Equalities ``E zeta = 0`` rewritten so that their first ``n`` columns are independent.
 
@@ -265,6 +260,7 @@ class _Lifted:
         self.H2 = np.ascontiguousarray(2.0 * H)
         self.Kf = np.ascontiguousarray(2.0 * M[:n, n:])       # f = 2 (F theta + a) = Kf t
         self.Yhat = np.ascontiguousarray(M[n:, n:])           # b(theta) = t' Yhat t
+        self.KfY = np.ascontiguousarray(np.vstack([self.Kf, self.Yhat]))
         Hinv = np.linalg.inv(H)
         # per branching stage k: the children's rows, then the trajectory [u_k..u_{N-1}; x_k..x_N]
         self.Zw, self.Zt, self.groups, self.child_modes, self.ginv, self.ctol, self.n_ch = [], [], [], [], [], [], []
@@ -343,18 +339,19 @@ class _Lifted:
 class _Solve:
     """The per-step data shared by every QP of the tree at one ``theta``."""
 
-    __slots__ = ("t", "f", "offset", "scale", "zt", "s")
+    __slots__ = ("t", "f", "offset", "scale", "zt")
 
     def __init__(self, lifted: _Lifted, theta: np.ndarray) -> None:
         t = np.empty(theta.size + 1)
         t[:-1] = theta
         t[-1] = 1.0
         self.t = t
-        self.f = lifted.Kf @ t
-        self.offset = float(t @ lifted.Yhat @ t)
-        self.scale = max(1.0, float(np.abs(t).max()))
+        out = lifted.KfY @ t
+        n = lifted.n
+        self.f = out[:n]
+        self.offset = float(out[n:] @ t)
+        self.scale = max(1.0, max(map(abs, theta.tolist())))
         self.zt = [None] * lifted.N
-        self.s = None
 
 
 class _QP:
@@ -517,7 +514,7 @@ class _CondensedLeaf:
         if res.status == "infeasible":
             return None
         raise SolverError(f"DAQP (exit flag {flag}) and Clarabel ({res.status}) failed on the condensed QP of "
-                          f"the mode sequence {[s + 1 for s in sequence]}")  # pragma: no cover
+                          f"the mode sequence {[s + 1 for s in self.sequence]}")  # pragma: no cover
 
     def inputs(self, w: np.ndarray, ctx: _Solve) -> np.ndarray:
         return self.qp.inputs(w, ctx.t[:-1])
@@ -535,6 +532,7 @@ class _Tree:
         self.nodes: dict[tuple[int, ...], _QP] = {}
         self.leaves: dict[tuple[str, tuple[int, ...]], object] = {}
         self.allowed = self.lifted.allowed
+        self.n_sequences = problem.n_sequences
         self.default_leaves = "condensed" if self.lifted.regularization else "lifted"
         nm = sys.n_modes
         mask = np.zeros((N, nm), dtype=bool)
@@ -553,6 +551,8 @@ class _Tree:
     def node(self, prefix: tuple[int, ...]) -> _QP:
         node = self.nodes.get(prefix)
         if node is None:
+            if len(self.nodes) >= MAX_CACHED:
+                self.nodes.clear()  # bounded memory over long runs; rebuilt on demand
             node = self.nodes[prefix] = _QP(self.lifted, prefix)
         return node
 
@@ -560,6 +560,8 @@ class _Tree:
         key = (kind, sequence)
         leaf = self.leaves.get(key)
         if leaf is None:
+            if len(self.leaves) >= MAX_CACHED:
+                self.leaves.clear()
             leaf = _QP(self.lifted, sequence) if kind == "lifted" else _CondensedLeaf(self.problem, sequence)
             self.leaves[key] = leaf
         return leaf
@@ -633,6 +635,34 @@ def _tree(problem: HorizonProblem) -> _Tree:
     return tree
 
 
+def prepare(problem: HorizonProblem, max_qps: int = 1000, leaves: str | None = None) -> int:
+    """Build the tree's QPs ahead of the first solves (what depends only on the mode prefixes).
+
+    Compiles the nodes breadth first, depth by depth, and the leaves when the whole tree fits,
+    while the total stays within ``max_qps``, and sets up each one's DAQP workspace (the
+    factorizations). Solves then only pay for nodes deeper than that. Returns the number of QPs
+    prepared. Call it where a benchmark builds a method's model (e.g. 'enumerate' builds its
+    condensed QPs): it changes timings, never results.
+    """
+    if isinstance(max_qps, bool) or not isinstance(max_qps, (int, np.integer)) or max_qps < 0:
+        raise ModelError(f"max_qps: expected a non-negative integer, got {max_qps!r}")
+    if leaves is not None and leaves not in LEAF_KINDS:
+        raise ModelError(f"leaves: expected one of {LEAF_KINDS}, got {leaves!r}")
+    tree = _tree(problem)
+    kind = leaves or tree.default_leaves
+    ctx = _Solve(tree.lifted, np.zeros(tree.lifted.nt))
+    level, count = [()], 0
+    for depth in range(tree.N + 1):
+        if count + len(level) > max_qps:
+            break
+        for prefix in level:
+            qp = tree.node(prefix) if depth < tree.N else tree.leaf(prefix, kind)
+            qp.solve(ctx)  # sets the workspace up; the value at theta = 0 is not used
+        count += len(level)
+        level = [p + (m,) for p in level for m in tree.allowed[depth]] if depth < tree.N else []
+    return count
+
+
 def _incumbents(problem: HorizonProblem, incumbent) -> list[tuple[int, ...]]:
     """Validate the ``incumbent`` option: one sequence or several, 1-based modes, allowed ones."""
     if incumbent is None:
@@ -665,8 +695,8 @@ def _incumbents(problem: HorizonProblem, incumbent) -> list[tuple[int, ...]]:
 
 
 def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = None,
-              incumbent=None, max_nodes: int | None = None, leaves: str | None = None,
-              **options) -> Solution:
+              incumbent=None, max_nodes: int | None = None, time_limit: float | None = None,
+              leaves: str | None = None, **options) -> Solution:
     """Exact best-first branch and bound over mode prefixes with relaxed-stage QP bounds (DAQP).
 
     Parameters
@@ -679,6 +709,9 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     max_nodes : int, optional
         Stop after this many nodes with the best sequence found (status 'user_limit'); a
         :class:`SolverError` if none was found by then.
+    time_limit : float, optional
+        Seconds; the same as ``max_nodes`` when the search runs out of time (checked at every
+        node, so the overrun is one QP).
     leaves : {'lifted', 'condensed'}, optional
         How a full sequence is solved: the lifted QP (default) or the condenser's
         :class:`~hybridmpc.condense.ModeSequenceQP` (default when the lifted Hessian is singular).
@@ -704,12 +737,17 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     if max_nodes is not None and (isinstance(max_nodes, (bool, np.bool_)) or not isinstance(max_nodes, (int, np.integer))
                                   or max_nodes < 1):
         raise ModelError(f"max_nodes: expected a positive integer, got {max_nodes!r}")
+    if time_limit is not None:
+        if isinstance(time_limit, bool) or not isinstance(time_limit, (int, float, np.integer, np.floating)) \
+                or not time_limit > 0:
+            raise ModelError(f"time_limit: expected a positive number of seconds, got {time_limit!r}")
     if leaves is not None and leaves not in LEAF_KINDS:
         raise ModelError(f"leaves: expected one of {LEAF_KINDS}, got {leaves!r}")
     seeds = _incumbents(problem, incumbent)
     tree = _tree(problem)
     leaf_kind = leaves or tree.default_leaves
     t0 = time.perf_counter()
+    deadline = None if time_limit is None else t0 + float(time_limit)
     lifted = tree.lifted
     ctx = _Solve(lifted, theta)
     t, scale, zt = ctx.t, ctx.scale, ctx.zt
@@ -747,6 +785,9 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         if bound >= cut:
             break
         if max_nodes is not None and nodes >= max_nodes:
+            status = "user_limit"
+            break
+        if deadline is not None and time.perf_counter() > deadline:
             status = "user_limit"
             break
         nodes += 1
@@ -796,14 +837,16 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     elapsed = time.perf_counter() - t0
     if best is None:
         if status == "user_limit":
-            raise SolverError(f"bnb: no feasible mode sequence found within max_nodes = {max_nodes} nodes")
-        raise_infeasible(problem, theta, f"branch and bound over the {problem.n_sequences} mode sequences "
+            limit = f"max_nodes = {max_nodes} nodes" if deadline is None or nodes == max_nodes \
+                else f"time_limit = {time_limit:g} s"
+            raise SolverError(f"bnb: no feasible mode sequence found within {limit}")
+        raise_infeasible(problem, theta, f"branch and bound over the {tree.n_sequences} mode sequences "
                                          f"found none feasible")
     leaf, w = best
     extra = {"nodes": nodes, "child_pruned": child_pruned, "lower_bound": root_bound, "qp_value": best_value,
              "incumbent_value": first_ub, "regularization": lifted.regularization, "leaves": leaf_kind}
     return finish(problem, theta, leaf.inputs(w, ctx), leaf.sequence, method="bnb", solver="daqp",
-                  status=status, solve_time=elapsed, n_sequences=problem.n_sequences, n_qp=n_qp, extra=extra)
+                  status=status, solve_time=elapsed, n_sequences=tree.n_sequences, n_qp=n_qp, extra=extra)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -813,9 +856,15 @@ class BnBController:
     """Receding-horizon control by 'bnb', warm-started with the previous plan shifted by one.
 
     At each step the previous optimal mode sequence ``(s_0, ..., s_{N-1})`` becomes the
-    incumbent candidates ``(s_1, ..., s_{N-1}, i)`` for every mode ``i`` allowed at the last
-    stage. The incumbents only change how many nodes the search visits; the result is the exact
-    optimum (the same as a cold solve).
+    incumbent ``(s_1, ..., s_{N-1}, i)``: for the backlash ``i`` is the dead zone (the shifted plan
+    ends at ``z = 0`` and the dead zone holds it), otherwise every mode allowed at the last
+    stage is tried. The incumbent only changes the work; the result is the exact optimum (the
+    same as a cold solve).
+
+    Measured (N = 5 and 10, disturbed closed loops): best-first search already expands only
+    nodes whose bound is below the optimum, so the incumbent saves the cold start's guessed
+    leaf but does not cut nodes; it matters when ``max_nodes`` stops the search early, since a
+    feasible plan is then available from the first QP.
 
     Parameters
     ----------
@@ -851,9 +900,14 @@ class BnBController:
             return None
         p = self.problem
         head = [int(m) for m in self.previous[1:]]
+        last = [i + 1 for i in p.allowed_modes(p.horizon - 1)]
+        hold = BacklashSystem.DEADZONE
+        if isinstance(p.system, BacklashSystem) and hold in last:
+            # the shifted plan ends at z = 0 (12): the dead zone keeps it there
+            last = [hold]
         out = []
-        for i in p.allowed_modes(p.horizon - 1):
-            seq = head + [i + 1]
+        for mode in last:
+            seq = head + [mode]
             if all(seq[j] - 1 in p.allowed_modes(j) for j in range(p.horizon)):
                 out.append(tuple(seq))
         return out or None
