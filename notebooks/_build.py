@@ -91,5 +91,95 @@ s2 = sat.solve([1.0, 1.0], 0.0, method="miqp")
 print(s1.cost, s2.cost, s1.modes)"""),
 ]
 
+REPRODUCTION = [
+    ("md", """# Section 4 of Seron, Yoo & Goodwin (2005), end to end
+
+Plant `A = [[1.7, -0.72], [1, 0]]`, `B = [1, 0]`, `y = [1, 0.2] xi`; backlash `m = 1`, `r = 0.3`,
+`l = -0.3`; rate limit `Delta = 1`; `N = 5`, `Q = I`, `R = 0.01`.
+
+**Initial state.** The paper does not give one. We use `xi_0 = [1, 1]`, `z_0 = v_{-1} = 0`,
+`u_{-1} = 0` (`hybridmpc.examples.SERON2005_X0`), which gives a clear limit cycle for the
+uncompensated loop. Change `X0` below to try another.
+
+**Which RHOptC.** The paper's RHOptC solves its *restricted* problem: no dead-zone mode (allowed
+since `Delta = 1 > r - l = 0.6`) and the last mode not the dead zone, so `u_{N-1}` is fixed by
+(15): 2^N = 32 QPs. We run it as `rhoptc`, and the exact problem over all 3^N = 243 sequences as
+`rhoptc-exact`."""),
+    ("code", """import numpy as np
+import pandas as pd
+from IPython.display import Image, display
+import hybridmpc as hm
+from hybridmpc.reproduce import reproduce
+
+X0, U_PREV = hm.examples.SERON2005_X0, hm.examples.SERON2005_U_PREV
+result = reproduce("out/reproduce", horizon=5, steps=40, x0=X0, u_prev=U_PREV)
+traj = result.trajectories
+result.summary"""),
+    ("md", "## Fig 3: linear MPC, no backlash in the loop"),
+    ("code", 'display(Image("out/reproduce/fig3_linear_no_backlash.png"))'),
+    ("md", """## Fig 4: the same controller with the backlash in the loop
+
+The backlash turns the well-damped response into a sustained oscillation (a limit cycle)."""),
+    ("code", 'display(Image("out/reproduce/fig4_linear_with_backlash.png"))'),
+    ("md", "## Fig 5: RHOptC with backlash compensation"),
+    ("code", 'display(Image("out/reproduce/fig5_rhoptc.png"))'),
+    ("md", "## Fig 6: the SVD algorithm with backlash compensation"),
+    ("code", 'display(Image("out/reproduce/fig6_svd.png"))'),
+    ("md", "## Fig 7: the outputs side by side"),
+    ("code", 'display(Image("out/reproduce/fig7_outputs.png"))'),
+    ("md", """## What the figures show, against the paper's text
+
+The cell below computes, from the trajectories, the quantities behind the paper's statements."""),
+    ("code", """y = {name: f["y"].to_numpy() for name, f in traj.groupby("controller")}
+cost = {name: f["stage_cost"].sum() for name, f in traj.groupby("controller")}
+print(f"uncompensated loop, peak-to-peak y over steps 20-39: {np.ptp(y['linear-with-backlash'][20:]):.3f}")
+print(f"RHOptC, max |y| from step 15: {np.max(np.abs(y['rhoptc'][15:])):.2e}")
+print(f"closed-loop cost: linear without backlash {cost['linear-no-backlash']:.4f}, "
+      f"RHOptC {cost['rhoptc']:.4f}, SVD {cost['svd']:.4f}, uncompensated {cost['linear-with-backlash']:.4f}")
+print(f"SVD cost above RHOptC: {100 * (cost['svd'] / cost['rhoptc'] - 1):.2f} %")
+settle = {n: int(np.argmax([np.all(np.abs(v[k:]) <= 1e-2) for k in range(len(v))])) for n, v in y.items()}
+print("first step after which |y| <= 1e-2 for good:", settle)
+assert np.ptp(y["linear-with-backlash"][20:]) >= 0.3
+assert np.max(np.abs(y["rhoptc"][15:])) <= 1e-3"""),
+    ("md", """* *"the presence of backlash introduces oscillations"* (Fig 4): the uncompensated loop keeps
+  oscillating with a peak-to-peak amplitude printed above, while the same controller without
+  backlash (Fig 3) converges.
+* *"the optimal controller compensates the backlash oscillation effect while maintaining the
+  performance close to that without backlash"* (Fig 5): RHOptC's closed-loop cost is within a
+  fraction of a percent of the backlash-free loop's, and the oscillation is gone.
+* *"the SVD strategy eliminates the oscillation and gives a slightly slower response than
+  RHOptC"* (Fig 6): its cost is a little higher (percentage above) and it settles a step or so
+  later.
+
+## The SVD algorithm's Lyapunov function (Theorem 2)
+
+The SVD controller records `lyapunov` (𝒱*(ζ_k)) and `fallback` (whether step (3), the shifted
+previous sequence (25), was used). Theorem 2: 𝒱*(ζ_{k+1}) ≤ 𝒱*(ζ_k) − x_kᵀQx_k − R u_k²."""),
+    ("code", """svd = traj[traj.controller == "svd"].reset_index(drop=True)
+decrease = svd["lyapunov"].to_numpy()[:-1] - svd["lyapunov"].to_numpy()[1:]
+margin = decrease - svd["stage_cost"].to_numpy()[:-1]
+print("fallback steps:", int(svd["fallback"].sum()), "of", len(svd))
+print("smallest margin V(k) - V(k+1) - stage_cost(k):", margin.min())
+assert margin.min() >= -1e-9 * svd["lyapunov"].max()
+svd[["k", "y", "u", "v", "lyapunov", "stage_cost", "fallback", "modes"]].head(10)"""),
+    ("md", """## The admissible set Z_N
+
+Feasibility of the backlash problem depends on `z` and `u_{-1}` only (the plant state enters the
+cost, not the constraints), so the slice over `(z_0, u_{-1})` shows Z_N: the SVD construction
+exists where the rate limit can bring the backlash back to `z_N = 0` with an interior point."""),
+    ("code", """import matplotlib.pyplot as plt
+from hybridmpc.methods.svd import admissible_map
+
+paper = hm.examples.seron2005(5, restricted=True)
+zs = np.linspace(-6, 6, 25)
+us = np.linspace(-6, 6, 25)
+Z = admissible_map(paper, zs, us, axes=("z", "u_prev"), base_x0=[0.0, 1.0, 1.0])
+fig, ax = plt.subplots(figsize=(4.5, 4))
+ax.pcolormesh(zs, us, Z.T, shading="nearest", cmap="Greens")
+ax.set_xlabel("z_0 = v_{-1}"); ax.set_ylabel("u_{-1}"); ax.set_title("Z_N (green: admissible), N = 5")
+print(f"admissible fraction of the grid: {Z.mean():.2f}")"""),
+]
+
 if __name__ == "__main__":
+    notebook("01_paper_reproduction.ipynb", REPRODUCTION)
     notebook("03_library_tour.ipynb", TOUR)
