@@ -35,14 +35,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hybridmpc", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     _reproduce_parser(sub)
-    handlers = {"reproduce": _run_reproduce}
-    try:
-        from .bench.cli import add_parser, run
-    except ImportError:  # the benchmark harness is optional while it is being built
-        pass
-    else:
-        add_parser(sub)
-        handlers["bench"] = run
+    from .bench.cli import add_parser, run
+
+    add_parser(sub)
+    handlers = {"reproduce": _run_reproduce, "bench": run}
     args = parser.parse_args(argv)
     from .errors import HybridMPCError
 

@@ -207,7 +207,8 @@ def test_scaling_skips_and_time_limits(tmp_path):
     df = pd.read_csv(tmp_path / "scaling.csv")
     n2 = df[df["horizon"] == 2]
     assert (n2["status"] == "time_limit").all()  # every solve takes longer than 1e-7 s
-    assert n2["cost"].notna().all()  # ... and its answer is kept
+    no_limit = n2[n2["method"] == "enumerate"]  # no native time limit: it runs out, its answer is kept
+    assert len(no_limit) and no_limit["cost"].notna().all()
     n3 = df[df["horizon"] == 3]
     assert (n3["status"] == "skipped").all()
     enum_exact = n3[(n3["method"] == "enumerate") & (n3["variant"] == "exact")]["message"].iloc[0]

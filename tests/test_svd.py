@@ -315,12 +315,12 @@ def test_controller_errors(problems):
 def test_admissible_map(problems):
     exact, _ = problems[3]
     a, b = np.linspace(-4, 4, 5), np.array([-0.4, 0.0, 0.4])
-    out = admissible_map(exact, a, b, axes=("u_prev", "z"), base_x0=[0.0, 1.0, 1.0])
+    out = admissible_map(exact, a, b, base_x0=[0.0, 1.0, 1.0])  # default axes (u_prev, z)
     assert out.shape == (5, 3) and out.dtype == bool
     assert out[2].all() and not out[0].any() and not out[-1].any()  # |u_prev| = 4 > 3 + 0.3
     assert out[1, 0] == is_admissible(exact, [-0.4, 1.0, 1.0], -2.0)
-    same = admissible_map(exact, [1.0], [1.0], axes=(1, "xi2"))
-    assert same.shape == (1, 1) and same[0, 0] == is_admissible(exact, [0.0, 1.0, 1.0], 0.0)
+    same = admissible_map(exact, [-3.0, 3.0], [1.0], axes=(1, "xi2"))  # Z_N does not depend on xi
+    assert same.shape == (2, 1) and same.all() and is_admissible(exact, [0.0, 3.0, 1.0], 0.0)
     with pytest.raises(hm.ModelError, match="axes"):
         admissible_map(exact, a, b, axes=("z", "z"))
     with pytest.raises(hm.ModelError, match="axes"):

@@ -48,9 +48,11 @@ the parent's QP, and by weak duality, with the parent's multipliers kept,
 ``value + (c'w* - d)_+^2 / (c'H^-1 c)`` bounds the child (best row; :meth:`_Lifted.child_bounds`).
 When the relaxed optimum of a node is a true trajectory (each relaxed stage reproduces
 ``x_{j+1} = f_i(x_j, u_j)`` for a mode ``i`` whose region holds ``(x_j, u_j)``), its leaf is
-solved at once and closes the node. The first upper bound comes from the ``incumbent`` option
-(e.g. the previous plan shifted, :class:`BnBController`) or from the leaf whose modes best match
-the first relaxed optimum.
+solved at once and closes the node (near an equilibrium the root closes the search with two
+QPs). Best first expands exactly the nodes whose key is below the optimum, whatever the
+incumbent; the ``incumbent`` option (e.g. the previous plan shifted, :class:`BnBController`)
+and, when ``max_nodes`` or ``time_limit`` may stop the search, the leaf whose modes best match
+the first relaxed optimum give a feasible answer early, they do not cut nodes.
 
 Exactness: a node is pruned when its bound is at least ``UB - 1e-9 max(1, |UB|)``; the cost is
 within 1e-9 relative of the optimum over the allowed sequences (the exact 3^N problem by
@@ -722,7 +724,8 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         ``n_qp`` QPs solved (nodes and leaves); ``extra``: ``nodes`` (nodes popped),
         ``child_pruned`` (children discarded by their dual bound without a QP),
         ``lower_bound`` (the root relaxation), ``qp_value`` (the optimum as the QP gives it),
-        ``incumbent_value`` (the first upper bound), ``regularization`` (see the module notes).
+        ``incumbent_value`` (the upper bound from the ``incumbent`` option before the search,
+        inf without one), ``regularization`` (see the module notes), ``leaves``.
 
     Raises
     ------
@@ -755,6 +758,10 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     Zw, Zt, n_ch, child_modes = lifted.Zw, lifted.Zt, lifted.n_ch, lifted.child_modes
     nodes_cache, match, child_bounds = tree.nodes, tree.match, lifted.child_bounds
     best_value, best, cut = np.inf, None, np.inf
+    # a guessed leaf (the modes that best match a relaxed optimum) gives an early incumbent; it
+    # never cuts nodes in best-first order (measured: one QP more per solve), so only a search
+    # that may stop early uses it
+    want_guess = max_nodes is not None or time_limit is not None
     n_qp = nodes = child_pruned = 0
     solved_leaves: set[tuple[int, ...]] = set()
 
@@ -813,11 +820,9 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         aux = Zw[k] @ w
         aux += z
         aux = aux.tolist()
-        realizable, modes = match(aux[n_ch[k]:], k, best is None)
-        if realizable or best is None:
+        realizable, modes = match(aux[n_ch[k]:], k, want_guess and best is None)
+        if realizable or (want_guess and best is None):
             leaf_value = try_leaf(prefix + tuple(modes))
-            if first_ub == np.inf:
-                first_ub = best_value
             if realizable and leaf_value is not None and leaf_value <= value + PRUNE_TOL * max(1.0, abs(value)):
                 continue  # the relaxed optimum is a true trajectory: the node is closed
         guess = modes[0]

@@ -112,7 +112,10 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
         raise SolverError(f"{name} returned status {status!r} and no inputs at theta = {theta.tolist()}")
     if status == cp.OPTIMAL:
         out_status = "optimal"
-    elif status == cp.USER_LIMIT:
+    elif status == cp.USER_LIMIT or (time_limit is not None and status == cp.OPTIMAL_INACCURATE
+                                     and elapsed >= 0.95 * time_limit):
+        # CVXPY reports SCIP's time limit with an incumbent as 'optimal_inaccurate'; the
+        # incumbent is still re-simulated and checked by `finish` below
         out_status = "user_limit"
     else:
         raise SolverError(f"{name} returned status {status!r} at theta = {theta.tolist()}")

@@ -579,7 +579,7 @@ def _axis(problem: HorizonProblem, axis) -> int:
 
 
 def admissible_map(problem: HorizonProblem, grid_a: Sequence[float], grid_b: Sequence[float],
-                   axes: tuple = ("xi1", "xi2"), base_x0=None, u_prev: float = 0.0, *,
+                   axes: tuple = ("u_prev", "z"), base_x0=None, u_prev: float = 0.0, *,
                    solver: str | None = None, **options) -> np.ndarray:
     """Z_N (Definition 1) over a 2-D slice of ``zeta = [u_prev; x]``, for a plot.
 
@@ -590,7 +590,10 @@ def admissible_map(problem: HorizonProblem, grid_a: Sequence[float], grid_b: Seq
         Values of the first and second coordinate of the slice.
     axes : pair of (int | str)
         The two coordinates varied: a state index into ``x`` (0 = ``z`` for the backlash), a
-        state name (``'z'``, ``'xi1'``, ...) or ``'u_prev'``. Default ``('xi1', 'xi2')``.
+        state name (``'z'``, ``'xi1'``, ...) or ``'u_prev'``. Default ``('u_prev', 'z')``: for
+        the backlash, (17) involves only the inputs and ``z`` (rate limit (10), regions (6),
+        terminal constraint (12)), so Z_N is a cylinder over ``xi`` and a slice in ``xi`` is
+        all True or all False.
     base_x0 : (nx,) array_like, optional
         The other state components (default zeros).
     u_prev : float
@@ -603,6 +606,12 @@ def admissible_map(problem: HorizonProblem, grid_a: Sequence[float], grid_b: Seq
     (len(grid_a), len(grid_b)) bool array
         ``out[i, j]`` is whether the point with ``axes[0] = grid_a[i]``, ``axes[1] = grid_b[j]``
         is admissible (``matplotlib``: ``pcolormesh(grid_a, grid_b, out.T)``).
+
+    Notes
+    -----
+    One :func:`is_admissible` per grid point: an admissible point usually stops at the first
+    sequences, a non-admissible one solves one LP per sequence (a 25 x 25 grid of the N = 5
+    example over ``(u_prev, z)`` takes about 10 s).
     """
     if len(axes) != 2:
         raise ModelError(f"axes: expected two coordinates, got {axes!r}")
