@@ -180,6 +180,73 @@ ax.set_xlabel("z_0 = v_{-1}"); ax.set_ylabel("u_{-1}"); ax.set_title("Z_N (green
 print(f"admissible fraction of the grid: {Z.mean():.2f}")"""),
 ]
 
+BENCHMARKS = [
+    ("md", """# Benchmarks: MIQP, enumerated QPs, branch and bound and SVD
+
+This notebook reads the harness's CSV tables (`hybridmpc bench`, see `benchmarks/README.md`) and
+draws the comparison: optimality gap, solve time against the horizon, closed-loop cost. It reads
+the committed full run in `benchmarks/results/`; when that folder is missing it runs
+`hybridmpc bench --quick` into a temporary folder instead, so the notebook always executes.
+
+Times are from one shared 2-core machine: compare **ratios within one run**, not absolute
+times across runs (`machine.json` says where the run was made)."""),
+    ("code", """import json, pathlib, tempfile
+import numpy as np
+import pandas as pd
+import matplotlib.pyplot as plt
+from hybridmpc.cli import main as hybridmpc
+
+results = pathlib.Path("../benchmarks/results")
+if not (results / "summary.csv").exists():
+    results = pathlib.Path(tempfile.mkdtemp()) / "quick"
+    assert hybridmpc(["bench", "--quick", "--out", str(results), "--no-progress"]) == 0
+print("reading", results)
+machine = json.loads((results / "machine.json").read_text())
+{k: machine[k] for k in list(machine)[:6]}"""),
+    ("code", """openloop = pd.read_csv(results / "openloop.csv")
+summary = pd.read_csv(results / "summary.csv")
+ok = openloop[openloop.status.isin(["optimal", "feasible"])]
+ok.groupby(["method", "solver", "variant"]).agg(rows=("gap", "size"), gap_min=("gap", "min"),
+                                                gap_median=("gap", "median"), gap_max=("gap", "max"))"""),
+    ("md", """## Exactness
+
+Every exact method's gap to the reference optimum must be within 1e-6; the SVD method's gaps are
+never negative (it is feasible, so it cannot beat the optimum)."""),
+    ("code", """import hybridmpc as hm
+exact = ok[ok.method.isin(hm.EXACT_METHODS)]
+svd = ok[ok.method == "svd"]
+print(f"exact methods: max |gap| = {exact.gap.abs().max():.2e} over {len(exact)} solves")
+if len(svd):
+    print(f"svd: min gap = {svd.gap.min():.2e}, median gap = {svd.gap.median():.3%}, max gap = {svd.gap.max():.3%}")
+assert exact.gap.abs().max() <= 1e-6
+assert svd.empty or svd.gap.min() >= -1e-9"""),
+    ("code", """fig, ax = plt.subplots(figsize=(6, 3.5))
+for (method, variant), g in svd.groupby(["method", "variant"]):
+    med = g.groupby("horizon").gap.median()
+    ax.plot(med.index, 100 * med.values, "o-", label=f"{method} ({variant}) median")
+    p95 = g.groupby("horizon").gap.quantile(0.95)
+    ax.plot(p95.index, 100 * p95.values, "x--", label=f"{method} ({variant}) p95")
+ax.set_xlabel("horizon N"); ax.set_ylabel("open-loop gap to the optimum [%]"); ax.legend(fontsize="small");"""),
+    ("md", "## Solve time against the horizon"),
+    ("code", """scaling = pd.read_csv(results / "scaling.csv")
+fig, ax = plt.subplots(figsize=(6.5, 4))
+for (method, solver, variant), g in scaling[scaling.status.isin(["optimal", "feasible"])].groupby(["method", "solver", "variant"]):
+    med = g.groupby("horizon").solve_time_s.median()
+    ax.semilogy(med.index, med.values, "o-" if variant == "exact" else "s--", label=f"{method}/{solver} ({variant})")
+ax.set_xlabel("horizon N"); ax.set_ylabel("median solve time per step [s]")
+ax.legend(fontsize="x-small", ncol=2); ax.grid(True, which="both", alpha=0.3);"""),
+    ("code", """ratios = pd.read_csv(results / "ratios.csv")
+table = ratios[(ratios.suite == "openloop")].pivot_table(index=["method", "solver"], columns=["variant", "horizon"],
+                                                          values="solve_time_median_s")
+(1e3 * table).round(3)"""),
+    ("md", "## Closed loop"),
+    ("code", """closed = pd.read_csv(results / "closedloop.csv")
+closed.groupby(["controller", "method", "solver", "variant"]).agg(
+    cost=("cost", "median"), gap=("gap", "median"), settle=("settle_steps", "median"),
+    step_ms=("solve_time_s", lambda s: 1e3 * s.median()), fallback=("fallback_rate", "mean")).round(5)"""),
+]
+
 if __name__ == "__main__":
+    notebook("02_benchmarks.ipynb", BENCHMARKS)
     notebook("01_paper_reproduction.ipynb", REPRODUCTION)
     notebook("03_library_tour.ipynb", TOUR)
