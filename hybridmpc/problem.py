@@ -171,7 +171,7 @@ class HorizonProblem:
             excluded |= self.exclude_last_modes
         return tuple(i for i in range(self.system.n_modes) if i + 1 not in excluded)
 
-    @property
+    @cached_property
     def n_sequences(self) -> int:
         """Number of allowed mode sequences (3^N for the exact backlash problem)."""
         return int(np.prod([len(self.allowed_modes(j)) for j in range(self.horizon)]))
@@ -222,21 +222,20 @@ class HorizonProblem:
     def evaluate(self, x0, u_prev, inputs) -> Evaluation:
         """Re-simulate ``inputs`` through the true system and evaluate (13), (10), (12)."""
         theta = self.theta(x0, u_prev)
-        u = as_vector(inputs, "inputs", self.horizon)
-        x = np.empty((self.horizon + 1, self.system.nx))
-        x[0] = theta[1:]
-        cost = 0.0
-        for j in range(self.horizon):
-            cost += self.stage_cost(x[j], u[j])
-            x[j + 1] = self.system.step(x[j], u[j])
-        cost += float(x[-1] @ self.P @ x[-1])
-        du = np.diff(np.concatenate([[theta[0]], u]))
-        viol = [np.max(np.abs(du)) - self.rate_limit]
+        return self.evaluate_theta(theta, as_vector(inputs, "inputs", self.horizon))
+
+    def evaluate_theta(self, theta: np.ndarray, u: np.ndarray) -> Evaluation:
+        """:meth:`evaluate` for a validated ``theta = [u_{-1}; x_0]`` and inputs (no checks)."""
+        N = self.horizon
+        x = self.system.rollout(theta[1:], u)
+        xs = x[:N]
+        cost = float(np.einsum("ij,jk,ik->", xs, self.Q, xs) + self.R * (u @ u) + x[N] @ self.P @ x[N])
         lo, hi = self.input_bounds
-        viol += [np.max(lo - u), np.max(u - hi)]
+        viol = max(float(np.max(np.abs(np.diff(u, prepend=theta[0])))) - self.rate_limit,
+                   lo - float(u.min()), float(u.max()) - hi)
         if self.terminal is not None:
-            viol.append(np.max(np.abs(self.terminal @ x[-1])))
-        return Evaluation(cost, x, max(0.0, float(np.max(viol))))
+            viol = max(viol, float(np.max(np.abs(self.terminal @ x[N]))))
+        return Evaluation(cost, x, max(0.0, viol))
 
     def feasibility_tol(self, x0, u_prev) -> float:
         """Tolerance on re-simulated constraint violations: 1e-6 relative to the data's scale."""

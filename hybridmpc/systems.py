@@ -237,6 +237,14 @@ class PWASystem:
         """The true successor state ``f(x, u)``."""
         return self.modes[self.mode_of(x, u) - 1].step(np.asarray(x, dtype=float), float(u))
 
+    def rollout(self, x0: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+        """States ``x_0 ... x_N`` of the true system under ``inputs`` (an (N + 1, nx) array)."""
+        x = np.empty((len(inputs) + 1, self.nx))
+        x[0] = x0
+        for j, u in enumerate(inputs):
+            x[j + 1] = self.step(x[j], u)
+        return x
+
     def terminal_weight(self, Q: np.ndarray) -> np.ndarray | None:
         """Default terminal weight ``P`` for stage weight ``Q`` (None: no terminal cost)."""
         return None
@@ -317,7 +325,24 @@ class BacklashSystem(PWASystem):
     def step(self, x: np.ndarray, u: float) -> np.ndarray:
         """The true successor: backlash (3), then the plant (1)."""
         v = self.backlash(float(x[0]), float(u))
-        return np.concatenate([[v], self.plant.A @ x[1:] + self.plant.B * v])
+        out = np.empty(self.nx)
+        out[0] = v
+        out[1:] = self.plant.A @ x[1:] + self.plant.B * v
+        return out
+
+    def rollout(self, x0: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+        """States under ``inputs``: the backlash (3) in scalar arithmetic, then the plant (1)."""
+        m, r, l = self.backlash.slope, self.backlash.right, self.backlash.left
+        x = np.empty((len(inputs) + 1, self.nx))
+        x[0] = x0
+        v = float(x0[0])
+        for j, u in enumerate(inputs):
+            v = min(max(v, m * (u - r)), m * (u - l))
+            x[j + 1, 0] = v
+        A, B = self.plant.A, self.plant.B
+        for j in range(len(inputs)):
+            x[j + 1, 1:] = A @ x[j, 1:] + B * x[j + 1, 0]
+        return x
 
     def output(self, x: np.ndarray) -> float:
         """Plant output ``y = C xi``."""

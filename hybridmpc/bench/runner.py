@@ -40,6 +40,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 import numpy as np
 
 from ..errors import HybridMPCError, InfeasibleError, ModelError, SolverError
+from ..methods import METHODS, prepare
 from .suites import (EPS, SETTLE_TOL, SEQUENCE_CAP, SuiteSpec, Task, accepts_time_limit, make_problem,
                      plan_suite, reference_task)
 
@@ -319,21 +320,14 @@ def _problem(variant: str, horizon: int) -> Any:
 
 def _build(problem: Any, variant: str, horizon: int, method: str) -> float:
     """Build what ``method`` needs once per worker; the seconds it took (cached thereafter)."""
-    comp = "mld" if method == "miqp" else "condensed" if method in ("enumerate", "linear") else None
     total = _STATE["build"].get((variant, horizon, "problem"), 0.0)
-    if comp is None:
+    if method not in METHODS:  # e.g. the linear baseline: a single QP, nothing to build
         return total
-    key = (variant, horizon, comp)
+    key = (variant, horizon, method)
     if key not in _STATE["build"]:
         t0 = time.perf_counter()
-        if comp == "mld":
-            from ..methods.miqp import model
-
-            model(problem)
-        elif problem.n_sequences <= SEQUENCE_CAP:
-            cond = problem.condenser
-            for seq in cond.sequences():
-                cond.qp(seq)
+        if method != "enumerate" or problem.n_sequences <= SEQUENCE_CAP:
+            prepare(problem, method)
         _STATE["build"][key] = time.perf_counter() - t0
     return total + _STATE["build"][key]
 

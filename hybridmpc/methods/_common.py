@@ -37,7 +37,8 @@ def finish(problem: HorizonProblem, theta: np.ndarray, inputs: np.ndarray, seque
         If the re-simulated inputs violate the constraints beyond
         :meth:`HorizonProblem.feasibility_tol`: a wrong input is never returned silently.
     """
-    ev = problem.evaluate(theta[1:], theta[0], inputs)
+    inputs = np.asarray(inputs, dtype=float)
+    ev = problem.evaluate_theta(theta, inputs)
     tol = problem.feasibility_tol(theta[1:], theta[0])
     if ev.violation > tol:
         raise SolverError(

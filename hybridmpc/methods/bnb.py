@@ -686,7 +686,8 @@ def _incumbents(problem: HorizonProblem, incumbent) -> list[tuple[int, ...]]:
             raise ModelError(f"incumbent: expected mode sequences of length N = {problem.horizon}, got {s!r}")
         seq = []
         for j, m in enumerate(s):
-            if isinstance(m, bool) or not isinstance(m, (int, np.integer)) and not (isinstance(m, float) and m.is_integer()):
+            integral = isinstance(m, (int, np.integer)) or (isinstance(m, float) and m.is_integer())
+            if isinstance(m, (bool, np.bool_)) or not integral:
                 raise ModelError(f"incumbent: expected integer mode numbers (1-based), got {m!r} in {s!r}")
             if int(m) - 1 not in problem.allowed_modes(j):
                 raise ModelError(f"incumbent: mode {int(m)} is not allowed at stage {j} (allowed: "
@@ -737,8 +738,8 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     check_options("bnb", options, ())
     if solver not in (None, "daqp"):
         raise ModelError(f"solver: expected 'daqp' (or None) for method 'bnb', got {solver!r}")
-    if max_nodes is not None and (isinstance(max_nodes, (bool, np.bool_)) or not isinstance(max_nodes, (int, np.integer))
-                                  or max_nodes < 1):
+    if max_nodes is not None and (isinstance(max_nodes, (bool, np.bool_))
+                                  or not isinstance(max_nodes, (int, np.integer)) or max_nodes < 1):
         raise ModelError(f"max_nodes: expected a positive integer, got {max_nodes!r}")
     if time_limit is not None:
         if isinstance(time_limit, bool) or not isinstance(time_limit, (int, float, np.integer, np.floating)) \
