@@ -11,9 +11,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
+import time
+
 import numpy as np
 import scipy.linalg
 
+from .errors import InfeasibleError, SolverError
 from .problem import HorizonProblem, Solution
 from .systems import BacklashSystem, LinearPlant, LinearSystem
 
@@ -69,23 +72,48 @@ class RecedingHorizonController:
     solver : str, optional
     name : str, optional
         Label in simulation frames; defaults to the method name.
+    fallback : bool
+        When a solve fails (:class:`~hybridmpc.InfeasibleError` after a disturbance,
+        :class:`~hybridmpc.SolverError`, a time limit with no incumbent), apply the next move of
+        the last successful plan, shifted as in (25), and record ``fallback=True`` with the
+        reason; only when the plan's moves are used up does the error propagate. False: every
+        failure propagates at once.
+    **options
+        Passed to ``problem.solve`` (e.g. ``time_limit``).
     """
 
     def __init__(self, problem: HorizonProblem, method: str = "enumerate", solver: str | None = None,
-                 name: str | None = None, **options) -> None:
+                 name: str | None = None, fallback: bool = True, **options) -> None:
         self.problem = problem
         self.method = method
         self.solver = solver
         self.options = options
         self.name = name or method
+        self.fallback = bool(fallback)
         self.Q, self.R = problem.Q, problem.R
+        self._plan: list[float] = []
+        self._plan_modes = ""
 
     def reset(self) -> None:
-        """Nothing is kept between steps."""
+        """Forget the stored plan."""
+        self._plan, self._plan_modes = [], ""
 
     def __call__(self, x, u_prev) -> ControlStep:
-        sol = self.problem.solve(x, u_prev, method=self.method, solver=self.solver, **self.options)
-        return ControlStep(sol.first_input, sol.solve_time, _modes_str(sol.modes), sol)
+        t0 = time.perf_counter()
+        try:
+            sol = self.problem.solve(x, u_prev, method=self.method, solver=self.solver, **self.options)
+        except (InfeasibleError, SolverError) as exc:
+            if not (self.fallback and self._plan):
+                raise
+            u = self._plan.pop(0)
+            self._plan_modes = self._plan_modes[1:]
+            reason = f"{type(exc).__name__}: {exc}"
+            return ControlStep(u, time.perf_counter() - t0, self._plan_modes,
+                               None, {"fallback": True, "fallback_reason": reason[:300]})
+        self._plan = [float(v) for v in sol.inputs[1:]]
+        modes = _modes_str(sol.modes)
+        self._plan_modes = modes
+        return ControlStep(sol.first_input, sol.solve_time, modes, sol, {"fallback": False, "fallback_reason": ""})
 
 
 class LinearMPCController:

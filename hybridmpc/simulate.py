@@ -41,8 +41,11 @@ def simulate(system: PWASystem, controller: Controller, x0, u_prev: float = 0.0,
     true_backlash : Backlash, optional
         Backlash systems only: the backlash actually in the loop when it differs from the
         controller's model (robustness studies).
-    disturbance : (steps, n) array_like, optional
-        Backlash systems only: additive disturbance on ``xi_{k+1}``.
+    disturbance : (steps, nx) array_like, optional
+        Additive disturbance on ``x_{k+1}``; for a backlash system also (steps, n), on
+        ``xi_{k+1}`` only. (For the backlash, no disturbance can make (7)-(14) infeasible: its
+        feasibility depends on ``u_{-1}`` alone, since from ``u_{N-1}`` in ``[l, r]`` the
+        backlash output can always be brought to ``z_N = 0``.)
 
     Returns
     -------
@@ -61,14 +64,19 @@ def simulate(system: PWASystem, controller: Controller, x0, u_prev: float = 0.0,
     x = as_vector(x0, "x0", system.nx).copy()
     u_prev = as_scalar(u_prev, "u_prev")
     is_backlash = isinstance(system, BacklashSystem)
-    if not is_backlash and (true_backlash is not None or disturbance is not None or not backlash_in_loop):
-        raise ModelError("true_backlash/disturbance/backlash_in_loop: only for a BacklashSystem")
+    if not is_backlash and (true_backlash is not None or not backlash_in_loop):
+        raise ModelError("true_backlash/backlash_in_loop: only for a BacklashSystem")
+    nx = system.nx
+    shapes = ((steps, nx - 1), (steps, nx)) if is_backlash else ((steps, nx),)
+    dist = np.zeros((steps, nx)) if disturbance is None else np.asarray(disturbance, dtype=float)
+    if dist.shape not in shapes or not np.all(np.isfinite(dist)):
+        raise ModelError(f"disturbance: expected a finite array of shape {' or '.join(map(str, shapes))}, "
+                         f"got shape {dist.shape}")
+    if dist.shape[1] == nx - 1:  # on xi only
+        dist = np.column_stack([np.zeros(steps), dist])
     if is_backlash:
         blk = true_backlash if true_backlash is not None else system.backlash
         plant = system.plant
-        dist = np.zeros((steps, plant.n)) if disturbance is None else np.asarray(disturbance, dtype=float)
-        if dist.shape != (steps, plant.n):
-            raise ModelError(f"disturbance: expected shape ({steps}, {plant.n}), got {dist.shape}")
     Q, R = np.asarray(controller.Q, dtype=float), float(controller.R)
     controller.reset()
     rows = []
@@ -84,10 +92,10 @@ def simulate(system: PWASystem, controller: Controller, x0, u_prev: float = 0.0,
             v = blk(x[0], u) if backlash_in_loop else u
             row |= {"y": system.output(x), "u": u, "v": v, "z": x[0]}
             row |= {f"xi{i + 1}": x[1 + i] for i in range(plant.n)}
-            x_next = np.concatenate([[v], plant.A @ x[1:] + plant.B * v + dist[k]])
+            x_next = np.concatenate([[v], plant.A @ x[1:] + plant.B * v]) + dist[k]
         else:
             row |= {"u": u} | {name: x[i] for i, name in enumerate(system.state_names)}
-            x_next = system.step(x, u)
+            x_next = system.step(x, u) + dist[k]
         row |= {"stage_cost": float(x @ Q @ x + R * u * u), "solve_time": step.solve_time, "modes": step.modes}
         row |= step.info
         rows.append(row)

@@ -178,6 +178,24 @@ fig, ax = plt.subplots(figsize=(4.5, 4))
 ax.pcolormesh(zs, us, Z.T, shading="nearest", cmap="Greens")
 ax.set_xlabel("z_0 = v_{-1}"); ax.set_ylabel("u_{-1}"); ax.set_title("Z_N (green: admissible), N = 5")
 print(f"admissible fraction of the grid: {Z.mean():.2f}")"""),
+    ("md", """## Robustness: a true backlash that differs from the model
+
+The controller keeps the model `r = 0.3, l = -0.3`; the backlash in the loop is narrower, shifted
+or wider. The table shows the closed-loop cost and the oscillation left over steps 20-39."""),
+    ("code", """from hybridmpc.control import RecedingHorizonController
+from hybridmpc.simulate import simulate
+
+rows = []
+for r, l in [(0.3, -0.3), (0.25, -0.25), (0.35, -0.25), (0.35, -0.35), (0.4, -0.4), (0.5, -0.5)]:
+    f = simulate(paper.system, RecedingHorizonController(paper, "bnb"), X0, U_PREV, 40,
+                 true_backlash=hm.Backlash(1.0, r, l))
+    rows.append({"true r": r, "true l": l, "cost": f.stage_cost.sum(), "peak_to_peak_y(20-39)": np.ptp(f.y[20:]),
+                 "mean_y(20-39)": f.y[20:].mean()})
+mismatch = pd.DataFrame(rows)
+mismatch"""),
+    ("md", """A narrower true backlash is harmless in cost; a wider one leaves a residual oscillation that
+grows with the width error (the controller's plan crosses the dead zone it believes in, and the
+real gear does not follow). This is the case for an estimator of `r` and `l` in the loop."""),
 ]
 
 BENCHMARKS = [

@@ -14,7 +14,8 @@ import numpy as np
 
 from ..problem import HorizonProblem, Solution
 from ..qp import QP_SOLVERS, solve_qp
-from ..errors import ModelError
+from .._validate import as_scalar
+from ..errors import ModelError, SolverError
 from ._common import check_options, finish, raise_infeasible
 
 __all__ = ["solve_enumerate", "prefix_feasible"]
@@ -28,7 +29,7 @@ def prefix_feasible(problem: HorizonProblem, prefix: tuple[int, ...], theta: np.
 
 
 def solve_enumerate(problem: HorizonProblem, theta: np.ndarray, solver: str | None = None,
-                    prune: bool = True, **options) -> Solution:
+                    prune: bool = True, time_limit: float | None = None, **options) -> Solution:
     """Solve every mode sequence's QP and return the best (exact over the allowed sequences).
 
     Parameters
@@ -36,6 +37,9 @@ def solve_enumerate(problem: HorizonProblem, theta: np.ndarray, solver: str | No
     solver : {'clarabel', 'daqp'}, default 'clarabel'
     prune : bool
         Drop infeasible mode prefixes before solving their sequences' QPs.
+    time_limit : float, optional
+        Seconds. When it runs out the best sequence so far is returned with status
+        'user_limit'; :class:`SolverError` if none was found yet.
 
     Notes
     -----
@@ -44,6 +48,8 @@ def solve_enumerate(problem: HorizonProblem, theta: np.ndarray, solver: str | No
     ``extra['n_prefix_checks']`` the prefix feasibility checks.
     """
     check_options("enumerate", options, ())
+    if time_limit is not None:
+        time_limit = as_scalar(time_limit, "time_limit", positive=True)
     solver = solver or "clarabel"
     if solver not in QP_SOLVERS:
         raise ModelError(f"solver: expected one of {QP_SOLVERS} for method 'enumerate', got {solver!r}")
@@ -56,7 +62,11 @@ def solve_enumerate(problem: HorizonProblem, theta: np.ndarray, solver: str | No
     best_value, best = np.inf, None
     n_qp = n_pruned = n_checks = 0
     stack: list[tuple[int, ...]] = [()]
+    timed_out = False
     while stack:
+        if time_limit is not None and time.perf_counter() - t0 > time_limit:
+            timed_out = True
+            break
         prefix = stack.pop()
         j = len(prefix)
         if j == N:
@@ -80,9 +90,12 @@ def solve_enumerate(problem: HorizonProblem, theta: np.ndarray, solver: str | No
                     continue
             stack.append(child)
     elapsed = time.perf_counter() - t0
+    if best is None and timed_out:
+        raise SolverError(f"enumerate found no feasible sequence within time_limit = {time_limit:g} s "
+                          f"({n_qp} of {problem.n_sequences} QPs solved)")
     if best is None:
         raise_infeasible(problem, theta, f"all {problem.n_sequences} mode sequences are infeasible")
     qp, w = best
     return finish(problem, theta, qp.inputs(w, theta), qp.sequence, method="enumerate", solver=solver,
-                  status="optimal", solve_time=elapsed, n_sequences=problem.n_sequences,
+                  status="user_limit" if timed_out else "optimal", solve_time=elapsed, n_sequences=problem.n_sequences,
                   n_pruned=n_pruned, n_qp=n_qp, extra={"n_prefix_checks": n_checks, "qp_value": best_value})
