@@ -193,9 +193,12 @@ for r, l in [(0.3, -0.3), (0.25, -0.25), (0.35, -0.25), (0.35, -0.35), (0.4, -0.
                  "mean_y(20-39)": f.y[20:].mean()})
 mismatch = pd.DataFrame(rows)
 mismatch"""),
-    ("md", """A narrower true backlash is harmless in cost; a wider one leaves a residual oscillation that
-grows with the width error (the controller's plan crosses the dead zone it believes in, and the
-real gear does not follow). This is the case for an estimator of `r` and `l` in the loop."""),
+    ("md", """Measured in this notebook (the table above, 2026-12-14): every mismatch leaves a residual
+oscillation. A narrower true backlash (0.25/-0.25) leaves a peak-to-peak of about 0.05 and raises
+the cost by about 10 %; a shifted one (0.35/-0.25) leaves an offset (mean y about -0.06); a wider
+one grows with the error: 0.4/-0.4 leaves about 0.37 peak to peak (cost 5.1), 0.5/-0.5 about
+0.76 (cost 8.4, close to the uncompensated loop's 9.19). The exact compensation relies on
+knowing `r` and `l`: the case for an estimator of them in the loop."""),
 ]
 
 BENCHMARKS = [

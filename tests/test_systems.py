@@ -101,3 +101,16 @@ def test_linear_plant_rejects_bad_data(kwargs, match):
 def test_backlash_rejects_bad_data(kwargs, match):
     with pytest.raises(hm.ModelError, match=match):
         hm.Backlash(**kwargs)
+
+
+def test_rollout_equals_step_by_step_simulation():
+    from hybridmpc.examples import two_mode_pwa
+
+    rng = np.random.default_rng(0)
+    for system in (hm.examples.seron2005(3).system, two_mode_pwa(3).system):
+        x0 = rng.uniform(-1, 1, system.nx)
+        u = rng.uniform(-1, 1, 6)
+        x = [x0]
+        for uk in u:
+            x.append(system.step(x[-1], uk))
+        np.testing.assert_allclose(system.rollout(x0, u), np.array(x), atol=1e-12)
