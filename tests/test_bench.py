@@ -201,13 +201,15 @@ def test_dask_gives_the_same_rows(tmp_path, tiny_reference):
 # suites
 # ------------------------------------------------------------------------------------------------
 def test_scaling_skips_and_time_limits(tmp_path):
-    spec = default_spec("scaling", quick=True, horizons=[2, 3], instances=1, methods=["enumerate:daqp", "bnb"]
-                        if "bnb" in METHODS else ["enumerate:daqp"], time_limit=1e-7, sequence_cap=10)
+    spec = default_spec("scaling", quick=True, horizons=[2, 3], instances=1, methods=["enumerate:daqp", "svd"],
+                        time_limit=1e-7, sequence_cap=10)
     run_benchmark(tmp_path, [spec], progress=False, report=False)
     df = pd.read_csv(tmp_path / "scaling.csv")
     n2 = df[df["horizon"] == 2]
     assert (n2["status"] == "time_limit").all()  # every solve takes longer than 1e-7 s
-    no_limit = n2[n2["method"] == "enumerate"]  # no native time limit: it runs out, its answer is kept
+    native = n2[n2["method"] == "enumerate"]  # native time limit: nothing found in time, no cost
+    assert len(native) and native["cost"].isna().all()
+    no_limit = n2[n2["method"] == "svd"]  # no native time limit: it runs out, its answer is kept
     assert len(no_limit) and no_limit["cost"].notna().all()
     n3 = df[df["horizon"] == 3]
     assert (n3["status"] == "skipped").all()

@@ -17,13 +17,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, given, note, settings
+from hypothesis import HealthCheck, event, example, given, note, settings
 from hypothesis import strategies as st
 
 import hybridmpc as hm
 
 REL = 1e-6
-FAST = dict(deadline=None, derandomize=False, suppress_health_check=[HealthCheck.too_slow])
+#: default run: bounded, derandomized (the same examples on every run, so CI is reproducible)
+FAST = dict(deadline=None, derandomize=True, database=None, suppress_health_check=[HealthCheck.too_slow])
+#: the long profile (``-m slow``): many more examples, fresh random ones on every run
+LONG = dict(deadline=None, derandomize=False, suppress_health_check=[HealthCheck.too_slow])
 
 # ----------------------------------------------------------------------------------------------
 # strategies
@@ -184,7 +187,7 @@ def test_pwa_form_equals_backlash_function(point):
 
 
 @pytest.mark.slow
-@settings(max_examples=5000, **FAST)
+@settings(max_examples=5000, **LONG)
 @given(backlash_points())
 def test_pwa_form_equals_backlash_function_long(point):
     _check_pwa_equals_backlash(*point)
@@ -221,36 +224,145 @@ def _check_exact(problem, x0, u_prev, methods):
 FAST_EXACT = tuple(m for m in hm.EXACT_METHODS if m not in ("enumerate", "miqp"))
 
 
-@settings(max_examples=60, **FAST)
+# Reproducers of the library bugs these properties found (see the xfail reasons below).
+def _zero_plant_problem(r, l, N, Q, R=1.0, rate=1.0):
+    plant = hm.LinearPlant(np.zeros((2, 2)), [1.0, 0.0])
+    return hm.HorizonProblem(hm.BacklashSystem(plant, hm.Backlash(1.0, r, l)), N, Q, R, rate)
+
+
+#: bnb: structurally dependent equalities of the all-dead-zone leaf (v_0 = z_0, ..., z_N = 0) are
+#: handed to DAQP as they are; DAQP's setup drops the duplicate row when the right-hand sides
+#: agree to its default tolerance, so the leaf forgets the terminal constraint (12).
+BUG_BNB_DEPENDENT = (hm.examples.seron2005(5), (np.array([-1e-7, 1e-3, 1e-3]), 0.0))
+BUG_BNB_DEPENDENT_REASON = (
+    "bnb: the all-dead-zone leaf [2 2 ... 2] has dependent equalities (v_j = z_j chained from z_0 and "
+    "z_N = 0); DAQP's setup silently drops one when they agree to ~1e-6 at the first solve (flag -6, "
+    "which triggers _make_independent, only comes when they disagree more), so the leaf then ignores "
+    "the terminal constraint: seron2005(5) at x0 = [-1e-7, 1e-3, 1e-3] returns modes 22222 with cost "
+    "1.8e-5 < the optimum 9.18e-4 (z_N = -1e-7), and every later solve on the same problem with "
+    "|z0| > 1e-6 raises SolverError")
+#: bnb: DAQP reports a regularized (cond ~1e10) lifted QP infeasible and bnb trusts flag -1.
+BUG_BNB_SINGULAR = (_zero_plant_problem(0.1, -0.1, 4, np.zeros((3, 3))).restricted(), (np.zeros(3), 0.0))
+BUG_BNB_SINGULAR_REASON = (
+    "bnb: with a singular lifted Hessian (Q = 0 here) the REG_EPS = 1e-10 regularization gives DAQP a "
+    "QP of condition number 1e10 that it reports infeasible (exit flag -1, returned as None without the "
+    "Clarabel fallback), so bnb raises InfeasibleError on a feasible restricted problem whose "
+    "enumeration optimum is 0.0366667 (modes 3111)")
+#: miqp: the SCIP solution exploits feastol 1e-7 and comes back 1.3e-6 relative below the optimum.
+BUG_MIQP_ACCURACY = (_zero_plant_problem(1.0, -0.1, 2, np.diag([0.0, 1.0, 0.0])), (np.array([0.0625, 0.0, 0.0]), 0.0))
+BUG_MIQP_ACCURACY_REASON = (
+    "miqp: cost 0.009999987 vs the exact optimum 0.01 (1.3e-6 relative, more than the '1e-7 relative' "
+    "the module promises): SCIP's answer violates the constraints by 6e-8 (within feastol 1e-7) and "
+    "gains cost from it; the returned inputs are not polished on their mode sequence's QP")
+
+
+@settings(max_examples=150, **FAST)
 @given(backlash_problems(), states())
 def test_exact_methods_agree_with_enumeration(problem, state):
     _check_exact(problem, *state, FAST_EXACT)
 
 
-@settings(max_examples=25, **FAST)
+@settings(max_examples=60, **FAST)
 @given(backlash_problems(horizons=(2, 3, 4)), states())
 def test_exact_methods_agree_on_the_restricted_problem(problem, state):
     _check_exact(problem.restricted(), *state, FAST_EXACT)
 
 
-@settings(max_examples=6, **FAST)
+@settings(max_examples=8, **FAST)
 @given(backlash_problems(horizons=(1, 2, 3)), states())
 def test_miqp_agrees_with_enumeration(problem, state):
     _check_exact(problem, *state, ("miqp",))
 
 
+def _check_history(problem, first, second, methods=("enumerate",) + FAST_EXACT):
+    """A solve does not depend on what was solved before on the same problem (caches, workspaces)."""
+    for method in methods:
+        outcome(problem, *first, method)
+        warm = outcome(problem, *second, method)
+        cold = outcome(problem.replace(), *second, method)
+        assert type(warm) is type(cold), f"{method}: after a solve at {first}: {warm!r}; fresh: {cold!r}"
+        if isinstance(cold, hm.Solution):
+            assert_same_cost(warm, cold, f"{method} (after a solve at {first})")
+
+
+#: found by the history property: after a solve at the origin, bnb's all-dead-zone leaf has lost
+#: the terminal row; the next solve returns u = 0 with z_1 = -1 (SolverError from the final check)
+BUG_BNB_HISTORY = (_zero_plant_problem(1.0, -1.0, 1, np.diag([0.0, 0.25, 0.0])), (np.zeros(3), 0.0),
+                   (np.array([-1.0, 0.0, 0.0]), 0.0))
+
+
+@pytest.mark.parametrize("method", [
+    "enumerate",
+    pytest.param("bnb", marks=pytest.mark.xfail(strict=True, raises=(AssertionError, hm.SolverError),
+                                                 reason=BUG_BNB_DEPENDENT_REASON)),
+])
+@settings(max_examples=50, **FAST)
+@given(backlash_problems(horizons=(1, 2, 3, 4)), states(), states())
+@example(*BUG_BNB_HISTORY)
+def test_results_do_not_depend_on_the_solve_history(method, problem, first, second):
+    _check_history(problem, first, second, (method,))
+
+
+@pytest.mark.xfail(strict=True, raises=(AssertionError, hm.SolverError), reason=BUG_BNB_DEPENDENT_REASON)
+def test_history_after_a_solve_at_the_origin():
+    """The closed loop's rest state, then a small z0: bnb's leaf lost the terminal row at the origin."""
+    _check_history(hm.examples.seron2005(5), (np.zeros(3), 0.0), (np.array([-1e-4, 1e-3, 1e-3]), 0.0),
+                   methods=("bnb",))
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=BUG_BNB_DEPENDENT_REASON)
+def test_bnb_all_deadzone_leaf_keeps_the_terminal_constraint():
+    problem, (x0, u_prev) = BUG_BNB_DEPENDENT
+    _check_exact(problem.replace(), x0, u_prev, ("bnb",))
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=BUG_BNB_SINGULAR_REASON)
+def test_bnb_singular_lifted_hessian():
+    problem, (x0, u_prev) = BUG_BNB_SINGULAR
+    _check_exact(problem.replace(), x0, u_prev, ("bnb",))
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=BUG_MIQP_ACCURACY_REASON)
+def test_miqp_relative_accuracy():
+    problem, (x0, u_prev) = BUG_MIQP_ACCURACY
+    _check_exact(problem, x0, u_prev, ("miqp",))
+
+
+# the long profile starts from the reproducers, so it fails (strictly) until they are fixed
 @pytest.mark.slow
-@settings(max_examples=1000, **FAST)
+@pytest.mark.xfail(strict=True, reason=BUG_BNB_DEPENDENT_REASON)
+@settings(max_examples=1000, **LONG)
 @given(backlash_problems(horizons=(1, 2, 3, 4)), states())
+@example(*BUG_BNB_DEPENDENT)
 def test_exact_methods_agree_with_enumeration_long(problem, state):
     _check_exact(problem, *state, FAST_EXACT)
 
 
 @pytest.mark.slow
-@settings(max_examples=100, **FAST)
+@pytest.mark.xfail(strict=True, reason=BUG_BNB_SINGULAR_REASON)
+@settings(max_examples=400, **LONG)
+@given(backlash_problems(horizons=(2, 3, 4, 5)), states())
+@example(*BUG_BNB_SINGULAR)
+def test_exact_methods_agree_on_the_restricted_problem_long(problem, state):
+    _check_exact(problem.restricted(), *state, FAST_EXACT)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason=BUG_MIQP_ACCURACY_REASON)
+@settings(max_examples=100, **LONG)
 @given(backlash_problems(horizons=(1, 2, 3)), states())
+@example(*BUG_MIQP_ACCURACY)
 def test_miqp_agrees_with_enumeration_long(problem, state):
     _check_exact(problem, *state, ("miqp",))
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason=BUG_BNB_DEPENDENT_REASON)
+@settings(max_examples=400, **LONG)
+@given(backlash_problems(horizons=(1, 2, 3, 4)), states(), states())
+@example(*BUG_BNB_HISTORY)
+def test_results_do_not_depend_on_the_solve_history_long(problem, first, second):
+    _check_history(problem, first, second)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -316,14 +428,14 @@ def _check_condensed(problem, seq, qp, w, theta):
             assert (up - dn) / 2e-4 == pytest.approx(g[k], rel=1e-5, abs=1e-6 * scale ** 2)
 
 
-@settings(max_examples=150, **FAST)
+@settings(max_examples=300, **FAST)
 @given(condensed_cases())
 def test_condensed_qp_equals_direct_simulation(case):
     _check_condensed(*case)
 
 
 @pytest.mark.slow
-@settings(max_examples=3000, **FAST)
+@settings(max_examples=3000, **LONG)
 @given(condensed_cases())
 def test_condensed_qp_equals_direct_simulation_long(case):
     _check_condensed(*case)
@@ -362,14 +474,16 @@ def _check_svd(problem, x0, u_prev):
     assert restricted.evaluate(x0, u_prev, svd.inputs).cost == pytest.approx(svd.cost, rel=1e-12)
 
 
-@settings(max_examples=50, **FAST)
+@settings(max_examples=120, **FAST)
 @given(backlash_problems(horizons=(1, 2, 3, 4)), states())
 def test_svd_feasible_and_never_beats_the_exact_optimum(problem, state):
     _check_svd(problem, *state)
 
 
 @pytest.mark.slow
-@settings(max_examples=800, **FAST)
+@pytest.mark.xfail(strict=True, reason=BUG_BNB_SINGULAR_REASON)
+@settings(max_examples=800, **LONG)
 @given(backlash_problems(horizons=(1, 2, 3, 4, 5)), states())
+@example(_zero_plant_problem(0.1, -0.1, 4, np.zeros((3, 3))), (np.zeros(3), 0.0))
 def test_svd_feasible_and_never_beats_the_exact_optimum_long(problem, state):
     _check_svd(problem, *state)
