@@ -255,6 +255,13 @@ BUG_MIQP_ACCURACY_REASON = (
     "the module promises): SCIP's answer violates the constraints by 6e-8 (within feastol 1e-7) and "
     "gains cost from it; the returned inputs are not polished on their mode sequence's QP")
 
+#: miqp: a problem infeasible by 3e-8 (u_0 = l = -(1 + 3e-8) needed, |du| <= 1) is 'solved' by SCIP.
+BUG_MIQP_FEASTOL = (_zero_plant_problem(1.0 + 3e-8, -(1.0 + 3e-8), 1, np.eye(3)), (np.array([1.0, 0.0, 0.0]), 0.0))
+BUG_MIQP_FEASTOL_REASON = (
+    "miqp: infeasibility does not agree with the other methods within SCIP's feastol 1e-7: z_1 = 0 needs "
+    "u_0 = l = -(1 + 3e-8) but |u_0 - u_prev| <= 1; enumerate, bnb and svd raise InfeasibleError, miqp "
+    "returns u = [-1] (z_1 = 3e-8, accepted by finish's 1e-6 check) with status 'optimal'")
+
 
 @settings(max_examples=150, **FAST)
 @given(backlash_problems(), states())
@@ -325,6 +332,12 @@ def test_bnb_singular_lifted_hessian():
 @pytest.mark.xfail(strict=True, raises=AssertionError, reason=BUG_MIQP_ACCURACY_REASON)
 def test_miqp_relative_accuracy():
     problem, (x0, u_prev) = BUG_MIQP_ACCURACY
+    _check_exact(problem, x0, u_prev, ("miqp",))
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError, reason=BUG_MIQP_FEASTOL_REASON)
+def test_miqp_infeasibility_agrees_at_the_feasibility_boundary():
+    problem, (x0, u_prev) = BUG_MIQP_FEASTOL
     _check_exact(problem, x0, u_prev, ("miqp",))
 
 

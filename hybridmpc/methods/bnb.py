@@ -405,6 +405,11 @@ class _QP:
         """``(value, w)``: the optimal value of (13) over the node's set and the lifted ``w``; None
         if the set is empty."""
         t = ctx.t
+        if self.model is None and not self.independent and np.any(self.sense == 5):
+            # equalities can be dependent (the all-dead-zone leaf chains v_j = z_j from z_0 to
+            # z_N = 0); DAQP only reports that (flag -6) when they disagree, and otherwise drops
+            # one silently, so reduce them to an independent set before the first setup
+            self._make_independent()
         if self.fix is not None:
             r = self.fix @ t
             tol = self.fix_tol * ctx.scale
@@ -429,8 +434,10 @@ class _QP:
         x, fval, flag, _ = model.solve()
         if flag == 1 or flag == 2:
             return fval + ctx.offset, x
-        if flag == -1:
+        if flag == -1 and not self.lifted.regularization:
             return None
+        # with a regularised (ill-conditioned) Hessian DAQP's 'infeasible' is not trusted:
+        # Clarabel decides (below)
         if flag == -6 and not self.independent:
             self._make_independent()
             return self.solve(ctx)

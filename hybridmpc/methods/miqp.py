@@ -18,6 +18,7 @@ from ..bounds import big_m
 from ..errors import ModelError, SolverError
 from ..mld import MLDModel
 from ..problem import HorizonProblem, Solution
+from ..qp import solve_qp
 from ._common import check_options, finish, raise_infeasible
 
 __all__ = ["solve_miqp", "MIQP_SOLVERS", "installed_miqp_solvers"]
@@ -74,7 +75,7 @@ def model(problem: HorizonProblem) -> MLDModel:
 
 
 def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = None,
-               time_limit: float | None = None, **options) -> Solution:
+               time_limit: float | None = None, polish: bool = True, **options) -> Solution:
     """Solve the MLD model as one MIQP.
 
     Parameters
@@ -83,6 +84,9 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
     time_limit : float, optional
         Seconds; on expiry the best feasible sequence found is returned with status
         'user_limit'.
+    polish : bool
+        Take the inputs from the exact QP of the mode sequence the MIQP picked (see
+        :func:`_polish`); its time is included in ``solve_time``.
 
     Notes
     -----
@@ -121,7 +125,27 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
         raise SolverError(f"{name} returned status {status!r} at theta = {theta.tolist()}")
     stats = mld.problem.solver_stats
     sequence = np.argmax(mld.delta.value, axis=1)
+    inputs = np.asarray(mld.u.value, dtype=float)
+    t1 = time.perf_counter()
+    polished = _polish(problem, theta, sequence) if polish else None
+    elapsed += time.perf_counter() - t1
     extra = {"big_m": bigm, "native_status": status, "objective": float(mld.problem.value),
-             "nodes": getattr(stats, "num_iters", None)}
-    return finish(problem, theta, np.asarray(mld.u.value, dtype=float), sequence, method="miqp", solver=name,
+             "nodes": getattr(stats, "num_iters", None), "polished": polished is not None,
+             "unpolished_inputs": inputs}
+    return finish(problem, theta, inputs if polished is None else polished, sequence, method="miqp", solver=name,
                   status=out_status, solve_time=elapsed, n_sequences=problem.n_sequences, extra=extra)
+
+
+def _polish(problem: HorizonProblem, theta: np.ndarray, sequence) -> np.ndarray | None:
+    """The exact inputs of the MIQP's mode sequence: its condensed QP (16)-(17), solved by DAQP.
+
+    The MIQP solver's continuous answer is only as accurate as its feasibility tolerance (it can
+    gain cost by violating a constraint by 1e-7); the mode sequence it picked is kept and the
+    inputs are taken from that sequence's QP. None when that QP is infeasible (the solver's
+    answer leaned on its tolerance): the solver's own inputs are then returned.
+    """
+    qp = problem.condenser.qp(tuple(int(s) for s in sequence))
+    if not qp.admits(theta):
+        return None
+    res = solve_qp(qp.H, qp.linear_term(theta), qp.L, qp.rhs(theta), solver="daqp")
+    return qp.inputs(res.w, theta) if res.status == "optimal" else None
