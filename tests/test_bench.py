@@ -30,6 +30,9 @@ def _tiny_specs(closed: bool = True):
 
 def _frame(path) -> pd.DataFrame:
     df = pd.read_csv(path)
+    if {"method", "nodes"} <= set(df.columns):
+        # SCIP's iteration counts vary between processes, like timings
+        df.loc[df["method"] == "miqp", "nodes"] = np.nan
     return df.drop(columns=[c for c in df.columns if c in TIMING_COLUMNS])
 
 

@@ -179,11 +179,9 @@ CASES = {
 MIQP_CASES = {"states 1e3", "R = 1e2", "width 2e-9", "Q = 1e4 I, R = 1e-6"}
 
 
-BNB_DEPENDENT = ("bnb: the all-dead-zone leaf has dependent equalities (v_0 = z_0, v_j = v_(j-1), z_N = 0); "
-                 "DAQP's setup drops one silently when they agree to ~1e-6, so for 1e-9 < |z0| < 1e-6 bnb "
-                 "returns modes 222 with z_N = z0 != 0 and a cost far below the optimum (see "
-                 "tests/test_properties.py::BUG_BNB_DEPENDENT_REASON)")
-XFAIL_CASES = {"near rest, z0 = -1e-7, xi0 = 1e-3": BNB_DEPENDENT}
+#: cases the library gets wrong (strict xfail, with the reason); none at the moment: the bnb
+#: all-dead-zone bug of the near-rest case was fixed in ba79ab9
+XFAIL_CASES: dict[str, str] = {}
 
 
 def _case_params():

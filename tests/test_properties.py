@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, event, example, given, note, settings
 from hypothesis import strategies as st
+from hypothesis.control import currently_in_test_context
 
 import hybridmpc as hm
 
@@ -104,15 +105,20 @@ def states(draw, nx=3, z=1.0, xi=2.0, u=1.0):
     return x0, u_prev
 
 
+def _event(text):
+    if currently_in_test_context():  # the regression tests call the helpers outside @given
+        event(text)
+
+
 def outcome(problem, x0, u_prev, method, **kw):
     """The Solution, or the InfeasibleError (any other exception propagates and fails the test)."""
     try:
         sol = problem.solve(x0, u_prev, method=method, **kw)
     except hm.InfeasibleError as exc:
         assert str(exc), "InfeasibleError without a message"
-        event(f"{method}: infeasible")
+        _event(f"{method}: infeasible")
         return exc
-    event(f"{method}: solved")
+    _event(f"{method}: solved")
     return sol
 
 
@@ -224,43 +230,33 @@ def _check_exact(problem, x0, u_prev, methods):
 FAST_EXACT = tuple(m for m in hm.EXACT_METHODS if m not in ("enumerate", "miqp"))
 
 
-# Reproducers of the library bugs these properties found (see the xfail reasons below).
+# Reproducers of the library bugs these properties found. The first three are fixed (commit
+# ba79ab9) and kept as regression examples; the last is still open (xfail below).
 def _zero_plant_problem(r, l, N, Q, R=1.0, rate=1.0):
     plant = hm.LinearPlant(np.zeros((2, 2)), [1.0, 0.0])
     return hm.HorizonProblem(hm.BacklashSystem(plant, hm.Backlash(1.0, r, l)), N, Q, R, rate)
 
 
-#: bnb: structurally dependent equalities of the all-dead-zone leaf (v_0 = z_0, ..., z_N = 0) are
-#: handed to DAQP as they are; DAQP's setup drops the duplicate row when the right-hand sides
-#: agree to its default tolerance, so the leaf forgets the terminal constraint (12).
+#: (fixed) bnb: the all-dead-zone leaf [2 2 ... 2] has dependent equalities (v_j = z_j chained from
+#: z_0, and z_N = 0); DAQP's setup dropped one silently when they agreed to ~1e-6 at the first solve,
+#: so the leaf ignored the terminal constraint: modes 22222 with cost 1.8e-5 < the optimum 9.18e-4
+#: here, and SolverError on every later solve of the same problem with |z0| > 1e-6.
 BUG_BNB_DEPENDENT = (hm.examples.seron2005(5), (np.array([-1e-7, 1e-3, 1e-3]), 0.0))
-BUG_BNB_DEPENDENT_REASON = (
-    "bnb: the all-dead-zone leaf [2 2 ... 2] has dependent equalities (v_j = z_j chained from z_0 and "
-    "z_N = 0); DAQP's setup silently drops one when they agree to ~1e-6 at the first solve (flag -6, "
-    "which triggers _make_independent, only comes when they disagree more), so the leaf then ignores "
-    "the terminal constraint: seron2005(5) at x0 = [-1e-7, 1e-3, 1e-3] returns modes 22222 with cost "
-    "1.8e-5 < the optimum 9.18e-4 (z_N = -1e-7), and every later solve on the same problem with "
-    "|z0| > 1e-6 raises SolverError")
-#: bnb: DAQP reports a regularized (cond ~1e10) lifted QP infeasible and bnb trusts flag -1.
+#: (fixed) bnb: with a singular lifted Hessian (Q = 0) the 1e-10 regularization gave DAQP a QP of
+#: condition number 1e10 that it reported infeasible (flag -1, trusted): InfeasibleError on a feasible
+#: restricted problem whose optimum is 0.0366667 (modes 3111).
 BUG_BNB_SINGULAR = (_zero_plant_problem(0.1, -0.1, 4, np.zeros((3, 3))).restricted(), (np.zeros(3), 0.0))
-BUG_BNB_SINGULAR_REASON = (
-    "bnb: with a singular lifted Hessian (Q = 0 here) the REG_EPS = 1e-10 regularization gives DAQP a "
-    "QP of condition number 1e10 that it reports infeasible (exit flag -1, returned as None without the "
-    "Clarabel fallback), so bnb raises InfeasibleError on a feasible restricted problem whose "
-    "enumeration optimum is 0.0366667 (modes 3111)")
-#: miqp: the SCIP solution exploits feastol 1e-7 and comes back 1.3e-6 relative below the optimum.
+#: (fixed) miqp: SCIP's inputs violated the constraints by 6e-8 (feastol 1e-7) and came back 1.3e-6
+#: relative below the optimum 0.01 (not polished on the mode sequence's QP).
 BUG_MIQP_ACCURACY = (_zero_plant_problem(1.0, -0.1, 2, np.diag([0.0, 1.0, 0.0])), (np.array([0.0625, 0.0, 0.0]), 0.0))
-BUG_MIQP_ACCURACY_REASON = (
-    "miqp: cost 0.009999987 vs the exact optimum 0.01 (1.3e-6 relative, more than the '1e-7 relative' "
-    "the module promises): SCIP's answer violates the constraints by 6e-8 (within feastol 1e-7) and "
-    "gains cost from it; the returned inputs are not polished on their mode sequence's QP")
 
-#: miqp: a problem infeasible by 3e-8 (u_0 = l = -(1 + 3e-8) needed, |du| <= 1) is 'solved' by SCIP.
+#: (open) miqp: a problem infeasible by 3e-8 (u_0 = l = -(1 + 3e-8) needed, |du| <= 1) is 'solved' by SCIP.
 BUG_MIQP_FEASTOL = (_zero_plant_problem(1.0 + 3e-8, -(1.0 + 3e-8), 1, np.eye(3)), (np.array([1.0, 0.0, 0.0]), 0.0))
 BUG_MIQP_FEASTOL_REASON = (
     "miqp: infeasibility does not agree with the other methods within SCIP's feastol 1e-7: z_1 = 0 needs "
     "u_0 = l = -(1 + 3e-8) but |u_0 - u_prev| <= 1; enumerate, bnb and svd raise InfeasibleError, miqp "
-    "returns u = [-1] (z_1 = 3e-8, accepted by finish's 1e-6 check) with status 'optimal'")
+    "returns u = [-1] (z_1 = 3e-8, accepted by finish's 1e-6 check) with status 'optimal' (the polish "
+    "finds the sequence's QP infeasible and falls back to SCIP's inputs)")
 
 
 @settings(max_examples=150, **FAST)
@@ -298,11 +294,7 @@ BUG_BNB_HISTORY = (_zero_plant_problem(1.0, -1.0, 1, np.diag([0.0, 0.25, 0.0])),
                    (np.array([-1.0, 0.0, 0.0]), 0.0))
 
 
-@pytest.mark.parametrize("method", [
-    "enumerate",
-    pytest.param("bnb", marks=pytest.mark.xfail(strict=True, raises=(AssertionError, hm.SolverError),
-                                                 reason=BUG_BNB_DEPENDENT_REASON)),
-])
+@pytest.mark.parametrize("method", ["enumerate", "bnb"])
 @settings(max_examples=50, **FAST)
 @given(backlash_problems(horizons=(1, 2, 3, 4)), states(), states())
 @example(*BUG_BNB_HISTORY)
@@ -310,26 +302,22 @@ def test_results_do_not_depend_on_the_solve_history(method, problem, first, seco
     _check_history(problem, first, second, (method,))
 
 
-@pytest.mark.xfail(strict=True, raises=(AssertionError, hm.SolverError), reason=BUG_BNB_DEPENDENT_REASON)
 def test_history_after_a_solve_at_the_origin():
     """The closed loop's rest state, then a small z0: bnb's leaf lost the terminal row at the origin."""
     _check_history(hm.examples.seron2005(5), (np.zeros(3), 0.0), (np.array([-1e-4, 1e-3, 1e-3]), 0.0),
                    methods=("bnb",))
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=BUG_BNB_DEPENDENT_REASON)
 def test_bnb_all_deadzone_leaf_keeps_the_terminal_constraint():
     problem, (x0, u_prev) = BUG_BNB_DEPENDENT
     _check_exact(problem.replace(), x0, u_prev, ("bnb",))
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=BUG_BNB_SINGULAR_REASON)
 def test_bnb_singular_lifted_hessian():
     problem, (x0, u_prev) = BUG_BNB_SINGULAR
     _check_exact(problem.replace(), x0, u_prev, ("bnb",))
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=BUG_MIQP_ACCURACY_REASON)
 def test_miqp_relative_accuracy():
     problem, (x0, u_prev) = BUG_MIQP_ACCURACY
     _check_exact(problem, x0, u_prev, ("miqp",))
@@ -341,9 +329,8 @@ def test_miqp_infeasibility_agrees_at_the_feasibility_boundary():
     _check_exact(problem, x0, u_prev, ("miqp",))
 
 
-# the long profile starts from the reproducers, so it fails (strictly) until they are fixed
+# the long profile starts from the reproducers
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=BUG_BNB_DEPENDENT_REASON)
 @settings(max_examples=1000, **LONG)
 @given(backlash_problems(horizons=(1, 2, 3, 4)), states())
 @example(*BUG_BNB_DEPENDENT)
@@ -352,7 +339,6 @@ def test_exact_methods_agree_with_enumeration_long(problem, state):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=BUG_BNB_SINGULAR_REASON)
 @settings(max_examples=400, **LONG)
 @given(backlash_problems(horizons=(2, 3, 4, 5)), states())
 @example(*BUG_BNB_SINGULAR)
@@ -361,16 +347,16 @@ def test_exact_methods_agree_on_the_restricted_problem_long(problem, state):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=BUG_MIQP_ACCURACY_REASON)
+@pytest.mark.xfail(strict=True, reason=BUG_MIQP_FEASTOL_REASON)
 @settings(max_examples=100, **LONG)
 @given(backlash_problems(horizons=(1, 2, 3)), states())
+@example(*BUG_MIQP_FEASTOL)
 @example(*BUG_MIQP_ACCURACY)
 def test_miqp_agrees_with_enumeration_long(problem, state):
     _check_exact(problem, *state, ("miqp",))
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=BUG_BNB_DEPENDENT_REASON)
 @settings(max_examples=400, **LONG)
 @given(backlash_problems(horizons=(1, 2, 3, 4)), states(), states())
 @example(*BUG_BNB_HISTORY)
@@ -494,7 +480,6 @@ def test_svd_feasible_and_never_beats_the_exact_optimum(problem, state):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=BUG_BNB_SINGULAR_REASON)
 @settings(max_examples=800, **LONG)
 @given(backlash_problems(horizons=(1, 2, 3, 4, 5)), states())
 @example(_zero_plant_problem(0.1, -0.1, 4, np.zeros((3, 3))), (np.zeros(3), 0.0))
