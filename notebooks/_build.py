@@ -265,6 +265,23 @@ table = ratios[(ratios.suite == "openloop")].pivot_table(index=["method", "solve
 closed.groupby(["controller", "method", "solver", "variant"]).agg(
     cost=("cost", "median"), gap=("gap", "median"), settle=("settle_steps", "median"),
     step_ms=("solve_time_s", lambda s: 1e3 * s.median()), fallback=("fallback_rate", "mean")).round(5)"""),
+    ("md", """## Conclusions (from the committed run in `benchmarks/results/`, 2026-12-14)
+
+* **Exactness holds.** Over 560 exact solves (N = 2…8, both variants) the largest |gap| is
+  7.3e-8 (MIQP+SCIP, before the library polished MIQP inputs); `bnb` and enumeration agree to
+  1e-13. The SVD method is never below the optimum (min gap −1.2e-15, rounding).
+* **SVD trades little in closed loop, more in open loop.** Its open-loop gap has median 1.5 %
+  but a long tail (max 105 %); in closed loop (5 states × 40 steps, N = 5) its median cost 4.4648
+  is 0.45 % above the exact RHOptC (4.4448) and *below* the paper's restricted RHOptC (4.4745,
+  +0.67 %), while it takes the Lyapunov fallback at 92 % of the steps.
+* **It is not faster.** At N = 5 the SVD construction takes 21 ms median, more than enumerating
+  the QPs with DAQP (14 ms) and about 7× less than with Clarabel (153 ms): one interior-point LP
+  per sequence costs as much as a small QP.
+* **Branch and bound is the fast exact method.** `bnb` solves N = 5 in 0.5 ms (about 1750×
+  faster than MIQP+SCIP's 869 ms in the same run) and stays under 4 ms up to N = 20 on the
+  exact problem, where enumeration stops being practical beyond N = 8.
+* **The linear controller that ignores the backlash** costs 2.1× the exact RHOptC in closed loop
+  (median 12.27)."""),
 ]
 
 if __name__ == "__main__":
