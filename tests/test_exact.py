@@ -39,6 +39,15 @@ def test_miqp_equals_enumeration_on_random_states(N, paper_problems):
         assert len(e.inputs) == N and set(e.modes) <= {1, 2, 3}
 
 
+def test_miqp_equals_enumeration_at_n6():
+    problem = seron2005(6)
+    for x0, u_prev in random_states(problem, 4, seed=6):
+        e = problem.solve(x0, u_prev, method="enumerate", solver="daqp")
+        m = problem.solve(x0, u_prev, method="miqp")
+        assert m.cost == pytest.approx(e.cost, rel=REL, abs=1e-9), (x0, u_prev)
+        assert_feasible(problem, x0, u_prev, m)
+
+
 @pytest.mark.parametrize("make", [lambda: two_mode_pwa(4), lambda: saturated_input(4)],
                          ids=["two_mode_pwa", "saturated_input"])
 def test_miqp_equals_enumeration_on_other_pwa_systems(make):
