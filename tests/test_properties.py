@@ -256,7 +256,8 @@ BUG_MIQP_FEASTOL_REASON = (
     "miqp: infeasibility does not agree with the other methods within SCIP's feastol 1e-7: z_1 = 0 needs "
     "u_0 = l = -(1 + 3e-8) but |u_0 - u_prev| <= 1; enumerate, bnb and svd raise InfeasibleError, miqp "
     "returns u = [-1] (z_1 = 3e-8, accepted by finish's 1e-6 check) with status 'optimal' (the polish "
-    "finds the sequence's QP infeasible and falls back to SCIP's inputs)")
+    "finds the sequence's QP infeasible and falls back to SCIP's inputs); the same at N = 2 gives a cost "
+    "2.0 below the exact optimum 2.668 through a sequence that is infeasible by 2.3e-9")
 
 
 @settings(max_examples=150, **FAST)
