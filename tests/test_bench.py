@@ -211,10 +211,8 @@ def test_scaling_skips_and_time_limits(tmp_path):
     df = pd.read_csv(tmp_path / "scaling.csv")
     n2 = df[df["horizon"] == 2]
     assert (n2["status"] == "time_limit").all()  # every solve takes longer than 1e-7 s
-    native = n2[n2["method"] == "enumerate"]  # native time limit: nothing found in time, no cost
-    assert len(native) and native["cost"].isna().all()
-    no_limit = n2[n2["method"] == "svd"]  # no native time limit: it runs out, its answer is kept
-    assert len(no_limit) and no_limit["cost"].notna().all()
+    # both take a native time limit: nothing is found in 1e-7 s, so no cost is recorded
+    assert set(n2["method"]) == {"enumerate", "svd"} and n2["cost"].isna().all()
     n3 = df[df["horizon"] == 3]
     assert (n3["status"] == "skipped").all()
     enum_exact = n3[(n3["method"] == "enumerate") & (n3["variant"] == "exact")]["message"].iloc[0]

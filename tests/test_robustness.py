@@ -124,3 +124,13 @@ def test_enumerate_time_limit():
     assert sol.status == "user_limit" and sol.n_qp < exact.n_qp
     assert sol.cost >= exact.cost * (1 - 1e-12)
     assert problem.evaluate([0, 1, 1], 0.0, sol.inputs).violation <= 1e-6
+
+
+def test_svd_time_limit():
+    problem = seron2005(5, restricted=True)
+    with pytest.raises(hm.SolverError, match="svd found no admissible sequence within time_limit"):
+        problem.solve([0, 1, 1], 0.0, method="svd", time_limit=1e-12)
+    full = problem.solve([0, 1, 1], 0.0, method="svd")
+    part = problem.solve([0, 1, 1], 0.0, method="svd", time_limit=full.solve_time / 3)
+    assert part.status == "user_limit" and part.n_qp < full.n_qp
+    assert part.cost >= full.cost * (1 - 1e-12)

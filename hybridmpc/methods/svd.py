@@ -469,7 +469,7 @@ def prepare(problem: HorizonProblem, solver: str | None = None, **options) -> Ho
 
 
 def solve_svd(problem: HorizonProblem, theta: np.ndarray, solver: str | None = None,
-              **options) -> Solution:
+              time_limit: float | None = None, **options) -> Solution:
     """The SVD control vector construction, steps (1)-(2) of Section 3 (suboptimal).
 
     Parameters
@@ -488,6 +488,9 @@ def solve_svd(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         Passed to :meth:`HorizonProblem.restricted` (default: the paper's rule).
     min_radius : float, default 1e-8
         A sequence is admissible when the Chebyshev radius of (17) exceeds this.
+    time_limit : float, optional
+        Seconds. When it runs out the best sequence so far is returned with status
+        'user_limit'; :class:`SolverError` if no admissible sequence was found yet.
 
     Returns
     -------
@@ -508,12 +511,18 @@ def solve_svd(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         If no sequence is admissible (``zeta`` not in Z_N of Definition 1).
     """
     work, solver, min_radius, rule = _resolve(problem, solver, options)
+    if time_limit is not None:
+        time_limit = as_scalar(time_limit, "time_limit", positive=True)
     data = sequence_data(work)  # model building, excluded from the timing
     t0 = time.perf_counter()
     best: _Candidate | None = None
     values: dict[str, float] = {}
     n_pruned = 0
+    timed_out = False
     for item in data:
+        if time_limit is not None and time.perf_counter() - t0 > time_limit:
+            timed_out = True
+            break
         cand = _construct(item, theta, min_radius, solver, rule)
         if cand is None:
             n_pruned += 1
@@ -522,6 +531,8 @@ def solve_svd(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         if best is None or cand.value < best.value:
             best = cand
     elapsed = time.perf_counter() - t0
+    if best is None and timed_out:
+        raise SolverError(f"svd found no admissible sequence within time_limit = {time_limit:g} s")
     if best is None:
         raise_infeasible(work, theta, f"no admissible SVD sequence: none of the {len(data)} restricted mode "
                                       f"sequences has an interior point of (17) (Chebyshev radius > "
@@ -531,8 +542,8 @@ def solve_svd(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
              "alpha": best.alpha, "alphas": best.alphas, "unconstrained": all(a == 1.0 for a in best.alphas),
              "qp_value": best.value, "values": values, "n_sequences_problem": problem.n_sequences}
     return finish(work, theta, qp.inputs(best.w, theta), qp.sequence, method="svd", solver=solver,
-                  status="feasible", solve_time=elapsed, n_sequences=len(data), n_pruned=n_pruned,
-                  n_qp=len(data) - n_pruned, extra=extra)
+                  status="user_limit" if timed_out else "feasible", solve_time=elapsed,
+                  n_sequences=len(data), n_pruned=n_pruned, n_qp=len(values), extra=extra)
 
 
 # -------------------------------------------------------------------------------------------
