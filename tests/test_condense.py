@@ -1,11 +1,9 @@
 """The condensed QPs (16)-(17) against a direct simulation of the PWA system."""
 
-import itertools
 
 import numpy as np
 import pytest
 
-import hybridmpc as hm
 from hybridmpc.examples import saturated_input, seron2005, two_mode_pwa
 
 
