@@ -32,17 +32,13 @@ import time
 import numpy as np
 
 from ._validate import as_scalar, as_vector
-from .control import ControlStep
+from .control import ControlStep, _modes_str
 from .errors import InfeasibleError, ModelError
 from .methods.svd import prepare
 from .problem import HorizonProblem, Solution
 from .systems import BacklashSystem
 
 __all__ = ["SVDController"]
-
-
-def _modes_str(modes) -> str:
-    return "".join(str(int(m)) for m in modes)
 
 
 class SVDController:
