@@ -28,8 +28,7 @@ def assert_feasible(problem, x0, u_prev, sol):
 @pytest.mark.parametrize("N", [2, 3, 4, 5])
 def test_miqp_equals_enumeration_on_random_states(N, paper_problems):
     problem = paper_problems[N]
-    n = 50 if N < 5 else 30
-    for x0, u_prev in random_states(problem, n, seed=N):
+    for x0, u_prev in random_states(problem, 50, seed=N):
         e = problem.solve(x0, u_prev, method="enumerate")
         m = problem.solve(x0, u_prev, method="miqp")
         assert m.cost == pytest.approx(e.cost, rel=REL, abs=1e-9), (x0, u_prev)
