@@ -51,7 +51,7 @@ for name, f in frames.items():
     y = np.abs(f.y.to_numpy())
     settle = next(k for k in range(steps) if np.all(y[k:] <= 1e-2))
     extra = ""
-    if "fallback" in f:
+    if "lyapunov" in f:  # the SVD Algorithm (the RH controllers have a fallback column too)
         L, sc = f.lyapunov.to_numpy(), f.stage_cost.to_numpy()
         extra = (f", fallback steps {int(f.fallback.sum())}/{steps}, "
                  f"min Lyapunov margin {np.min(L[:-1] - L[1:] - sc[:-1]):.2e}")
