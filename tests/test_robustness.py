@@ -119,8 +119,9 @@ def test_enumerate_time_limit():
     problem = seron2005(5)
     with pytest.raises(hm.SolverError, match="no feasible sequence within time_limit"):
         problem.solve([0, 1, 1], 0.0, method="enumerate", time_limit=1e-12)
+    problem.solve([0, 1, 1], 0.0, method="enumerate")  # builds the condensed QPs (lazily, inside the timing)
     exact = problem.solve([0, 1, 1], 0.0, method="enumerate")
-    sol = problem.solve([0, 1, 1], 0.0, method="enumerate", time_limit=exact.solve_time / 4)
+    sol = problem.solve([0, 1, 1], 0.0, method="enumerate", time_limit=exact.solve_time / 10)
     assert sol.status == "user_limit" and sol.n_qp < exact.n_qp
     assert sol.cost >= exact.cost * (1 - 1e-12)
     assert problem.evaluate([0, 1, 1], 0.0, sol.inputs).violation <= 1e-6
@@ -131,6 +132,6 @@ def test_svd_time_limit():
     with pytest.raises(hm.SolverError, match="svd found no admissible sequence within time_limit"):
         problem.solve([0, 1, 1], 0.0, method="svd", time_limit=1e-12)
     full = problem.solve([0, 1, 1], 0.0, method="svd")
-    part = problem.solve([0, 1, 1], 0.0, method="svd", time_limit=full.solve_time / 3)
+    part = problem.solve([0, 1, 1], 0.0, method="svd", time_limit=full.solve_time / 10)
     assert part.status == "user_limit" and part.n_qp < full.n_qp
     assert part.cost >= full.cost * (1 - 1e-12)
