@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import numbers
 
 import numpy as np
@@ -30,6 +31,9 @@ def as_matrix(value, name: str, shape: tuple[int | None, int | None] | None = No
 
 def as_vector(value, name: str, length: int | None = None, *, allow_inf: bool = False) -> np.ndarray:
     """Return ``value`` as a 1-D float array (finite unless ``allow_inf``)."""
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.ndim == 1 \
+            and (length is None or value.size == length) and math.isfinite(value.sum()):
+        return value.copy()  # fast path (a finite sum means finite entries): the solve loop's case
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -50,6 +54,8 @@ def as_vector(value, name: str, length: int | None = None, *, allow_inf: bool = 
 def as_scalar(value, name: str, *, positive: bool = False, negative: bool = False,
               nonnegative: bool = False) -> float:
     """Return ``value`` as a finite float with an optional sign condition."""
+    if type(value) is float and math.isfinite(value) and not (positive or negative or nonnegative):
+        return value  # fast path: the solve loop's case
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.ndarray)):
         raise ModelError(f"{name}: expected a real number, got {value!r}")
     arr = np.asarray(value, dtype=float)

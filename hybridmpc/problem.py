@@ -8,6 +8,7 @@ from functools import cached_property
 from typing import Any, Iterable
 
 import numpy as np
+import scipy.linalg
 
 from ._validate import as_psd, as_scalar, as_vector
 from .errors import ModelError
@@ -226,20 +227,26 @@ class HorizonProblem:
 
     def evaluate_theta(self, theta: np.ndarray, u: np.ndarray) -> Evaluation:
         """:meth:`evaluate` for a validated ``theta = [u_{-1}; x_0]`` and inputs (no checks)."""
-        N = self.horizon
         x = self.system.rollout(theta[1:], u)
-        xs = x[:N]
-        cost = float(np.einsum("ij,jk,ik->", xs, self.Q, xs) + self.R * (u @ u) + x[N] @ self.P @ x[N])
+        flat = x.ravel()
+        cost = float(flat @ (self._trajectory_weight @ flat)) + self.R * float(u @ u)
+        # plain floats: for the horizons of MPC this is faster than numpy's reductions
+        us = u.tolist()
+        steps = map(abs, map(float.__sub__, us, [float(theta[0])] + us[:-1]))
         lo, hi = self.input_bounds
-        viol = max(float(np.max(np.abs(np.diff(u, prepend=theta[0])))) - self.rate_limit,
-                   lo - float(u.min()), float(u.max()) - hi)
+        viol = max(max(steps) - self.rate_limit, lo - min(us), max(us) - hi)
         if self.terminal is not None:
-            viol = max(viol, float(np.max(np.abs(self.terminal @ x[N]))))
+            viol = max(viol, float(np.abs(self.terminal @ x[-1]).max()))
         return Evaluation(cost, x, max(0.0, viol))
+
+    @cached_property
+    def _trajectory_weight(self) -> np.ndarray:
+        """``blkdiag(Q, ..., Q, P)``: (13) without the input terms is ``x' W x`` for the stacked states."""
+        return scipy.linalg.block_diag(*([self.Q] * self.horizon + [self.P]))
 
     def feasibility_tol(self, x0, u_prev) -> float:
         """Tolerance on re-simulated constraint violations: 1e-6 relative to the data's scale."""
-        scale = max(1.0, float(np.max(np.abs(x0))), abs(float(u_prev)), self.rate_limit)
+        scale = max(1.0, abs(float(u_prev)), self.rate_limit, *map(abs, np.asarray(x0, dtype=float).tolist()))
         return 1e-6 * scale
 
     # solving ------------------------------------------------------------------------------------

@@ -66,6 +66,7 @@ class LinearPlant:
         object.__setattr__(self, "A", A)
         object.__setattr__(self, "B", B)
         object.__setattr__(self, "C", C)
+        object.__setattr__(self, "_lifted", {})
 
     @property
     def n(self) -> int:
@@ -85,6 +86,27 @@ class LinearPlant:
         if getattr(sys, "dt", 1) in (0, None):
             raise ModelError("sys: expected a discrete-time system (dt > 0), got a continuous one")
         return cls(A, B[:, 0], C[0])
+
+    def lifted(self, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+        """Matrices ``Phi`` (N n, n) and ``Gamma`` (N n, N) of the stacked response (1).
+
+        ``[xi_1; ...; xi_N] = Phi xi_0 + Gamma [v_0; ...; v_{N-1}]``, i.e. ``xi_j = A^j xi_0 +
+        sum_{k<j} A^(j-1-k) B v_k``; computed once per horizon and cached (read-only arrays).
+        """
+        out = self._lifted.get(horizon)
+        if out is None:
+            n = self.n
+            powers = [np.eye(n)]
+            for _ in range(horizon):
+                powers.append(self.A @ powers[-1])
+            Phi = np.vstack(powers[1:])
+            Gamma = np.zeros((horizon * n, horizon))
+            for j in range(1, horizon + 1):
+                for k in range(j):
+                    Gamma[(j - 1) * n:j * n, k] = powers[j - 1 - k] @ self.B
+            Phi.flags.writeable = Gamma.flags.writeable = False
+            out = self._lifted[horizon] = (Phi, Gamma)
+        return out
 
     def terminal_weight(self, Q_xi: np.ndarray) -> np.ndarray:
         """``Pbar`` solving the Lyapunov equation ``Pbar = A' Pbar A + Q_xi`` of (14)."""
@@ -333,15 +355,17 @@ class BacklashSystem(PWASystem):
     def rollout(self, x0: np.ndarray, inputs: np.ndarray) -> np.ndarray:
         """States under ``inputs``: the backlash (3) in scalar arithmetic, then the plant (1)."""
         m, r, l = self.backlash.slope, self.backlash.right, self.backlash.left
-        x = np.empty((len(inputs) + 1, self.nx))
-        x[0] = x0
+        N = len(inputs)
         v = float(x0[0])
-        for j, u in enumerate(inputs):
+        zs = []
+        for u in np.asarray(inputs, dtype=float).tolist():
             v = min(max(v, m * (u - r)), m * (u - l))
-            x[j + 1, 0] = v
-        A, B = self.plant.A, self.plant.B
-        for j in range(len(inputs)):
-            x[j + 1, 1:] = A @ x[j, 1:] + B * x[j + 1, 0]
+            zs.append(v)
+        Phi, Gamma = self.plant.lifted(N)
+        x = np.empty((N + 1, self.nx))
+        x[0] = x0
+        x[1:, 0] = zs
+        x[1:, 1:] = (Phi @ x[0, 1:] + Gamma @ x[1:, 0]).reshape(N, self.nx - 1)
         return x
 
     def output(self, x: np.ndarray) -> float:
@@ -375,7 +399,6 @@ class BacklashSystem(PWASystem):
         step-by-step interval arithmetic.
         """
         m, r, l = self.backlash.slope, self.backlash.right, self.backlash.left
-        A, B = self.plant.A, self.plant.B
         N = len(u_lo)
         v_lo, v_hi = m * (np.asarray(u_lo) - r), m * (np.asarray(u_hi) - l)
         lo = np.empty((N + 1, self.nx))
@@ -383,14 +406,10 @@ class BacklashSystem(PWASystem):
         lo[0] = hi[0] = x0
         lo[1:, 0], hi[1:, 0] = v_lo, v_hi
         vc, vr = 0.5 * (v_lo + v_hi), 0.5 * (v_hi - v_lo)
-        xi0 = np.asarray(x0[1:], dtype=float)
-        Ak = [np.eye(A.shape[0])]
-        for _ in range(N):
-            Ak.append(A @ Ak[-1])
-        for j in range(1, N + 1):
-            centre = Ak[j] @ xi0 + sum(Ak[j - 1 - k] @ B * vc[k] for k in range(j))
-            radius = sum(np.abs(Ak[j - 1 - k] @ B) * vr[k] for k in range(j))
-            lo[j, 1:], hi[j, 1:] = centre - radius, centre + radius
+        Phi, Gamma = self.plant.lifted(N)
+        centre = (Phi @ np.asarray(x0[1:], dtype=float) + Gamma @ vc).reshape(N, -1)
+        radius = (np.abs(Gamma) @ vr).reshape(N, -1)
+        lo[1:, 1:], hi[1:, 1:] = centre - radius, centre + radius
         return lo, hi
 
     def infeasibility_hint(self, x0, u_prev, horizon, rate_limit):

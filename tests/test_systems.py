@@ -114,3 +114,18 @@ def test_rollout_equals_step_by_step_simulation():
         for uk in u:
             x.append(system.step(x[-1], uk))
         np.testing.assert_allclose(system.rollout(x0, u), np.array(x), atol=1e-12)
+
+
+def test_lifted_response_matches_the_recursion():
+    plant = hm.examples.seron2005_plant()
+    rng = np.random.default_rng(1)
+    for N in (1, 4, 9):
+        Phi, Gamma = plant.lifted(N)
+        assert plant.lifted(N)[0] is Phi  # cached per horizon
+        xi, v = rng.normal(size=plant.n), rng.normal(size=N)
+        states = [xi]
+        for vk in v:
+            states.append(plant.A @ states[-1] + plant.B * vk)
+        np.testing.assert_allclose(Phi @ xi + Gamma @ v, np.concatenate(states[1:]), atol=1e-12)
+        with pytest.raises(ValueError):
+            Gamma[0, 0] = 1.0  # read-only: the cache cannot be corrupted by a caller

@@ -404,6 +404,18 @@ class _QP:
     def solve(self, ctx: _Solve):
         """``(value, w)``: the optimal value of (13) over the node's set and the lifted ``w``; None
         if the set is empty."""
+        model = self.model
+        if model is None or self.fix is not None:
+            return self._first_or_checked(ctx)
+        rhs = self.Rt @ ctx.t  # the hot path: a workspace and no variable-free rows
+        model.update(f=ctx.f, bupper=rhs)
+        x, fval, flag, _ = model.solve()
+        if flag == 1 or flag == 2:
+            return fval + ctx.offset, x
+        return self._failed(ctx, rhs, flag)
+
+    def _first_or_checked(self, ctx: _Solve):
+        """:meth:`solve` with the workspace set up on first use and the variable-free rows checked."""
         t = ctx.t
         if self.model is None and not self.independent and np.any(self.sense == 5):
             # equalities can be dependent (the all-dead-zone leaf chains v_j = z_j from z_0 to
@@ -424,7 +436,7 @@ class _QP:
             flag, _ = model.setup(self.lifted.H2, ctx.f.copy(), self.A, rhs, None, self.sense)
             if flag == -6 and not self.independent:
                 self._make_independent()
-                return self.solve(ctx)
+                return self._first_or_checked(ctx)
             if flag < 0:  # pragma: no cover - H2 is positive definite by construction
                 raise SolverError(f"DAQP setup failed (flag {flag}) on the QP of {self._name()}")
             model.settings = {"primal_tol": PRIMAL_TOL}
@@ -434,13 +446,17 @@ class _QP:
         x, fval, flag, _ = model.solve()
         if flag == 1 or flag == 2:
             return fval + ctx.offset, x
+        return self._failed(ctx, rhs, flag)
+
+    def _failed(self, ctx: _Solve, rhs: np.ndarray, flag: int):
+        """DAQP did not report an optimum: infeasible (None), or retried / handed to Clarabel."""
         if flag == -1 and not self.lifted.regularization:
             return None
         # with a regularised (ill-conditioned) Hessian DAQP's 'infeasible' is not trusted:
         # Clarabel decides (below)
         if flag == -6 and not self.independent:
             self._make_independent()
-            return self.solve(ctx)
+            return self._first_or_checked(ctx)
         return self._fallback(ctx, rhs, flag)
 
     def _name(self) -> str:
@@ -810,10 +826,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         if k == N:
             try_leaf(prefix)
             continue
-        node = nodes_cache.get(prefix)
-        if node is None:
-            node = tree.node(prefix)
-        res = node.solve(ctx)
+        res = (nodes_cache.get(prefix) or tree.node(prefix)).solve(ctx)
         n_qp += 1
         if res is None:
             continue
@@ -825,9 +838,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         z = zt[k]
         if z is None:
             z = zt[k] = Zt[k] @ t
-        aux = Zw[k] @ w
-        aux += z
-        aux = aux.tolist()
+        aux = (Zw[k] @ w + z).tolist()
         realizable, modes = match(aux[n_ch[k]:], k, want_guess and best is None)
         if realizable or (want_guess and best is None):
             leaf_value = try_leaf(prefix + tuple(modes))
