@@ -26,12 +26,14 @@ class InfeasibleError(HybridMPCError):
     Attributes
     ----------
     x0, u_prev : the state and previous input for which the problem is infeasible.
+    detail : what the method found (e.g. "all 243 mode sequences are infeasible").
     """
 
-    def __init__(self, message: str, *, x0=None, u_prev=None) -> None:
+    def __init__(self, message: str, *, x0=None, u_prev=None, detail: str = "") -> None:
         super().__init__(message)
         self.x0 = x0
         self.u_prev = u_prev
+        self.detail = detail
 
 
 class SolverError(HybridMPCError, RuntimeError):

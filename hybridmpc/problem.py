@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import numbers
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -102,6 +103,12 @@ class HorizonProblem:
     exclude_last_modes : iterable of int
         Modes excluded at the last stage only, e.g. ``{2}``: the paper's assumption that
         ``(u_{N-1}, z_{N-1})`` is not in R_2, so that (15) fixes ``u_{N-1}``.
+    unit : "auto", float > 0 or None
+        The unit of states and inputs the methods work in (:meth:`scaled`): the solvers'
+        tolerances are partly absolute, so data far from order one is solved in units of
+        ``unit`` and the answer mapped back (and re-simulated in the caller's units). "auto"
+        (default): the rate limit Delta rounded to a power of two (exact scaling in floating
+        point) when Delta is outside [1/64, 64], else 1. None or 1: no scaling.
 
     Notes
     -----
@@ -111,7 +118,7 @@ class HorizonProblem:
 
     def __init__(self, system: PWASystem, horizon: int, Q, R, rate_limit, input_bounds=None, *,
                  P=None, terminal="system", exclude_modes: Iterable[int] = (),
-                 exclude_last_modes: Iterable[int] = ()) -> None:
+                 exclude_last_modes: Iterable[int] = (), unit="auto") -> None:
         if not isinstance(system, PWASystem):
             raise ModelError(f"system: expected a PWASystem, got {type(system).__name__}")
         if isinstance(horizon, (bool, np.bool_)) or not isinstance(horizon, numbers.Integral) or horizon < 1:
@@ -154,6 +161,11 @@ class HorizonProblem:
         for j in (0, self.horizon - 1):
             if not self.allowed_modes(j):
                 raise ModelError(f"exclude_modes/exclude_last_modes: no mode is left at stage {j}")
+        self._unit_arg = unit
+        if isinstance(unit, str) and unit == "auto":
+            unit = self.rate_limit if not 2.0 ** -6 <= self.rate_limit <= 2.0 ** 6 else 1.0
+            unit = 2.0 ** round(math.log2(unit))
+        self.unit = 1.0 if unit is None else as_scalar(unit, "unit", positive=True)
         self.cache: dict[str, Any] = {}
 
     def _mode_set(self, modes, name: str) -> frozenset[int]:
@@ -189,11 +201,29 @@ class HorizonProblem:
         args = dict(system=self.system, horizon=self.horizon, Q=self.Q, R=self.R,
                     rate_limit=self.rate_limit, input_bounds=self.input_bounds, P=self.P,
                     terminal=self.terminal, exclude_modes=self.exclude_modes,
-                    exclude_last_modes=self.exclude_last_modes)
+                    exclude_last_modes=self.exclude_last_modes, unit=self._unit_arg)
         if "Q" in changes and "P" not in changes:
             args["P"] = None
         args.update(changes)
         return HorizonProblem(**args)
+
+    def scaled(self, unit: float) -> "HorizonProblem":
+        """The same problem with states and inputs measured in ``unit`` (``x / unit``, ``u / unit``).
+
+        The system's affine terms, the rate limit (10) and the bounds are divided by ``unit``;
+        Q, R, P and the terminal set (12) are unchanged, so the optimal value at
+        ``theta / unit`` is ``V(theta) / unit^2`` with the same minimising mode sequence and
+        inputs ``u* / unit``. The scaled problem has ``unit=None`` (it is not scaled again).
+        """
+        unit = as_scalar(unit, "unit", positive=True)
+        lo, hi = self.input_bounds
+        return self.replace(system=self.system.scaled(unit), rate_limit=self.rate_limit / unit,
+                            input_bounds=(lo / unit, hi / unit), P=self.P, unit=None)
+
+    @cached_property
+    def working(self) -> "HorizonProblem":
+        """The problem the methods solve: ``self``, or :meth:`scaled` by :attr:`unit` when it is not 1."""
+        return self if self.unit == 1.0 else self.scaled(self.unit)
 
     def restricted(self, no_deadzone: bool | None = None) -> "HorizonProblem":
         """The paper's restricted problem for a backlash system.
@@ -245,8 +275,9 @@ class HorizonProblem:
         return scipy.linalg.block_diag(*([self.Q] * self.horizon + [self.P]))
 
     def feasibility_tol(self, x0, u_prev) -> float:
-        """Tolerance on re-simulated constraint violations: 1e-6 relative to the data's scale."""
-        scale = max(1.0, abs(float(u_prev)), self.rate_limit, *map(abs, np.asarray(x0, dtype=float).tolist()))
+        """Tolerance on re-simulated constraint violations: 1e-6 relative to the data's scale
+        (the unit, the rate limit, the state and the previous input)."""
+        scale = max(self.unit, abs(float(u_prev)), self.rate_limit, *map(abs, np.asarray(x0, dtype=float).tolist()))
         return 1e-6 * scale
 
     # solving ------------------------------------------------------------------------------------
@@ -276,7 +307,11 @@ class HorizonProblem:
         if method not in METHODS:
             raise ModelError(f"method: expected one of {sorted(METHODS)}, got {method!r}")
         theta = self.theta(x0, u_prev)
-        return METHODS[method](self, theta, solver=solver, **options)
+        if self.unit == 1.0:
+            return METHODS[method](self, theta, solver=solver, **options)
+        from .methods._common import solve_in_units
+
+        return solve_in_units(self, theta, METHODS[method], solver=solver, **options)
 
     def __repr__(self) -> str:
         return (f"HorizonProblem({self.system!r}, horizon={self.horizon}, R={self.R}, "

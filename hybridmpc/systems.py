@@ -267,6 +267,15 @@ class PWASystem:
             x[j + 1] = self.step(x[j], u)
         return x
 
+    def scaled(self, unit: float) -> "PWASystem":
+        """The system with states and input measured in ``unit``: ``c / unit`` and ``e / unit``.
+
+        ``x -> x / unit``, ``u -> u / unit`` maps the trajectories of (4)-(6) onto those of the
+        returned system (A, B, Ex, Eu are unchanged). Subclasses return their own type.
+        """
+        return PWASystem([PWAMode(m.A, m.B, m.c / unit, m.Ex, m.Eu, m.e / unit, m.label) for m in self.modes],
+                         self.state_names)
+
     def terminal_weight(self, Q: np.ndarray) -> np.ndarray | None:
         """Default terminal weight ``P`` for stage weight ``Q`` (None: no terminal cost)."""
         return None
@@ -343,6 +352,12 @@ class BacklashSystem(PWASystem):
             Ex[:, 0] = data["J"]
             modes.append(PWAMode(A, B, c, Ex, data["L"], data["W"], label))
         super().__init__(modes, ("z",) + tuple(f"xi{i + 1}" for i in range(n)))
+
+    def scaled(self, unit: float) -> "BacklashSystem":
+        """The same plant behind the backlash ``(m, r / unit, l / unit)``: (3) is positively
+        homogeneous, ``B(s z, s u) = s B(z, u)`` for a backlash with crossings ``s r, s l``."""
+        bl = self.backlash
+        return BacklashSystem(self.plant, Backlash(bl.slope, bl.right / unit, bl.left / unit))
 
     def step(self, x: np.ndarray, u: float) -> np.ndarray:
         """The true successor: backlash (3), then the plant (1)."""
@@ -434,6 +449,10 @@ class LinearSystem(PWASystem):
         n = plant.n
         mode = PWAMode(plant.A, plant.B, np.zeros(n), np.zeros((0, n)), np.zeros(0), np.zeros(0), "linear")
         super().__init__([mode], tuple(f"xi{i + 1}" for i in range(n)))
+
+    def scaled(self, unit: float) -> "LinearSystem":
+        """A linear system has no affine terms: itself."""
+        return self
 
     def terminal_weight(self, Q: np.ndarray) -> np.ndarray:
         """``Pbar = A' Pbar A + Q`` of (14)."""

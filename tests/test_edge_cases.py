@@ -243,24 +243,7 @@ def unit_costs():
     return [problem.solve(x0, u_prev, method="bnb").cost for x0, u_prev in STATES]
 
 
-SMALL_SCALE_ENUM = ("enumerate at small scales: the Clarabel settings of hybridmpc/qp.py use absolute gap and "
-                    "feasibility tolerances (tol_gap_abs = tol_feas = 1e-9), so at data scale s = 1e-4 "
-                    "(costs ~1e-8) the sequence QPs stop early: relative cost errors of 3e-5 .. 7e-4 (s = 1e-4), "
-                    "2e-2 .. 2e-1 (s = 1e-6), against 1e-9 at s = 1")
-SMALL_SCALE_BNB = ("bnb at small scales: the pruning test bound >= UB - PRUNE_TOL * max(1, |UB|) has an absolute "
-                   "floor of 1e-9 in cost units, so when every cost is below ~1e-9 (data scale s = 1e-6, costs "
-                   "~5e-12) every node is pruned once an incumbent exists: costs 7e-2 .. 5e-1 relative above "
-                   "the optimum, reported 'optimal'")
-SMALL_SCALE_MIQP = ("miqp at small scales: SCIP's absolute tolerances (limits/absgap = 1e-10, numerics/feastol "
-                    "= 1e-7, epsilon 1e-9) are not relative to the data: at s = 1e-4 (costs ~5e-8) the status is "
-                    "'optimal' with a cost 29 % above the optimum (800 % at s = 1e-6)")
-LARGE_SCALE_ENUM = ("enumerate at large scales: at s = 1e5 (costs ~5e10) Clarabel returns 'DualInfeasible' on the "
-                    "strictly convex sequence QPs and qp.py raises SolverError instead of falling back to DAQP "
-                    "(as it does for NumericalError); bnb and svd solve the same problem")
-
-
 def _scale_params():
-    xf = lambda reason: pytest.mark.xfail(strict=True, raises=AssertionError, reason=reason)  # noqa: E731
     for s in (1e-2, 1e2, 1e3, 1e4):
         for method in ("enumerate", "bnb", "svd"):
             yield pytest.param(s, method, id=f"{method}-s={s:g}")
@@ -269,9 +252,12 @@ def _scale_params():
     yield pytest.param(1e-6, "svd", id="svd-s=1e-6")
     yield pytest.param(1e5, "bnb", id="bnb-s=1e5")
     yield pytest.param(1e5, "svd", id="svd-s=1e5")
-    yield pytest.param(1e-4, "enumerate", id="enumerate-s=1e-4", marks=xf(SMALL_SCALE_ENUM))
-    yield pytest.param(1e-6, "bnb", id="bnb-s=1e-6", marks=xf(SMALL_SCALE_BNB))
-    yield pytest.param(1e5, "enumerate", id="enumerate-s=1e5", marks=xf(LARGE_SCALE_ENUM))
+    yield pytest.param(1e-4, "enumerate", id="enumerate-s=1e-4")
+    yield pytest.param(1e-6, "bnb", id="bnb-s=1e-6")
+    yield pytest.param(1e-6, "enumerate", id="enumerate-s=1e-6")
+    yield pytest.param(1e5, "enumerate", id="enumerate-s=1e5")
+    yield pytest.param(1e8, "enumerate", id="enumerate-s=1e8")
+    yield pytest.param(1e8, "bnb", id="bnb-s=1e8")
 
 
 @pytest.mark.parametrize("s, method", list(_scale_params()))
@@ -291,8 +277,7 @@ def test_scale_invariance(s, method, unit_costs):
 
 @pytest.mark.parametrize("s", [
     pytest.param(1e2, id="s=1e2"),
-    pytest.param(1e-4, id="s=1e-4", marks=pytest.mark.xfail(strict=True, raises=AssertionError,
-                                                            reason=SMALL_SCALE_MIQP)),
+    pytest.param(1e-4, id="s=1e-4"),
 ])
 def test_scale_invariance_miqp(s, unit_costs):
     problem = scaled(s)

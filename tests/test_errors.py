@@ -44,6 +44,8 @@ CATALOGUE = [
     ("R zero", _hp(R=0.0), "R: expected a number > 0"),
     ("R negative", _hp(R=-1.0), "R: expected a number > 0"),
     ("rate_limit zero", _hp(rate_limit=0.0), "rate_limit: expected a number > 0"),
+    ("unit negative", _hp(unit=-1.0), "unit: expected a number > 0"),
+    ("unit unknown word", _hp(unit="none"), "unit: expected a real number, got 'none'"),
     ("input bounds empty", _hp(input_bounds=(1.0, -1.0)), "input_bounds: expected lo <= hi"),
     ("input bounds exclude [l, r]", _hp(input_bounds=(0.5, 2.0)), r"input_bounds: .* excludes \[l, r\]"),
     ("exclude every mode", _hp(exclude_modes={1, 2, 3}), "no mode is left"),

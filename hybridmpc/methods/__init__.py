@@ -59,7 +59,7 @@ def prepare(problem, method: str) -> None:
         raise ModelError(f"method: expected one of {sorted(METHODS)}, got {method!r}")
     fn = _PREPARE.get(method)
     if fn is not None:
-        fn(problem)
+        fn(problem.working)  # what the methods solve (the problem in its unit, HorizonProblem.unit)
 
 
 __all__ = ["METHODS", "EXACT_METHODS", "prepare"]

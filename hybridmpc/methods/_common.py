@@ -24,7 +24,7 @@ def raise_infeasible(problem: HorizonProblem, theta: np.ndarray, detail: str) ->
            f"from x0 = {np.round(x0, 12).tolist()}, u_prev = {u_prev:g} (N = {problem.horizon}): {detail}")
     if hint:
         msg += f"; {hint}"
-    raise InfeasibleError(msg, x0=x0, u_prev=u_prev)
+    raise InfeasibleError(msg, x0=x0, u_prev=u_prev, detail=detail)
 
 
 def finish(problem: HorizonProblem, theta: np.ndarray, inputs: np.ndarray, sequence, *,
@@ -51,3 +51,24 @@ def finish(problem: HorizonProblem, theta: np.ndarray, inputs: np.ndarray, seque
         modes=np.asarray(sequence, dtype=int) + 1, cost=ev.cost, status=status, method=method,
         solver=solver, solve_time=solve_time, violation=ev.violation, extra=extra, **counts,
     )
+
+
+def solve_in_units(problem: HorizonProblem, theta: np.ndarray, method, **options) -> Solution:
+    """Solve ``problem.working`` (the problem in units of ``problem.unit``) and map the answer back.
+
+    The inputs are multiplied by the unit and re-simulated through the true system in the
+    caller's units by :func:`finish` (cost, states and the feasibility check are the caller's);
+    the mode sequence is the same. ``extra['unit']`` records the unit: the method's other
+    cost-valued entries of ``extra`` (bounds, QP values) are in the working problem's units,
+    i.e. divided by ``unit**2``. Errors name the caller's state.
+    """
+    unit = problem.unit
+    try:
+        sol = method(problem.working, theta / unit, **options)
+    except InfeasibleError as exc:
+        raise_infeasible(problem, theta, exc.detail)
+    except SolverError as exc:
+        raise SolverError(f"{exc} (solved in units of {unit:g}: HorizonProblem.unit)") from exc
+    return finish(problem, theta, sol.inputs * unit, sol.modes - 1, method=sol.method, solver=sol.solver,
+                  status=sol.status, solve_time=sol.solve_time, n_sequences=sol.n_sequences,
+                  n_pruned=sol.n_pruned, n_qp=sol.n_qp, extra={**sol.extra, "unit": unit})
