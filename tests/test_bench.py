@@ -237,3 +237,61 @@ def test_gap_definition():
 
 def test_bad_arguments_are_reported():
     assert main(["bench", "--quick", "--out", "/nonexistent/never", "--methods", "nosuch"]) == 2
+
+
+# ------------------------------------------------------------------------------------------------
+# MIQP formulations: formulation, nodes, root_gap columns
+# ------------------------------------------------------------------------------------------------
+def test_formulation_columns(tmp_path):
+    from hybridmpc.bench import OPEN_COLUMNS
+    from hybridmpc.mld import FORMULATIONS
+
+    out = tmp_path / "f"
+    argv = ["bench", "--suite", "openloop", "--horizons", "2", "--instances", "1", "--variants", "exact",
+            "--methods", "miqp:SCIP:bigm", "miqp:scip:hull", "bnb", "--out", str(out), "--no-progress",
+            "--no-plots"]
+    assert main(argv) == 0
+    df = pd.read_csv(out / "openloop.csv")
+    assert list(df.columns) == OPEN_COLUMNS
+    assert {"formulation", "nodes", "root_value", "root_gap"} <= set(df.columns)
+    mi = df[df["method"] == "miqp"]
+    assert sorted(mi["formulation"]) == ["bigm", "hull"] and set(mi["solver"]) == {"SCIP"}
+    assert (mi["nodes"] >= 1).all()  # SCIP's node count (the root counts)
+    assert (mi["root_gap"] >= -1e-7).all() and (mi["root_gap"] < 1).all()
+    np.testing.assert_allclose(mi["root_gap"], (mi["cost"] - mi["root_value"]) / mi["cost"].abs(), rtol=1e-9)
+    # the hull relaxation is at least as tight as big-M
+    by = mi.set_index("formulation")
+    assert by.loc["hull", "root_value"] >= by.loc["bigm", "root_value"] - 1e-7
+    other = df[df["method"] != "miqp"]
+    assert other["formulation"].isna().all() and other["root_gap"].isna().all()
+    summary = pd.read_csv(out / "summary.csv")
+    assert {"formulation", "nodes_median", "root_gap_median"} <= set(summary.columns)
+    assert set(summary[summary["method"] == "miqp"]["formulation"]) == {"bigm", "hull"}
+    # the CLI documents every formulation; bad ones are reported
+    for bad in (["bnb:daqp:hull"], ["miqp:SCIP:convex"]):
+        assert main(argv[:-5] + bad + ["--out", str(tmp_path / "bad"), "--no-progress"]) == 2
+    import argparse
+
+    from hybridmpc.bench.cli import add_parser
+
+    text = add_parser(argparse.ArgumentParser().add_subparsers()).format_help()
+    assert all(f in text for f in FORMULATIONS)
+
+
+def test_rows_without_formulation_resume_as_bigm(tmp_path):
+    """A results file from before the formulation column: its miqp rows count as 'bigm' rows."""
+    spec = [default_spec("openloop", quick=True, horizons=[2], instances=1, variants=["exact"],
+                         methods=["miqp:SCIP", "bnb"])]
+    run_benchmark(tmp_path, spec, progress=False, report=False)
+    df = pd.read_csv(tmp_path / "openloop.csv")
+    old = df.drop(columns=["formulation", "root_value", "root_gap"])
+    old.to_csv(tmp_path / "openloop.csv", index=False)
+    again = run_benchmark(tmp_path, spec, progress=False, report=False)
+    assert again.ran == 0 and again.resumed == len(df)
+    back = pd.read_csv(tmp_path / "openloop.csv")
+    assert list(back[back["method"] == "miqp"]["formulation"]) == ["bigm"]
+    # the old 'nodes' of miqp rows was SCIP's LP iteration count: dropped, not passed off as nodes
+    assert back[back["method"] == "miqp"]["nodes"].isna().all()
+    from hybridmpc.bench.report import summarize
+
+    assert summarize(old)[lambda s: s["method"] == "miqp"]["nodes_median"].isna().all()

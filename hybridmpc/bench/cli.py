@@ -5,6 +5,8 @@ Examples
 ``hybridmpc bench --quick --out /tmp/q`` -- every suite on a small grid (well under a minute).
 ``hybridmpc bench --suite all --out benchmarks/results --jobs 2`` -- the full run.
 ``hybridmpc bench --suite scaling --out big --dask tcp://scheduler:8786`` -- on a Dask cluster.
+``hybridmpc bench --suite openloop --methods miqp:SCIP:bigm miqp:SCIP:hull --variants exact --out f``
+-- compare MIQP formulations (columns formulation, nodes, root_gap).
 
 A run stopped at any point (Ctrl-C, kill) keeps every finished row; the same command on the same
 ``--out`` finishes the rest.
@@ -36,7 +38,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--horizons", type=int, nargs="+", default=None,
                    help="horizons N (override every selected suite's grid)")
     p.add_argument("--methods", nargs="+", default=None,
-                   help="methods as name or name:solver (e.g. enumerate:daqp miqp:SCIP svd bnb linear); "
+                   help="methods as name or name:solver (e.g. enumerate:daqp miqp:SCIP svd bnb linear); miqp "
+                        "also as miqp:solver:formulation with formulation bigm (default), bigm-lp or hull "
+                        "(e.g. miqp:SCIP:hull; miqp::hull for every installed MIQP solver); "
                         "default: every registered method with each installed solver")
     p.add_argument("--variants", nargs="+", choices=("exact", "restricted"), default=None,
                    help="problem variants (default: both)")

@@ -39,7 +39,8 @@ def load(out: str | os.PathLike, suite: str) -> pd.DataFrame | None:
     if not path.exists():
         return None
     df = pd.read_csv(path, keep_default_na=True, dtype={"solver": str, "method": str, "variant": str,
-                                                         "status": str, "modes": str, "message": str})
+                                                         "status": str, "modes": str, "message": str,
+                                                         "formulation": str})
     return df
 
 
@@ -52,19 +53,41 @@ def _q(p: float):
     return f
 
 
+def _configs(df: pd.DataFrame) -> list[str]:
+    """The columns naming a configuration: method, solver and, in newer files, formulation."""
+    return ["method", "solver"] + (["formulation"] if "formulation" in df else [])
+
+
+def _with_formulation(df: pd.DataFrame) -> pd.DataFrame:
+    """``df`` with its ``formulation`` column as text ('' for methods without one); unchanged if absent."""
+    if "formulation" not in df:
+        return df
+    df = df.copy()
+    df["formulation"] = df["formulation"].fillna("").astype(str)
+    return df
+
+
 def summarize(df: pd.DataFrame) -> pd.DataFrame:
-    """Median and p95 by suite x method x solver x variant x horizon (x controller, closed loop).
+    """Median and p95 by suite x method x solver (x formulation) x variant x horizon (x controller).
 
     Columns: ``n`` rows, ``n_ok`` (status optimal/feasible/completed), ``n_time_limit``,
     ``n_skipped``, ``n_failed`` (any other status); ``solve_time_median_s`` and
     ``solve_time_p95_s`` over rows that ran (ok or time_limit; per-step medians for closed
     loops); ``gap_median``, ``gap_p95``, ``gap_max``, ``gap_min`` over ok rows;
-    ``build_time_median_s``; closed loops also ``cost_median``, ``settle_steps_median``,
-    ``step_time_p95_median_s``, ``step_time_max_s`` and ``fallback_rate_mean``.
+    ``build_time_median_s``; open loops with the newer columns also ``nodes_median`` and
+    ``root_gap_median`` over ok rows (NaN for methods that report none); closed loops also
+    ``cost_median``, ``settle_steps_median``, ``step_time_p95_median_s``, ``step_time_max_s`` and
+    ``fallback_rate_mean``. Files without a ``formulation`` column (older runs) are grouped
+    without it, and their 'miqp' ``nodes`` (then CVXPY's ``num_iters``, SCIP's LP iterations)
+    are not summarised.
     """
-    keys = ["suite", "method", "solver", "variant", "horizon"]
+    if "formulation" not in df and "nodes" in df:
+        df = df.copy()
+        df.loc[df["method"] == "miqp", "nodes"] = np.nan
+    df = _with_formulation(df)
+    keys = ["suite"] + _configs(df) + ["variant", "horizon"]
     if "controller" in df and df["controller"].notna().any():
-        keys.insert(2, "controller")
+        keys.insert(keys.index("variant"), "controller")
     rows = []
     for k, g in df.groupby(keys, sort=False, dropna=False):
         ok = g[g["status"].isin(OK_STATUSES)]
@@ -80,6 +103,10 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
                  gap_median=float(gp.median()) if len(gp) else np.nan, gap_p95=_q(95)(gp),
                  gap_max=float(gp.max()) if len(gp) else np.nan, gap_min=float(gp.min()) if len(gp) else np.nan,
                  build_time_median_s=float(pd.to_numeric(g["build_time_s"], errors="coerce").median()))
+        for col in ("nodes", "root_gap"):
+            if col in g and "settle_steps" not in g:
+                v = pd.to_numeric(ok[col], errors="coerce").dropna()
+                r[f"{col}_median"] = float(v.median()) if len(v) else np.nan
         if "settle_steps" in g:
             r.update(cost_median=float(pd.to_numeric(ok["cost"], errors="coerce").median()),
                      settle_steps_median=float(pd.to_numeric(ok["settle_steps"], errors="coerce").median()),
@@ -93,11 +120,12 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
 def ratios(summary: pd.DataFrame, baseline: tuple[str, str] = BASELINE) -> pd.DataFrame:
     """Median solve time of every configuration relative to ``baseline`` in the same run.
 
-    One row per (suite, variant, horizon, method, solver) of the open-loop suites where the
-    baseline ran: ``ratio`` = median time / baseline median time (below 1 is faster) and its
-    inverse ``speedup``. Absolute times drift on a shared machine; these ratios do much less.
+    One row per (suite, variant, horizon, method, solver[, formulation]) of the open-loop suites
+    where the baseline ran: ``ratio`` = median time / baseline median time (below 1 is faster)
+    and its inverse ``speedup``. Absolute times drift on a shared machine; these ratios do much
+    less.
     """
-    s = summary[summary["suite"].isin(["openloop", "scaling"])]
+    s = _with_formulation(summary[summary["suite"].isin(["openloop", "scaling"])])
     out = []
     for (suite, variant, N), g in s.groupby(["suite", "variant", "horizon"], sort=False):
         base = g[(g["method"] == baseline[0]) & (g["solver"] == baseline[1])]["solve_time_median_s"]
@@ -106,9 +134,11 @@ def ratios(summary: pd.DataFrame, baseline: tuple[str, str] = BASELINE) -> pd.Da
         b = float(base.iloc[0])
         for _, r in g.iterrows():
             t = r["solve_time_median_s"]
-            out.append({"suite": suite, "variant": variant, "horizon": N, "method": r["method"],
-                        "solver": r["solver"], "solve_time_median_s": t, "baseline": "/".join(baseline),
-                        "baseline_median_s": b, "ratio": t / b, "speedup": b / t if t and t > 0 else np.nan})
+            row = {"suite": suite, "variant": variant, "horizon": N, "method": r["method"], "solver": r["solver"]}
+            if "formulation" in r:
+                row["formulation"] = r["formulation"]
+            out.append(row | {"solve_time_median_s": t, "baseline": "/".join(baseline), "baseline_median_s": b,
+                              "ratio": t / b, "speedup": b / t if t and t > 0 else np.nan})
     return pd.DataFrame(out)
 
 
@@ -208,8 +238,8 @@ def _plt():
     return plt
 
 
-def _label(method: str, solver: str) -> str:
-    return f"{method} ({solver})"
+def _label(method: str, solver: str, formulation: str = "") -> str:
+    return f"{method} ({solver}" + (f", {formulation})" if formulation else ")")
 
 
 def plot_time(df: pd.DataFrame, path: str | os.PathLike, title: str = "") -> Path:
@@ -223,15 +253,15 @@ def plot_time(df: pd.DataFrame, path: str | os.PathLike, title: str = "") -> Pat
     variants = [v for v in ("exact", "restricted") if v in set(df["variant"])]
     fig, axes = plt.subplots(1, max(1, len(variants)), figsize=(5.5 * max(1, len(variants)), 4.2),
                              sharey=True, squeeze=False)
-    ran = df[df["status"].isin(OK_STATUSES + ("time_limit",))].copy()
+    ran = _with_formulation(df[df["status"].isin(OK_STATUSES + ("time_limit",))])
     ran["solve_time_s"] = pd.to_numeric(ran["solve_time_s"], errors="coerce")
     for ax, variant in zip(axes[0], variants):
         d = ran[ran["variant"] == variant]
-        for (m, s), g in d.groupby(["method", "solver"], sort=False):
+        for cfg, g in d.groupby(_configs(d), sort=False):
             st = g.groupby("horizon")["solve_time_s"]
             med, lo, hi = st.median(), st.quantile(0.05), st.quantile(0.95)
             tl = g.groupby("horizon")["status"].apply(lambda x: (x == "time_limit").any())
-            line, = ax.plot(med.index, med.values, marker="o", label=_label(m, s))
+            line, = ax.plot(med.index, med.values, marker="o", label=_label(*cfg))
             ax.fill_between(med.index, lo.values, hi.values, color=line.get_color(), alpha=0.15)
             if tl.any():
                 ax.plot(med.index[tl.values], med.values[tl.values], "o", mfc="white", color=line.get_color())
@@ -253,17 +283,21 @@ def plot_time(df: pd.DataFrame, path: str | os.PathLike, title: str = "") -> Pat
 def plot_gap(df: pd.DataFrame, path: str | os.PathLike, title: str = "") -> Path:
     """Distribution of the relative gap per method/solver and variant (symmetric log axis)."""
     plt = _plt()
-    ok = df[df["status"].isin(OK_STATUSES)].copy()
+    ok = _with_formulation(df[df["status"].isin(OK_STATUSES)])
     ok["gap"] = pd.to_numeric(ok["gap"], errors="coerce")
     ok = ok.dropna(subset=["gap"])
-    configs = list(dict.fromkeys(zip(ok["method"], ok["solver"])))
+    cols = _configs(ok)
+    configs = list(dict.fromkeys(zip(*(ok[c] for c in cols))))
     variants = [v for v in ("exact", "restricted") if v in set(ok["variant"])]
     fig, ax = plt.subplots(figsize=(max(5.0, 1.3 * len(configs) + 2), 4.2))
     width = 0.8 / max(1, len(variants))
     rng = np.random.default_rng(0)
     for j, variant in enumerate(variants):
         for i, cfg in enumerate(configs):
-            g = ok[(ok["variant"] == variant) & (ok["method"] == cfg[0]) & (ok["solver"] == cfg[1])]["gap"]
+            sel = ok["variant"] == variant
+            for c, v in zip(cols, cfg):
+                sel &= ok[c] == v
+            g = ok[sel]["gap"]
             if g.empty:
                 continue
             x = i + (j - (len(variants) - 1) / 2) * width
@@ -292,7 +326,7 @@ def plot_closedloop(traj: pd.DataFrame, path: str | os.PathLike, instance: int =
     enumeration, MIQP and branch and bound) are drawn once, with the others named in the label.
     """
     plt = _plt()
-    d = traj[traj["instance"] == instance]
+    d = _with_formulation(traj[traj["instance"] == instance])
     if d.empty:
         return None
     horizon = int(d["horizon"].min()) if horizon is None else horizon
@@ -300,14 +334,15 @@ def plot_closedloop(traj: pd.DataFrame, path: str | os.PathLike, instance: int =
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7.5, 6.0), sharex=True)
     for (ctrl, variant), grp in d.groupby(["controller", "variant"], sort=False):
         drawn: list[tuple[np.ndarray, list[str], Any]] = []
-        for (m, s), g in grp.groupby(["method", "solver"], sort=False):
+        for cfg, g in grp.groupby(_configs(grp), sort=False):
             y = g["y"].to_numpy(dtype=float)
+            name = "/".join(cfg[:2]) + (f":{cfg[2]}" if len(cfg) > 2 and cfg[2] else "")
             for ref_y, names, _ in drawn:
                 if len(ref_y) == len(y) and np.allclose(ref_y, y, rtol=0, atol=1e-6):
-                    names.append(f"{m}/{s}")
+                    names.append(name)
                     break
             else:
-                drawn.append((y, [f"{m}/{s}"], g))
+                drawn.append((y, [name], g))
         for y, names, g in drawn:
             label = f"{ctrl}" + ("" if variant == "none" else f" {variant}") + f" ({', '.join(names)})"
             line, = ax1.plot(g["k"], y, drawstyle="steps-post", label=label)

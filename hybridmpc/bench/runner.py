@@ -18,7 +18,9 @@ In each worker process every configuration (method, solver, variant, horizon) is
 there are at most :data:`~hybridmpc.bench.suites.SEQUENCE_CAP` sequences, the CVXPY/MLD model
 for 'miqp') and solved once untimed (``warmup_time_s``: lazily built caches, CVXPY's first
 compilation). ``solve_time_s`` is ``time.perf_counter`` around :meth:`HorizonProblem.solve`
-alone; ``method_time_s`` is the method's own timer (:attr:`Solution.solve_time`).
+alone; ``method_time_s`` is the method's own timer (:attr:`Solution.solve_time`). For 'miqp'
+rows the root relaxation of the row's formulation (``root_value``, ``root_gap``:
+:func:`hybridmpc.methods.miqp.root_relaxation`) is solved after the timed solve, untimed.
 """
 
 from __future__ import annotations
@@ -41,8 +43,8 @@ import numpy as np
 
 from ..errors import HybridMPCError, InfeasibleError, ModelError, SolverError
 from ..methods import METHODS, prepare
-from .suites import (EPS, SETTLE_TOL, SEQUENCE_CAP, SuiteSpec, Task, accepts_time_limit, make_problem,
-                     plan_suite, reference_task)
+from .suites import (DEFAULT_FORMULATION, EPS, SETTLE_TOL, SEQUENCE_CAP, SuiteSpec, Task, accepts_time_limit,
+                     make_problem, plan_suite, reference_task)
 
 __all__ = [
     "OPEN_COLUMNS", "CLOSED_COLUMNS", "REF_COLUMNS", "TRAJ_COLUMNS", "TIMING_COLUMNS", "KEY_COLUMNS",
@@ -52,7 +54,7 @@ __all__ = [
 # ----------------------------------------------------------------------------------------------
 # schema
 # ----------------------------------------------------------------------------------------------
-_BASE_KEY = ["suite", "method", "solver", "variant", "horizon", "instance", "seed"]
+_BASE_KEY = ["suite", "method", "solver", "formulation", "variant", "horizon", "instance", "seed"]
 #: Key columns of each output file: a row is finished when a row with its key is in the file.
 KEY_COLUMNS = {
     "openloop": _BASE_KEY + ["time_limit_s"],
@@ -64,8 +66,8 @@ KEY_COLUMNS = {
 #: Columns of ``openloop.csv`` and ``scaling.csv``.
 OPEN_COLUMNS = KEY_COLUMNS["openloop"] + [
     "x0", "u_prev", "n_sequences", "status", "cost", "exact_cost", "gap", "reference", "solve_time_s",
-    "method_time_s", "build_time_s", "warmup_time_s", "n_qp", "n_pruned", "nodes", "u0", "modes",
-    "violation", "message",
+    "method_time_s", "build_time_s", "warmup_time_s", "n_qp", "n_pruned", "nodes", "root_value", "root_gap", "u0",
+    "modes", "violation", "message",
 ]
 #: Columns of ``closedloop.csv``.
 CLOSED_COLUMNS = KEY_COLUMNS["closedloop"] + [
@@ -87,6 +89,15 @@ TIMING_COLUMNS = frozenset({
 })
 
 _COLUMNS = {"openloop": OPEN_COLUMNS, "scaling": OPEN_COLUMNS, "closedloop": CLOSED_COLUMNS}
+
+
+def _legacy_formulation(row: dict, header: Sequence[str]) -> None:
+    """Rows written before the ``formulation`` column: every 'miqp' row then was 'bigm', and its
+    ``nodes`` was CVXPY's ``num_iters`` (SCIP's LP iterations, not a node count): dropped."""
+    if "formulation" not in header and row.get("method") == "miqp":
+        row["formulation"] = DEFAULT_FORMULATION
+        if "nodes" in row:
+            row["nodes"] = ""
 
 
 def _fmt(v: Any) -> str:
@@ -139,12 +150,17 @@ class CsvStore:
     columns : list of str
     key_columns : list of str
         Subset of ``columns`` identifying a row.
+    fill : callable, optional
+        ``fill(row, header)`` completes a row read from a file whose header lacks some of
+        ``columns`` (rows of an older schema), before its key is taken.
     """
 
-    def __init__(self, path: Path, columns: Sequence[str], key_columns: Sequence[str]) -> None:
+    def __init__(self, path: Path, columns: Sequence[str], key_columns: Sequence[str],
+                 fill: Callable[[dict, Sequence[str]], None] | None = None) -> None:
         self.path = Path(path)
         self.columns = list(columns)
         self.key_columns = list(key_columns)
+        self.fill = fill
         self.rows: "OrderedDict[tuple[str, ...], dict[str, str]]" = OrderedDict()
         self.dropped = 0
         self._load()
@@ -191,6 +207,8 @@ class CsvStore:
                 continue
             row = dict(zip(header, rec))
             row = {c: row.get(c, "") for c in self.columns}
+            if self.fill is not None and header != self.columns:
+                self.fill(row, header)
             k = self.key(row)
             if k in self.rows:
                 self.dropped += 1
@@ -318,28 +336,56 @@ def _problem(variant: str, horizon: int) -> Any:
     return problem
 
 
-def _build(problem: Any, variant: str, horizon: int, method: str) -> float:
-    """Build what ``method`` needs once per worker; the seconds it took (cached thereafter)."""
+def _build(problem: Any, variant: str, horizon: int, method: str, formulation: str = "") -> float:
+    """Build what ``method`` needs once per worker; the seconds it took (cached thereafter).
+
+    For 'miqp' that is the MLD model of ``formulation`` ('bigm-lp' also builds the hull model
+    its LP bounds come from).
+    """
     total = _STATE["build"].get((variant, horizon, "problem"), 0.0)
     if method not in METHODS:  # e.g. the linear baseline: a single QP, nothing to build
         return total
-    key = (variant, horizon, method)
+    key = (variant, horizon, method, formulation)
     if key not in _STATE["build"]:
         t0 = time.perf_counter()
-        if method != "enumerate" or problem.n_sequences <= SEQUENCE_CAP:
+        if method == "miqp" and formulation:
+            from ..methods.miqp import model
+
+            model(problem.working, formulation)  # what the method solves (HorizonProblem.unit)
+            if formulation == "bigm-lp":
+                _ = model(problem.working, "hull").relaxation  # the LP bounds' polytope
+        elif method != "enumerate" or problem.n_sequences <= SEQUENCE_CAP:
             prepare(problem, method)
         _STATE["build"][key] = time.perf_counter() - t0
     return total + _STATE["build"][key]
 
 
 def _solve_options(task: Task) -> dict:
+    opts: dict[str, Any] = {}
     if task.time_limit is not None and accepts_time_limit(task.method):
-        return {"time_limit": float(task.time_limit)}
-    return {}
+        opts["time_limit"] = float(task.time_limit)
+    if task.formulation:
+        opts["formulation"] = task.formulation
+    return opts
+
+
+def _root(problem: Any, task: Task, cost: float | None, messages: list[str]) -> dict:
+    """``root_value`` and ``root_gap`` of a 'miqp' row: the relaxation of its formulation (untimed)."""
+    from ..methods.miqp import root_gap, root_relaxation
+
+    with _captured(messages):
+        try:
+            value = root_relaxation(problem, problem.theta(np.asarray(task.x0), task.u_prev),
+                                    task.formulation or DEFAULT_FORMULATION)
+        except Exception as exc:  # a diagnostic: never fail the row for it
+            messages.append(f"root relaxation: {type(exc).__name__}: {exc}")
+            value = float("nan")
+    return {"root_value": value, "root_gap": root_gap(cost, value)}
 
 
 def _row_base(task: Task) -> dict:
-    return {"suite": task.suite, "method": task.method, "solver": task.solver, "variant": task.variant,
+    return {"suite": task.suite, "method": task.method, "solver": task.solver, "formulation": task.formulation,
+            "variant": task.variant,
             "horizon": task.horizon, "instance": task.instance, "seed": task.seed,
             "time_limit_s": task.time_limit, "controller": task.controller, "steps": task.steps,
             "x0": task.x0, "u_prev": task.u_prev}
@@ -395,12 +441,14 @@ def _warm(key: tuple, fn: Callable[[], Any]) -> float:
 
 def _run_solve(task: Task) -> dict:
     problem = _problem(task.variant, task.horizon)
-    build = _build(problem, task.variant, task.horizon, task.method)
-    key = ("solve", task.variant, task.horizon, task.method, task.solver_arg, task.time_limit)
+    build = _build(problem, task.variant, task.horizon, task.method, task.formulation)
+    key = ("solve", task.variant, task.horizon, task.method, task.solver_arg, task.formulation, task.time_limit)
     warm = _warm(key, lambda: problem.solve(np.asarray(task.x0), task.u_prev, method=task.method,
                                             solver=task.solver_arg, **_solve_options(task)))
     messages: list[str] = []
     fields, wall = _solve_once(problem, task, messages)
+    if task.method == "miqp" and fields.get("cost") is not None:
+        fields.update(_root(problem, task, fields["cost"], messages))
     row = _row_base(task) | {"n_sequences": problem.n_sequences, "solve_time_s": wall, "build_time_s": build,
                              "warmup_time_s": warm} | fields
     row["message"] = "; ".join(messages)[:500]
@@ -425,7 +473,7 @@ def _run_closedloop(task: Task) -> dict:
 
     variant = "exact" if task.variant == "none" else task.variant
     problem = _problem(variant, task.horizon)
-    build = _build(problem, variant, task.horizon, task.method)
+    build = _build(problem, variant, task.horizon, task.method, task.formulation)
     messages: list[str] = []
     t0 = time.perf_counter()
     try:
@@ -439,7 +487,7 @@ def _run_closedloop(task: Task) -> dict:
     def once():
         ctrl(np.asarray(task.x0), task.u_prev)
 
-    key = ("closedloop", variant, task.horizon, task.method, task.solver_arg, task.controller)
+    key = ("closedloop", variant, task.horizon, task.method, task.solver_arg, task.formulation, task.controller)
     warm = _warm(key, once)
     ctrl.reset()
     status = "completed"
@@ -636,7 +684,8 @@ def _scaling_stop(task: Task, store: CsvStore) -> Task:
     if task.kind == "skip":
         return task
     hit = [int(r["horizon"]) for r in store.rows.values()
-           if r["method"] == task.method and r["solver"] == task.solver and r["variant"] == task.variant
+           if r["method"] == task.method and r["solver"] == task.solver
+           and r["formulation"] == _fmt(task.formulation) and r["variant"] == task.variant
            and r["seed"] == _fmt(task.seed) and r["time_limit_s"] == _fmt(task.time_limit)
            and r["status"] == "time_limit" and int(r["horizon"]) < task.horizon]
     if not hit:
@@ -644,7 +693,8 @@ def _scaling_stop(task: Task, store: CsvStore) -> Task:
     from dataclasses import replace
 
     tl = f"{task.time_limit:g} s " if task.time_limit is not None else ""
-    return replace(task, kind="skip", message=f"skipped: {task.method}/{task.solver} reached the {tl}time "
+    form = f":{task.formulation}" if task.formulation else ""
+    return replace(task, kind="skip", message=f"skipped: {task.method}/{task.solver}{form} reached the {tl}time "
                                               f"limit at N = {min(hit)} ({task.variant})")
 
 
@@ -711,12 +761,14 @@ def run_benchmark(out: str | os.PathLike, specs: Sequence[SuiteSpec], *, jobs: i
 
     try:
         for spec, waves in plans:
-            store = CsvStore(out / f"{spec.name}.csv", _COLUMNS[spec.name], KEY_COLUMNS[spec.name])
+            store = CsvStore(out / f"{spec.name}.csv", _COLUMNS[spec.name], KEY_COLUMNS[spec.name],
+                             fill=_legacy_formulation)
             stores.append(store)
             result.files[spec.name] = store.path
             traj = None
             if spec.name == "closedloop":
-                traj = CsvStore(out / "closedloop_trajectories.csv", TRAJ_COLUMNS, KEY_COLUMNS["trajectories"])
+                traj = CsvStore(out / "closedloop_trajectories.csv", TRAJ_COLUMNS, KEY_COLUMNS["trajectories"],
+                                fill=_legacy_formulation)
                 stores.append(traj)
                 result.files["trajectories"] = traj.path
             order = [store.key(_row_base(t)) for w in waves for t in w]

@@ -29,7 +29,8 @@ from ..errors import HybridMPCError, InfeasibleError, ModelError
 from ..problem import HorizonProblem
 
 __all__ = [
-    "EPS", "SETTLE_TOL", "VARIANTS", "SUITES", "SEQUENCE_CAP", "REFERENCE_TIME_LIMIT", "MethodConfig",
+    "EPS", "SETTLE_TOL", "VARIANTS", "SUITES", "SEQUENCE_CAP", "REFERENCE_TIME_LIMIT", "DEFAULT_FORMULATION",
+    "MethodConfig",
     "Instance", "Task", "SuiteSpec", "make_problem", "sample_instances", "available_methods",
     "parse_methods", "default_spec", "plan_suite", "sequence_bound_methods",
 ]
@@ -45,6 +46,8 @@ SUITES = ("openloop", "closedloop", "scaling")
 #: Methods that visit every mode sequence are skipped when the variant has more sequences than this
 #: (3^8 = 6561: the exact problem up to N = 8, the restricted one up to N = 12).
 SEQUENCE_CAP = 3 ** 8
+#: The MLD formulation of 'miqp' rows when none is named (``miqp``, ``miqp:SCIP``).
+DEFAULT_FORMULATION = "bigm"
 #: Per-solve time limit (seconds) of the reference solve when it cannot be done by enumeration.
 REFERENCE_TIME_LIMIT = 120.0
 #: Horizon at which sampled states are checked for feasibility (feasible at N implies feasible at
@@ -61,16 +64,19 @@ class MethodConfig:
     method : the method name.
     solver : the solver label written in the CSV (the backend the method reports using).
     solver_arg : what is passed as ``solver=`` (None: the method's default).
+    formulation : the MLD formulation of 'miqp' (:data:`hybridmpc.mld.FORMULATIONS`), passed as
+        ``formulation=``; '' for every other method.
     """
 
     method: str
     solver: str
     solver_arg: str | None = None
+    formulation: str = ""
 
     @property
     def label(self) -> str:
-        """``method/solver``."""
-        return f"{self.method}/{self.solver}"
+        """``method/solver`` (``method/solver:formulation`` when there is one)."""
+        return f"{self.method}/{self.solver}" + (f":{self.formulation}" if self.formulation else "")
 
 
 @dataclass(frozen=True)
@@ -91,7 +97,7 @@ class Task:
     suite : 'openloop', 'closedloop' or 'scaling'.
     kind : 'solve' (one horizon solve), 'closedloop' (one simulation), 'ref-solve' / 'ref-closedloop'
         (the exact reference of an instance), or 'skip' (a row written without running anything).
-    method, solver, solver_arg : the :class:`MethodConfig`.
+    method, solver, solver_arg, formulation : the :class:`MethodConfig`.
     variant : 'exact' or 'restricted' ('none' for the linear baseline).
     horizon, instance, seed : the problem size and the initial condition.
     x0, u_prev : the initial condition itself.
@@ -116,12 +122,15 @@ class Task:
     time_limit: float | None = None
     controller: str = ""
     message: str = ""
+    formulation: str = ""
 
     @property
     def config(self) -> str:
         """Human-readable configuration, shown by the progress bar."""
         ctrl = f"{self.controller}:" if self.controller and self.controller != self.method else ""
-        return f"{self.suite} {ctrl}{self.method}/{self.solver} {self.variant} N={self.horizon} #{self.instance}"
+        form = f":{self.formulation}" if self.formulation else ""
+        return (f"{self.suite} {ctrl}{self.method}/{self.solver}{form} {self.variant} N={self.horizon} "
+                f"#{self.instance}")
 
 
 @dataclass(frozen=True)
@@ -233,7 +242,8 @@ def available_methods(quick: bool = False) -> list[MethodConfig]:
     """Every method of :data:`hybridmpc.METHODS` with each solver worth comparing.
 
     'enumerate' with Clarabel and DAQP (Clarabel only when ``quick``), 'miqp' with every installed
-    MIQP solver, every other method with its default solver (discovered at run time).
+    MIQP solver in the default formulation ('bigm'), every other method with its default solver
+    (discovered at run time).
     """
     from ..methods import METHODS
     from ..methods.miqp import installed_miqp_solvers
@@ -244,14 +254,17 @@ def available_methods(quick: bool = False) -> list[MethodConfig]:
             for s in (("clarabel",) if quick else ("clarabel", "daqp")):
                 out.append(MethodConfig(name, s, s))
         elif name == "miqp":
-            out += [MethodConfig(name, s, s) for s in installed_miqp_solvers()]
+            out += [MethodConfig(name, s, s, DEFAULT_FORMULATION) for s in installed_miqp_solvers()]
         else:
             out.append(MethodConfig(name, _probe_solver(name, None), None))
     return out
 
 
 def parse_methods(tokens: Iterable[str] | None, quick: bool = False) -> tuple[list[MethodConfig], bool]:
-    """Method configurations from ``--methods`` tokens (``name`` or ``name:solver``).
+    """Method configurations from ``--methods`` tokens: ``name``, ``name:solver`` or ``miqp:solver:formulation``.
+
+    ``miqp:SCIP:hull`` is SCIP on the convex-hull formulation, ``miqp::hull`` every installed
+    MIQP solver on it; ``miqp`` and ``miqp:SCIP`` use the default formulation ('bigm').
 
     Returns
     -------
@@ -262,9 +275,11 @@ def parse_methods(tokens: Iterable[str] | None, quick: bool = False) -> tuple[li
     Raises
     ------
     ModelError
-        For an unknown method name.
+        For an unknown method name, a formulation given to a method other than 'miqp', or an
+        unknown formulation.
     """
     from ..methods import METHODS
+    from ..mld import FORMULATIONS
 
     if tokens is None:
         return available_methods(quick), True
@@ -272,20 +287,27 @@ def parse_methods(tokens: Iterable[str] | None, quick: bool = False) -> tuple[li
     out: list[MethodConfig] = []
     linear = False
     for tok in tokens:
-        name, _, solver = str(tok).partition(":")
+        name, _, rest = str(tok).partition(":")
+        solver, _, form = rest.partition(":")
         if name == "linear":
             linear = True
             continue
         if name not in METHODS:
             raise ModelError(f"methods: unknown method {name!r}; available: {sorted(METHODS) + ['linear']} "
-                             f"(optionally name:solver, e.g. enumerate:daqp, miqp:GUROBI)")
+                             f"(optionally name:solver, e.g. enumerate:daqp, miqp:GUROBI, and "
+                             f"miqp:solver:formulation, e.g. miqp:SCIP:hull)")
+        if form and name != "miqp":
+            raise ModelError(f"methods: {tok!r}: only miqp takes a formulation (miqp:solver:formulation)")
+        if form and form not in FORMULATIONS:
+            raise ModelError(f"methods: {tok!r}: unknown formulation {form!r}; expected one of "
+                             f"{sorted(FORMULATIONS)}")
         if solver:
             label = solver.upper() if name == "miqp" else solver
             cfg = MethodConfig(name, label if name in ("miqp", "enumerate") else _probe_solver(name, solver),
-                               label)
+                               label, (form or DEFAULT_FORMULATION) if name == "miqp" else "")
             out.append(cfg)
         else:
-            out += [c for c in defaults if c.method == name]
+            out += [replace(c, formulation=form) if form else c for c in defaults if c.method == name]
     seen: dict[MethodConfig, None] = {}
     for c in out:
         seen.setdefault(c, None)
@@ -366,7 +388,8 @@ def _task(spec: SuiteSpec, kind: str, cfg: MethodConfig, variant: str, N: int, i
           **kw) -> Task:
     return Task(suite=spec.name, kind=kind, method=cfg.method, solver=cfg.solver, solver_arg=cfg.solver_arg,
                 variant=variant, horizon=int(N), instance=inst.index, seed=spec.seed, x0=inst.x0,
-                u_prev=inst.u_prev, steps=spec.steps, time_limit=kw.pop("time_limit", spec.time_limit), **kw)
+                u_prev=inst.u_prev, steps=spec.steps, time_limit=kw.pop("time_limit", spec.time_limit),
+                formulation=cfg.formulation, **kw)
 
 
 def _capped(spec: SuiteSpec, cfg: MethodConfig, variant: str, N: int) -> str:
@@ -451,9 +474,9 @@ def reference_task(task: Task) -> Task:
     elif "bnb" in METHODS:
         cfg = MethodConfig("bnb", "daqp", None)
     else:
-        cfg = MethodConfig("miqp", "SCIP", "SCIP")
+        cfg = MethodConfig("miqp", "SCIP", "SCIP", DEFAULT_FORMULATION)
     return replace(task, suite="closedloop" if closed else "openloop",
                    kind="ref-closedloop" if closed else "ref-solve", method=cfg.method, solver=cfg.solver,
-                   solver_arg=cfg.solver_arg, variant=variant, controller="rhoptc" if closed else "",
+                   solver_arg=cfg.solver_arg, formulation=cfg.formulation, variant=variant, controller="rhoptc" if closed else "",
                    time_limit=REFERENCE_TIME_LIMIT if cfg.method == "miqp" else None, message="",
                    steps=task.steps if closed else 0)

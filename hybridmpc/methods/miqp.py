@@ -5,6 +5,12 @@ MOSEK are used when named and installed. The relative and absolute MIP gaps are 
 1e-9, and SCIP's feasibility tolerance to 1e-7, so that the answer is exact to about 1e-7
 relative: with SCIP's defaults, relative errors of 1e-5 were measured on states near the origin
 (small costs); at 1e-8 SCIP stalls on some states of the two-mode PWA example.
+
+The model is written in one of :data:`hybridmpc.mld.FORMULATIONS` (``formulation=``: 'bigm', the
+default, 'bigm-lp' or 'hull'); each is built once per problem and cached. Two diagnostics of a
+formulation are available: the root relaxation (:func:`root_relaxation`, the same model with
+``delta`` in [0, 1]) and its gap to the optimum (:func:`root_gap`), and the solver's
+branch-and-bound node count (:func:`node_count`).
 """
 
 from __future__ import annotations
@@ -14,14 +20,15 @@ import time
 import cvxpy as cp
 import numpy as np
 
-from ..bounds import big_m
+from ..bounds import BigM, big_m, lp_big_m
 from ..errors import ModelError, SolverError
-from ..mld import MLDModel
+from ..mld import MLDModel, check_formulation
 from ..problem import HorizonProblem, Solution
 from ..qp import solve_qp
 from ._common import check_options, finish, raise_infeasible
 
-__all__ = ["solve_miqp", "MIQP_SOLVERS", "installed_miqp_solvers"]
+__all__ = ["solve_miqp", "MIQP_SOLVERS", "installed_miqp_solvers", "model", "constants", "root_relaxation",
+           "root_gap", "node_count"]
 
 #: MIQP solvers known to the library, the options that tighten their gap, and the pip extra.
 MIQP_SOLVERS = {
@@ -66,16 +73,105 @@ def _merge(a: dict, b: dict) -> dict:
     return out
 
 
-def model(problem: HorizonProblem) -> MLDModel:
-    """The problem's MLD model, built on first use and cached."""
-    mld = problem.cache.get("mld")
+def model(problem: HorizonProblem, formulation: str = "bigm") -> MLDModel:
+    """The problem's MLD model in ``formulation``, built on first use and cached."""
+    key = f"mld:{check_formulation(formulation)}"
+    mld = problem.cache.get(key)
     if mld is None:
-        mld = problem.cache["mld"] = MLDModel(problem)
+        mld = problem.cache[key] = MLDModel(problem, formulation)
     return mld
 
 
+def node_count(solver: str, stats) -> float:
+    """The branch-and-bound node count of the last solve, from CVXPY's ``solver_stats``.
+
+    Parameters
+    ----------
+    solver : str
+        The CVXPY solver name.
+    stats : cvxpy.problems.problem.SolverStats
+
+    Returns
+    -------
+    float
+        SCIP: ``Model.getNTotalNodes()`` of the pyscipopt model that CVXPY keeps in
+        ``extra_stats["model"]`` (nodes of every run, restarts included; the root node counts,
+        so 1 means solved at the root). Gurobi: the model's ``NodeCount`` (CVXPY's
+        ``extra_stats`` is the gurobipy model; the root is not counted, 0 means solved at the
+        root). NaN for CPLEX and Xpress, whose CVXPY interfaces keep no solver object, and for
+        MOSEK, whose ``extra_stats`` holds iteration counts only (``num_iters`` adds the number
+        of relaxations to them), and whenever the count cannot be read.
+    """
+    extra = getattr(stats, "extra_stats", None)
+    try:
+        if solver == "SCIP" and isinstance(extra, dict) and "model" in extra:
+            return float(extra["model"].getNTotalNodes())
+        if solver == "GUROBI" and extra is not None:
+            return float(extra.NodeCount)
+    except Exception:  # a freed or foreign model object: no count, not an error
+        pass
+    return float("nan")
+
+
+def root_gap(cost: float, root_value: float) -> float:
+    """``(cost - root_value) / max(|cost|, 1e-12)``: how far the relaxation is below the optimum."""
+    if cost is None or root_value is None or not (np.isfinite(cost) and np.isfinite(root_value)):
+        return float("nan")
+    return (float(cost) - float(root_value)) / max(abs(float(cost)), 1e-12)
+
+
+def _solve_relaxation(mld: MLDModel) -> float:
+    relaxed = mld.relaxation
+    try:
+        relaxed.solve(solver="CLARABEL")
+    except cp.error.SolverError:
+        return float("nan")
+    if relaxed.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+        return float("nan")
+    return float(relaxed.value)
+
+
+def constants(problem: HorizonProblem, theta: np.ndarray, formulation: str = "bigm") -> BigM:
+    """The big-M constants and boxes of ``formulation`` at ``theta``.
+
+    :func:`hybridmpc.bounds.big_m` (boxes) for 'bigm' and 'hull' (which uses only the boxes),
+    :func:`hybridmpc.bounds.lp_big_m` (LP bounds) for 'bigm-lp'.
+    """
+    bigm = big_m(problem, theta)
+    if check_formulation(formulation) == "bigm-lp" and not bigm.empty:
+        bigm = lp_big_m(problem, theta, bigm)
+    return bigm
+
+
+def root_relaxation(problem: HorizonProblem, theta: np.ndarray, formulation: str = "bigm") -> float:
+    """The optimal value of the continuous relaxation of the MIQP at ``theta``.
+
+    The same CVXPY model as :func:`solve_miqp` (same formulation, constants and boxes set for
+    ``theta``) with the binaries relaxed to ``0 <= delta <= 1``: a convex QP, solved by Clarabel.
+    It is what the MIQP solver's branch and bound starts from (before its own presolve and
+    cuts), so ``(V* - root) / V*`` measures how tight a formulation is. The relaxed model is
+    built once per problem and formulation (DPP, parameters shared with the MIQP). Like the
+    methods, it works on ``problem.working`` (:attr:`HorizonProblem.unit`); the value is
+    returned in the caller's units.
+
+    Returns
+    -------
+    float
+        The relaxed optimum; NaN when Clarabel fails or the box is empty.
+    """
+    unit = problem.unit
+    working, theta = problem.working, np.asarray(theta, dtype=float) / unit
+    mld = model(working, formulation)
+    bigm = constants(working, theta, formulation)
+    if bigm.empty:
+        return float("nan")
+    mld.set_state(theta, bigm)
+    return _solve_relaxation(mld) * unit ** 2
+
+
 def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = None,
-               time_limit: float | None = None, polish: bool = True, **options) -> Solution:
+               time_limit: float | None = None, polish: bool = True, formulation: str = "bigm",
+               root: bool = False, **options) -> Solution:
     """Solve the MLD model as one MIQP.
 
     Parameters
@@ -87,23 +183,38 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
     polish : bool
         Take the inputs from the exact QP of the mode sequence the MIQP picked (see
         :func:`_polish`); its time is included in ``solve_time``.
+    formulation : {'bigm', 'bigm-lp', 'hull'}
+        The MLD formulation (:data:`hybridmpc.mld.FORMULATIONS`); same optimum, different
+        relaxation. The LP bounds of 'bigm-lp' (:func:`hybridmpc.bounds.lp_big_m`) are part of
+        the method: their time is in ``solve_time`` and is taken off ``time_limit``.
+    root : bool
+        Also solve the continuous relaxation (:func:`root_relaxation`, one Clarabel QP) and
+        report ``root_value`` and ``root_gap`` in ``extra``; its time is not in ``solve_time``.
+        Like the other cost-valued entries of ``extra``, ``root_value`` is in the units of the
+        problem the method solved (``problem.working``); ``root_gap`` is relative.
 
     Notes
     -----
-    ``extra`` carries the big-M constants used (:class:`hybridmpc.bounds.BigM`), the native
-    status, the solver's own objective value and the node count where the backend reports it.
+    ``extra`` carries the formulation, the big-M constants and boxes used
+    (:class:`hybridmpc.bounds.BigM`), the native status, the solver's own objective value,
+    ``nodes`` (:func:`node_count`: SCIP and Gurobi; NaN for the others) and, with ``root``,
+    ``root_value`` and ``root_gap = (cost - root_value) / max(|cost|, 1e-12)`` of the returned
+    cost (:func:`root_gap`).
     """
     check_options("miqp", options, ())
+    if not isinstance(root, (bool, np.bool_)):
+        raise ModelError(f"root: expected True or False, got {root!r}")
+    formulation = check_formulation(formulation)
     name = _resolve_solver(solver)
-    mld = model(problem)
-    bigm = big_m(problem, theta)
+    mld = model(problem, formulation)
+    t0 = time.perf_counter()
+    bigm = constants(problem, theta, formulation)  # timed: the LP bounds of 'bigm-lp' are part of the method
     if bigm.empty:
         raise_infeasible(problem, theta, "the rate limit and the terminal constraint leave no input box")
     mld.set_state(theta, bigm)
     opts = MIQP_SOLVERS[name][0]
-    if time_limit is not None:
-        opts = _merge(opts, _TIME_LIMIT[name](float(time_limit)))
-    t0 = time.perf_counter()
+    if time_limit is not None:  # the limit is on the whole solve: the LP bounds' time is taken off it
+        opts = _merge(opts, _TIME_LIMIT[name](max(float(time_limit) - (time.perf_counter() - t0), 1e-3)))
     try:
         mld.problem.solve(solver=name, **opts)
     except cp.error.SolverError as exc:
@@ -123,17 +234,21 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
         out_status = "user_limit"
     else:
         raise SolverError(f"{name} returned status {status!r} at theta = {theta.tolist()}")
-    stats = mld.problem.solver_stats
+    nodes = node_count(name, mld.problem.solver_stats)
     sequence = np.argmax(mld.delta.value, axis=1)
     inputs = np.asarray(mld.u.value, dtype=float)
+    objective = float(mld.problem.value)
     t1 = time.perf_counter()
     polished = _polish(problem, theta, sequence) if polish else None
     elapsed += time.perf_counter() - t1
-    extra = {"big_m": bigm, "native_status": status, "objective": float(mld.problem.value),
-             "nodes": getattr(stats, "num_iters", None), "polished": polished is not None,
-             "unpolished_inputs": inputs}
-    return finish(problem, theta, inputs if polished is None else polished, sequence, method="miqp", solver=name,
-                  status=out_status, solve_time=elapsed, n_sequences=problem.n_sequences, extra=extra)
+    extra = {"formulation": formulation, "big_m": bigm, "native_status": status, "objective": objective,
+             "nodes": nodes, "polished": polished is not None, "unpolished_inputs": inputs}
+    sol = finish(problem, theta, inputs if polished is None else polished, sequence, method="miqp", solver=name,
+                 status=out_status, solve_time=elapsed, n_sequences=problem.n_sequences, extra=extra)
+    if root:
+        sol.extra["root_value"] = value = _solve_relaxation(mld)
+        sol.extra["root_gap"] = root_gap(sol.cost, value)
+    return sol
 
 
 def _polish(problem: HorizonProblem, theta: np.ndarray, sequence) -> np.ndarray | None:
