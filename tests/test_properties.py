@@ -231,7 +231,7 @@ FAST_EXACT = tuple(m for m in hm.EXACT_METHODS if m not in ("enumerate", "miqp")
 
 
 # Reproducers of the library bugs these properties found. The first three are fixed (commit
-# ba79ab9) and kept as regression examples; the last is still open (xfail below).
+# ba79ab9) and kept as regression examples, the fourth (MIQP feasibility tolerance) in this stop.
 def _zero_plant_problem(r, l, N, Q, R=1.0, rate=1.0):
     plant = hm.LinearPlant(np.zeros((2, 2)), [1.0, 0.0])
     return hm.HorizonProblem(hm.BacklashSystem(plant, hm.Backlash(1.0, r, l)), N, Q, R, rate)
@@ -250,14 +250,12 @@ BUG_BNB_SINGULAR = (_zero_plant_problem(0.1, -0.1, 4, np.zeros((3, 3))).restrict
 #: relative below the optimum 0.01 (not polished on the mode sequence's QP).
 BUG_MIQP_ACCURACY = (_zero_plant_problem(1.0, -0.1, 2, np.diag([0.0, 1.0, 0.0])), (np.array([0.0625, 0.0, 0.0]), 0.0))
 
-#: (open) miqp: a problem infeasible by 3e-8 (u_0 = l = -(1 + 3e-8) needed, |du| <= 1) is 'solved' by SCIP.
+#: (fixed) miqp: a problem infeasible by 3e-8 (u_0 = l = -(1 + 3e-8) needed, |du| <= 1) was 'solved' by
+#: SCIP within its feastol 1e-7: u = [-1] (z_1 = 3e-8) passed finish's 1e-6 check, status 'optimal', while
+#: enumerate, bnb and svd raise InfeasibleError; at N = 2 the same data gave a cost of 2.0 below the exact
+#: optimum 2.668 through a sequence infeasible by 2.3e-9. Now such a sequence is excluded by a no-good
+#: cut and the MIQP solved again.
 BUG_MIQP_FEASTOL = (_zero_plant_problem(1.0 + 3e-8, -(1.0 + 3e-8), 1, np.eye(3)), (np.array([1.0, 0.0, 0.0]), 0.0))
-BUG_MIQP_FEASTOL_REASON = (
-    "miqp: infeasibility does not agree with the other methods within SCIP's feastol 1e-7: z_1 = 0 needs "
-    "u_0 = l = -(1 + 3e-8) but |u_0 - u_prev| <= 1; enumerate, bnb and svd raise InfeasibleError, miqp "
-    "returns u = [-1] (z_1 = 3e-8, accepted by finish's 1e-6 check) with status 'optimal' (the polish "
-    "finds the sequence's QP infeasible and falls back to SCIP's inputs); the same at N = 2 gives a cost "
-    "2.0 below the exact optimum 2.668 through a sequence that is infeasible by 2.3e-9")
 
 
 @settings(max_examples=150, **FAST)
@@ -324,10 +322,18 @@ def test_miqp_relative_accuracy():
     _check_exact(problem, x0, u_prev, ("miqp",))
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=BUG_MIQP_FEASTOL_REASON)
 def test_miqp_infeasibility_agrees_at_the_feasibility_boundary():
     problem, (x0, u_prev) = BUG_MIQP_FEASTOL
     _check_exact(problem, x0, u_prev, ("miqp",))
+
+
+def test_miqp_excludes_sequences_feasible_only_within_its_tolerance():
+    problem = _zero_plant_problem(1.0 + 3e-8, -(1.0 + 3e-8), 2, np.eye(3))
+    x0, u_prev = BUG_MIQP_FEASTOL[1]
+    exact = problem.solve(x0, u_prev, method="enumerate")
+    sol = problem.solve(x0, u_prev, method="miqp")
+    assert sol.cost == pytest.approx(exact.cost, rel=1e-6)
+    assert sol.extra["excluded_sequences"], "the first sequence SCIP picks is infeasible by 2.3e-9"
 
 
 # the long profile starts from the reproducers
@@ -348,7 +354,6 @@ def test_exact_methods_agree_on_the_restricted_problem_long(problem, state):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=BUG_MIQP_FEASTOL_REASON)
 @settings(max_examples=100, **LONG)
 @given(backlash_problems(horizons=(1, 2, 3)), states())
 @example(*BUG_MIQP_FEASTOL)

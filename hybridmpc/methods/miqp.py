@@ -240,9 +240,19 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
     objective = float(mld.problem.value)
     t1 = time.perf_counter()
     polished = _polish(problem, theta, sequence) if polish else None
+    excluded: list[tuple[int, ...]] = []
+    while polish and polished is None and out_status == "optimal" and not _strictly_feasible(problem, theta, inputs):
+        # the solver's sequence is feasible only within its tolerance: exclude it and re-solve
+        excluded.append(tuple(int(m) + 1 for m in sequence))
+        if len(excluded) > MAX_EXCLUDED:
+            raise SolverError(f"{name}: {len(excluded)} mode sequences in a row were feasible only within the "
+                              f"solver's tolerance at theta = {theta.tolist()}: {excluded}")
+        sequence, inputs, objective = _resolve_without(mld, excluded, name, opts, problem, theta)
+        polished = _polish(problem, theta, sequence)
     elapsed += time.perf_counter() - t1
     extra = {"formulation": formulation, "big_m": bigm, "native_status": status, "objective": objective,
-             "nodes": nodes, "polished": polished is not None, "unpolished_inputs": inputs}
+             "nodes": nodes, "polished": polished is not None, "unpolished_inputs": inputs,
+             "excluded_sequences": excluded}
     sol = finish(problem, theta, inputs if polished is None else polished, sequence, method="miqp", solver=name,
                  status=out_status, solve_time=elapsed, n_sequences=problem.n_sequences, extra=extra)
     if root:
@@ -251,13 +261,50 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
     return sol
 
 
+#: Mode sequences excluded in a row (see :func:`_resolve_without`) before :func:`solve_miqp` gives up.
+MAX_EXCLUDED = 20
+
+
+def _strictly_feasible(problem: HorizonProblem, theta: np.ndarray, inputs: np.ndarray) -> bool:
+    """Whether the solver's own inputs meet the constraints to DAQP's primal tolerance (1e-9,
+    relative to the data's scale), the accuracy at which the other methods decide feasibility."""
+    ev = problem.evaluate_theta(theta, inputs)
+    return ev.violation <= 1e-3 * problem.feasibility_tol(theta[1:], theta[0])
+
+
+def _resolve_without(mld: MLDModel, excluded: list[tuple[int, ...]], name: str, opts: dict,
+                     problem: HorizonProblem, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Re-solve the MIQP with no-good cuts ``sum_j delta[j, s_j] <= N - 1`` for each excluded sequence.
+
+    Used when the solver's sequence is infeasible in its exact QP (16)-(17) and its inputs violate
+    the constraints by more than DAQP's tolerance: the solver leaned on its feasibility tolerance
+    (SCIP: 1e-7), and a problem infeasible by less than that, or a cheaper sequence infeasible by
+    less than that, would otherwise come back as 'optimal'. Rare; each re-solve compiles a new
+    CVXPY problem (the cuts change its structure). Returns the new sequence, inputs and objective.
+    """
+    N = problem.horizon
+    cuts = [cp.sum(cp.hstack([mld.delta[j, s - 1] for j, s in enumerate(seq)])) <= N - 1 for seq in excluded]
+    cut_problem = cp.Problem(mld.problem.objective, mld.problem.constraints + cuts)
+    try:
+        cut_problem.solve(solver=name, **opts)
+    except cp.error.SolverError as exc:
+        raise SolverError(f"{name} failed on the MIQP with {len(excluded)} sequences excluded: {exc}") from exc
+    if cut_problem.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+        raise_infeasible(problem, theta, f"{name}'s mode sequences {excluded} meet the constraints only within its "
+                                         f"feasibility tolerance, and none other is feasible")
+    if cut_problem.status != cp.OPTIMAL or mld.u.value is None:
+        raise SolverError(f"{name} returned status {cut_problem.status!r} with {len(excluded)} sequences excluded")
+    return (np.argmax(mld.delta.value, axis=1), np.asarray(mld.u.value, dtype=float), float(cut_problem.value))
+
+
 def _polish(problem: HorizonProblem, theta: np.ndarray, sequence) -> np.ndarray | None:
     """The exact inputs of the MIQP's mode sequence: its condensed QP (16)-(17), solved by DAQP.
 
     The MIQP solver's continuous answer is only as accurate as its feasibility tolerance (it can
     gain cost by violating a constraint by 1e-7); the mode sequence it picked is kept and the
-    inputs are taken from that sequence's QP. None when that QP is infeasible (the solver's
-    answer leaned on its tolerance): the solver's own inputs are then returned.
+    inputs are taken from that sequence's QP. None when that QP is infeasible: the solver's
+    answer leaned on its tolerance; unless its inputs are feasible to 1e-9 anyway, the sequence
+    is then excluded and the MIQP solved again (:func:`_resolve_without`).
     """
     qp = problem.condenser.qp(tuple(int(s) for s in sequence))
     if not qp.admits(theta):
