@@ -281,7 +281,7 @@ def test_formulation_columns(tmp_path):
 def test_rows_without_formulation_resume_as_bigm(tmp_path):
     """A results file from before the formulation column: its miqp rows count as 'bigm' rows."""
     spec = [default_spec("openloop", quick=True, horizons=[2], instances=1, variants=["exact"],
-                         methods=["miqp:SCIP", "bnb"])]
+                         methods=["miqp:SCIP:bigm", "bnb"])]
     run_benchmark(tmp_path, spec, progress=False, report=False)
     df = pd.read_csv(tmp_path / "openloop.csv")
     old = df.drop(columns=["formulation", "root_value", "root_gap"])

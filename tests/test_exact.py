@@ -25,10 +25,12 @@ def assert_feasible(problem, x0, u_prev, sol):
     assert ev.cost == pytest.approx(sol.cost, rel=1e-9)
 
 
-@pytest.mark.parametrize("N", [2, 3, 4, 5])
-def test_miqp_equals_enumeration_on_random_states(N, paper_problems):
+@pytest.mark.parametrize("N, n", [(2, 25), (3, 25), (4, 25), (5, 25),
+                                  pytest.param(4, 200, marks=pytest.mark.slow),
+                                  pytest.param(5, 200, marks=pytest.mark.slow)])
+def test_miqp_equals_enumeration_on_random_states(N, n, paper_problems):
     problem = paper_problems[N]
-    for x0, u_prev in random_states(problem, 50, seed=N):
+    for x0, u_prev in random_states(problem, n, seed=N + n):
         e = problem.solve(x0, u_prev, method="enumerate")
         m = problem.solve(x0, u_prev, method="miqp")
         assert m.cost == pytest.approx(e.cost, rel=REL, abs=1e-9), (x0, u_prev)

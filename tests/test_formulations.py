@@ -6,17 +6,17 @@ import pytest
 import hybridmpc as hm
 from hybridmpc.bounds import big_m, lp_big_m
 from hybridmpc.examples import saturated_input, seron2005, two_mode_pwa
-from hybridmpc.methods.miqp import installed_miqp_solvers, model, root_gap, root_relaxation
+from hybridmpc.methods.miqp import default_formulation, installed_miqp_solvers, model, root_gap, root_relaxation
 from hybridmpc.mld import FORMULATIONS, MLDModel
 
 from conftest import random_states
 
 REL = 1e-6
-#: States per N (SCIP takes about 1 s per solve at N = 5); 'bigm' is cross-checked on 50 states per N
-#: in test_exact.py, and the slow test below runs the others on 40 states at N = 4, 5.
+#: States per N (SCIP takes about 1 s per solve at N = 5); the default formulation is cross-checked
+#: on 25 states per N in test_exact.py, and the slow test below runs the others on 40 states at N = 4, 5.
 STATES = {2: 5, 3: 5, 4: 3, 5: 2}
-#: The formulations besides the default 'bigm' (which test_exact.py covers).
-OTHERS = [f for f in FORMULATIONS if f != "bigm"]
+#: The formulations besides SCIP's default ('hull', which test_exact.py covers).
+OTHERS = [f for f in FORMULATIONS if f != default_formulation("SCIP")]
 
 
 def _other_states(problem, n, seed):
@@ -119,7 +119,8 @@ def test_models_are_dpp_and_cached_per_formulation(paper_problems):
 def test_root_is_off_by_default(paper_problems):
     sol = paper_problems[2].solve([0.0, 1.0, 1.0], 0.0, method="miqp")
     assert "root_value" not in sol.extra and "root_gap" not in sol.extra
-    assert sol.extra["formulation"] == "bigm"
+    assert sol.extra["formulation"] == default_formulation("SCIP") == "hull"
+    assert default_formulation("GUROBI") == "bigm"
 
 
 def test_bad_formulation_is_reported(paper_problems):

@@ -43,7 +43,8 @@ import numpy as np
 
 from ..errors import HybridMPCError, InfeasibleError, ModelError, SolverError
 from ..methods import METHODS, prepare
-from .suites import (DEFAULT_FORMULATION, EPS, SETTLE_TOL, SEQUENCE_CAP, SuiteSpec, Task, accepts_time_limit,
+from ..methods.miqp import default_formulation
+from .suites import (LEGACY_FORMULATION, EPS, SETTLE_TOL, SEQUENCE_CAP, SuiteSpec, Task, accepts_time_limit,
                      make_problem, plan_suite, reference_task)
 
 __all__ = [
@@ -95,7 +96,7 @@ def _legacy_formulation(row: dict, header: Sequence[str]) -> None:
     """Rows written before the ``formulation`` column: every 'miqp' row then was 'bigm', and its
     ``nodes`` was CVXPY's ``num_iters`` (SCIP's LP iterations, not a node count): dropped."""
     if "formulation" not in header and row.get("method") == "miqp":
-        row["formulation"] = DEFAULT_FORMULATION
+        row["formulation"] = LEGACY_FORMULATION
         if "nodes" in row:
             row["nodes"] = ""
 
@@ -376,7 +377,7 @@ def _root(problem: Any, task: Task, cost: float | None, messages: list[str]) -> 
     with _captured(messages):
         try:
             value = root_relaxation(problem, problem.theta(np.asarray(task.x0), task.u_prev),
-                                    task.formulation or DEFAULT_FORMULATION)
+                                    task.formulation or default_formulation(task.solver))
         except Exception as exc:  # a diagnostic: never fail the row for it
             messages.append(f"root relaxation: {type(exc).__name__}: {exc}")
             value = float("nan")

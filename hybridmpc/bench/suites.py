@@ -26,10 +26,11 @@ import numpy as np
 
 from .. import examples
 from ..errors import HybridMPCError, InfeasibleError, ModelError
+from ..methods.miqp import default_formulation
 from ..problem import HorizonProblem
 
 __all__ = [
-    "EPS", "SETTLE_TOL", "VARIANTS", "SUITES", "SEQUENCE_CAP", "REFERENCE_TIME_LIMIT", "DEFAULT_FORMULATION",
+    "EPS", "SETTLE_TOL", "VARIANTS", "SUITES", "SEQUENCE_CAP", "REFERENCE_TIME_LIMIT", "LEGACY_FORMULATION",
     "MethodConfig",
     "Instance", "Task", "SuiteSpec", "make_problem", "sample_instances", "available_methods",
     "parse_methods", "default_spec", "plan_suite", "sequence_bound_methods",
@@ -46,8 +47,8 @@ SUITES = ("openloop", "closedloop", "scaling")
 #: Methods that visit every mode sequence are skipped when the variant has more sequences than this
 #: (3^8 = 6561: the exact problem up to N = 8, the restricted one up to N = 12).
 SEQUENCE_CAP = 3 ** 8
-#: The MLD formulation of 'miqp' rows when none is named (``miqp``, ``miqp:SCIP``).
-DEFAULT_FORMULATION = "bigm"
+#: The MLD formulation of 'miqp' rows written before the ``formulation`` column existed.
+LEGACY_FORMULATION = "bigm"
 #: Per-solve time limit (seconds) of the reference solve when it cannot be done by enumeration.
 REFERENCE_TIME_LIMIT = 120.0
 #: Horizon at which sampled states are checked for feasibility (feasible at N implies feasible at
@@ -242,7 +243,7 @@ def available_methods(quick: bool = False) -> list[MethodConfig]:
     """Every method of :data:`hybridmpc.METHODS` with each solver worth comparing.
 
     'enumerate' with Clarabel and DAQP (Clarabel only when ``quick``), 'miqp' with every installed
-    MIQP solver in the default formulation ('bigm'), every other method with its default solver
+    MIQP solver in its default formulation (:func:`hybridmpc.methods.miqp.default_formulation`), every other method with its default solver
     (discovered at run time).
     """
     from ..methods import METHODS
@@ -254,7 +255,7 @@ def available_methods(quick: bool = False) -> list[MethodConfig]:
             for s in (("clarabel",) if quick else ("clarabel", "daqp")):
                 out.append(MethodConfig(name, s, s))
         elif name == "miqp":
-            out += [MethodConfig(name, s, s, DEFAULT_FORMULATION) for s in installed_miqp_solvers()]
+            out += [MethodConfig(name, s, s, default_formulation(s)) for s in installed_miqp_solvers()]
         else:
             out.append(MethodConfig(name, _probe_solver(name, None), None))
     return out
@@ -264,7 +265,7 @@ def parse_methods(tokens: Iterable[str] | None, quick: bool = False) -> tuple[li
     """Method configurations from ``--methods`` tokens: ``name``, ``name:solver`` or ``miqp:solver:formulation``.
 
     ``miqp:SCIP:hull`` is SCIP on the convex-hull formulation, ``miqp::hull`` every installed
-    MIQP solver on it; ``miqp`` and ``miqp:SCIP`` use the default formulation ('bigm').
+    MIQP solver on it; ``miqp`` and ``miqp:SCIP`` use the solver's default formulation.
 
     Returns
     -------
@@ -304,7 +305,7 @@ def parse_methods(tokens: Iterable[str] | None, quick: bool = False) -> tuple[li
         if solver:
             label = solver.upper() if name == "miqp" else solver
             cfg = MethodConfig(name, label if name in ("miqp", "enumerate") else _probe_solver(name, solver),
-                               label, (form or DEFAULT_FORMULATION) if name == "miqp" else "")
+                               label, (form or default_formulation(label)) if name == "miqp" else "")
             out.append(cfg)
         else:
             out += [replace(c, formulation=form) if form else c for c in defaults if c.method == name]
@@ -474,7 +475,7 @@ def reference_task(task: Task) -> Task:
     elif "bnb" in METHODS:
         cfg = MethodConfig("bnb", "daqp", None)
     else:
-        cfg = MethodConfig("miqp", "SCIP", "SCIP", DEFAULT_FORMULATION)
+        cfg = MethodConfig("miqp", "SCIP", "SCIP", default_formulation("SCIP"))
     return replace(task, suite="closedloop" if closed else "openloop",
                    kind="ref-closedloop" if closed else "ref-solve", method=cfg.method, solver=cfg.solver,
                    solver_arg=cfg.solver_arg, formulation=cfg.formulation, variant=variant, controller="rhoptc" if closed else "",

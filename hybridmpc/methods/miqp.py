@@ -27,18 +27,26 @@ from ..problem import HorizonProblem, Solution
 from ..qp import solve_qp
 from ._common import check_options, finish, raise_infeasible
 
-__all__ = ["solve_miqp", "MIQP_SOLVERS", "installed_miqp_solvers", "model", "constants", "root_relaxation",
+__all__ = ["solve_miqp", "MIQP_SOLVERS", "DEFAULT_FORMULATIONS", "default_formulation", "installed_miqp_solvers", "model", "constants", "root_relaxation",
            "root_gap", "node_count"]
 
 #: MIQP solvers known to the library, the options that tighten their gap, and the pip extra.
 MIQP_SOLVERS = {
-    "SCIP": ({"scip_params": {"limits/gap": 1e-9, "limits/absgap": 1e-10, "numerics/feastol": 1e-7}},
+    # SCIP's aggregation (c-MIR) separator is off: on the Section 4 problem it took 0.98 s of a
+    # 1.25 s solve at the root and closed no more of the gap (benchmarks/formulations)
+    "SCIP": ({"scip_params": {"limits/gap": 1e-9, "limits/absgap": 1e-10, "numerics/feastol": 1e-7,
+                              "separating/aggregation/freq": -1}},
              "pyscipopt"),
     "GUROBI": ({"MIPGap": 1e-9, "MIPGapAbs": 1e-10}, "gurobipy"),
     "CPLEX": ({"cplex_params": {"mip.tolerances.mipgap": 1e-9, "mip.tolerances.absmipgap": 1e-10}}, "cplex"),
     "XPRESS": ({"miprelstop": 1e-9, "mipabsstop": 1e-10}, "xpress"),
     "MOSEK": ({"mosek_params": {"MSK_DPAR_MIO_TOL_REL_GAP": 1e-9, "MSK_DPAR_MIO_TOL_ABS_GAP": 1e-10}}, "mosek"),
 }
+
+#: The formulation each solver is fastest on when none is named (measured on the Section 4
+#: problem, benchmarks/formulations): SCIP on 'hull' (with the aggregation separator off, 2.7-4.7x
+#: faster than on 'bigm'), every other solver on 'bigm' (Gurobi: 'hull' 20-25 % slower).
+DEFAULT_FORMULATIONS = {"SCIP": "hull"}
 
 _TIME_LIMIT = {
     "SCIP": lambda t: {"scip_params": {"limits/time": t}},
@@ -73,8 +81,14 @@ def _merge(a: dict, b: dict) -> dict:
     return out
 
 
-def model(problem: HorizonProblem, formulation: str = "bigm") -> MLDModel:
-    """The problem's MLD model in ``formulation``, built on first use and cached."""
+def default_formulation(solver: str | None = None) -> str:
+    """The formulation ``solve_miqp`` uses for ``solver`` (default SCIP) when none is named."""
+    return DEFAULT_FORMULATIONS.get("SCIP" if solver is None else str(solver).upper(), "bigm")
+
+
+def model(problem: HorizonProblem, formulation: str | None = None) -> MLDModel:
+    """The problem's MLD model in ``formulation`` (SCIP's default when None), built on first use and cached."""
+    formulation = default_formulation() if formulation is None else formulation
     key = f"mld:{check_formulation(formulation)}"
     mld = problem.cache.get(key)
     if mld is None:
@@ -143,7 +157,7 @@ def constants(problem: HorizonProblem, theta: np.ndarray, formulation: str = "bi
     return bigm
 
 
-def root_relaxation(problem: HorizonProblem, theta: np.ndarray, formulation: str = "bigm") -> float:
+def root_relaxation(problem: HorizonProblem, theta: np.ndarray, formulation: str | None = None) -> float:
     """The optimal value of the continuous relaxation of the MIQP at ``theta``.
 
     The same CVXPY model as :func:`solve_miqp` (same formulation, constants and boxes set for
@@ -159,6 +173,7 @@ def root_relaxation(problem: HorizonProblem, theta: np.ndarray, formulation: str
     float
         The relaxed optimum; NaN when Clarabel fails or the box is empty.
     """
+    formulation = default_formulation() if formulation is None else formulation
     unit = problem.unit
     working, theta = problem.working, np.asarray(theta, dtype=float) / unit
     mld = model(working, formulation)
@@ -170,7 +185,7 @@ def root_relaxation(problem: HorizonProblem, theta: np.ndarray, formulation: str
 
 
 def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = None,
-               time_limit: float | None = None, polish: bool = True, formulation: str = "bigm",
+               time_limit: float | None = None, polish: bool = True, formulation: str | None = None,
                root: bool = False, **options) -> Solution:
     """Solve the MLD model as one MIQP.
 
@@ -183,9 +198,10 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
     polish : bool
         Take the inputs from the exact QP of the mode sequence the MIQP picked (see
         :func:`_polish`); its time is included in ``solve_time``.
-    formulation : {'bigm', 'bigm-lp', 'hull'}
+    formulation : {'bigm', 'bigm-lp', 'hull'}, optional
         The MLD formulation (:data:`hybridmpc.mld.FORMULATIONS`); same optimum, different
-        relaxation. The LP bounds of 'bigm-lp' (:func:`hybridmpc.bounds.lp_big_m`) are part of
+        relaxation. Default: the solver's (:data:`DEFAULT_FORMULATIONS`: 'hull' for SCIP, 'bigm'
+        for the others). The LP bounds of 'bigm-lp' (:func:`hybridmpc.bounds.lp_big_m`) are part of
         the method: their time is in ``solve_time`` and is taken off ``time_limit``.
     root : bool
         Also solve the continuous relaxation (:func:`root_relaxation`, one Clarabel QP) and
@@ -204,8 +220,8 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
     check_options("miqp", options, ())
     if not isinstance(root, (bool, np.bool_)):
         raise ModelError(f"root: expected True or False, got {root!r}")
-    formulation = check_formulation(formulation)
     name = _resolve_solver(solver)
+    formulation = check_formulation(default_formulation(name) if formulation is None else formulation)
     mld = model(problem, formulation)
     t0 = time.perf_counter()
     bigm = constants(problem, theta, formulation)  # timed: the LP bounds of 'bigm-lp' are part of the method
