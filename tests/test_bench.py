@@ -295,3 +295,34 @@ def test_rows_without_formulation_resume_as_bigm(tmp_path):
     from hybridmpc.bench.report import summarize
 
     assert summarize(old)[lambda s: s["method"] == "miqp"]["nodes_median"].isna().all()
+
+
+# ------------------------------------------------------------------------------------------------
+# repeated timings and several suites in one process
+# ------------------------------------------------------------------------------------------------
+def test_repeat_times_fast_solves_several_times(tmp_path, monkeypatch):
+    calls = []
+    timed = runner._solve_once
+    monkeypatch.setattr(runner, "_solve_once", lambda p, task, msgs: (calls.append(task.method), timed(p, task, msgs))[1])
+    spec = [default_spec("openloop", quick=True, horizons=[2], instances=2, variants=["exact"], methods=["bnb"],
+                         repeat=3)]
+    run_benchmark(tmp_path, spec, progress=False, report=False)
+    assert calls.count("bnb") == 6  # sub-millisecond: every repeat, within the 0.05 s budget
+    rows = pd.read_csv(tmp_path / "openloop.csv")
+    assert (rows[rows["method"] == "bnb"]["solve_time_s"] > 0).all()
+    with pytest.raises(Exception, match="repeat: expected a positive integer"):
+        default_spec("openloop", repeat=0)
+
+
+def test_cli_runs_several_suites_in_one_process():
+    import argparse
+
+    from hybridmpc.bench.cli import add_parser, specs_from_args
+
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers())
+    args = parser.parse_args(["bench", "--suite", "openloop", "scaling", "--out", "x", "--repeat", "5"])
+    specs = specs_from_args(args)
+    assert [s.name for s in specs] == ["openloop", "scaling"] and {s.repeat for s in specs} == {5}
+    every = specs_from_args(parser.parse_args(["bench", "--out", "x"]))
+    assert [s.name for s in every] == ["openloop", "closedloop", "scaling"]

@@ -27,8 +27,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "bench", help="benchmark the methods (CSV tables, summary, plots, machine.json)",
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--suite", choices=("openloop", "closedloop", "scaling", "all"), default="all",
-                   help="suite to run (default: all)")
+    p.add_argument("--suite", nargs="+", choices=("openloop", "closedloop", "scaling", "all"), default=["all"],
+                   help="suites to run, in one process (default: all)")
     p.add_argument("--quick", action="store_true",
                    help="small deterministic grid of every selected suite (< 1 min on 2 cores)")
     p.add_argument("--out", required=True, help="output directory; rerun on it to resume")
@@ -51,6 +51,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the sampled initial states (default 0)")
     p.add_argument("--sequence-cap", type=int, default=None,
                    help="skip enumeration-like methods above this many mode sequences (default 3^8)")
+    p.add_argument("--repeat", type=int, default=1,
+                   help="timed solves per open-loop instance, at most (median kept); repeats stop after "
+                        "0.05 s on the instance, so only fast solves are repeated (default 1)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="no PNG plots")
     p.add_argument("--verbose-solvers", action="store_true", help="let native solvers print")
@@ -61,13 +64,15 @@ def specs_from_args(args: argparse.Namespace) -> list:
     """The :class:`~hybridmpc.bench.suites.SuiteSpec` list a parsed command line asks for."""
     from .suites import SUITES, default_spec
 
-    names = SUITES if args.suite == "all" else (args.suite,)
+    suites = [args.suite] if isinstance(args.suite, str) else list(args.suite)
+    names = SUITES if "all" in suites else tuple(dict.fromkeys(suites))
     out = []
     for name in names:
         out.append(default_spec(
             name, quick=args.quick, horizons=args.horizons, instances=args.instances, methods=args.methods,
             variants=args.variants, seed=args.seed, steps=args.steps,
-            time_limit=args.time_limit if name == "scaling" else None, sequence_cap=args.sequence_cap))
+            time_limit=args.time_limit if name == "scaling" else None, sequence_cap=args.sequence_cap,
+            repeat=args.repeat))
     return out
 
 

@@ -44,7 +44,7 @@ import numpy as np
 from ..errors import HybridMPCError, InfeasibleError, ModelError, SolverError
 from ..methods import METHODS, prepare
 from ..methods.miqp import default_formulation
-from .suites import (LEGACY_FORMULATION, EPS, SETTLE_TOL, SEQUENCE_CAP, SuiteSpec, Task, accepts_time_limit,
+from .suites import (LEGACY_FORMULATION, EPS, REPEAT_BUDGET_S, SETTLE_TOL, SEQUENCE_CAP, SuiteSpec, Task, accepts_time_limit,
                      make_problem, plan_suite, reference_task)
 
 __all__ = [
@@ -448,6 +448,15 @@ def _run_solve(task: Task) -> dict:
                                             solver=task.solver_arg, **_solve_options(task)))
     messages: list[str] = []
     fields, wall = _solve_once(problem, task, messages)
+    walls, method_times = [wall], [fields.get("method_time_s")]
+    while len(walls) < task.repeat and sum(walls) < REPEAT_BUDGET_S and fields.get("cost") is not None:
+        again, w = _solve_once(problem, task, [])
+        walls.append(w)
+        method_times.append(again.get("method_time_s"))
+    if len(walls) > 1:
+        wall = float(np.median(walls))
+        if None not in method_times:
+            fields["method_time_s"] = float(np.median(method_times))
     if task.method == "miqp" and fields.get("cost") is not None:
         fields.update(_root(problem, task, fields["cost"], messages))
     row = _row_base(task) | {"n_sequences": problem.n_sequences, "solve_time_s": wall, "build_time_s": build,

@@ -106,6 +106,7 @@ class Task:
     time_limit : per-solve limit in seconds (None: none).
     controller : closed-loop controller kind ('rhoptc', 'svd', 'rh', 'linear'); '' otherwise.
     message : why a 'skip' task is skipped.
+    repeat : timed solves of a 'solve' task (see :data:`REPEAT_BUDGET_S`); the row keeps the median time.
     """
 
     suite: str
@@ -124,6 +125,7 @@ class Task:
     controller: str = ""
     message: str = ""
     formulation: str = ""
+    repeat: int = 1
 
     @property
     def config(self) -> str:
@@ -146,6 +148,7 @@ class SuiteSpec:
     steps : closed-loop length (closedloop only).
     time_limit : per-solve time limit in seconds (scaling; None elsewhere unless given).
     sequence_cap : :data:`SEQUENCE_CAP`.
+    repeat : timed solves per open-loop instance (median kept; see :data:`REPEAT_BUDGET_S`).
     """
 
     name: str
@@ -158,6 +161,7 @@ class SuiteSpec:
     time_limit: float | None = None
     sequence_cap: int = SEQUENCE_CAP
     include_linear: bool = True
+    repeat: int = 1
 
 
 # ----------------------------------------------------------------------------------------------
@@ -328,6 +332,11 @@ def accepts_time_limit(method: str) -> bool:
 # ----------------------------------------------------------------------------------------------
 # specs
 # ----------------------------------------------------------------------------------------------
+#: Repeats of a timed solve (``repeat`` > 1) stop once this many seconds are spent on the instance:
+#: sub-millisecond solves get every repeat (their single timings are at the mercy of a shared
+#: machine), solves of a second or more get one.
+REPEAT_BUDGET_S = 0.05
+
 #: Default grids: ``(horizons, instances, steps, time_limit)`` for full and quick runs.
 _DEFAULTS = {
     "openloop": {"full": ((2, 3, 4, 5, 6, 7, 8), 10, 0, None), "quick": ((2, 3), 2, 0, None)},
@@ -339,7 +348,7 @@ _DEFAULTS = {
 def default_spec(name: str, *, quick: bool = False, horizons: Sequence[int] | None = None,
                  instances: int | None = None, methods: Iterable[str] | None = None,
                  variants: Sequence[str] | None = None, seed: int = 0, steps: int | None = None,
-                 time_limit: float | None = None, sequence_cap: int | None = None) -> SuiteSpec:
+                 time_limit: float | None = None, sequence_cap: int | None = None, repeat: int = 1) -> SuiteSpec:
     """The :class:`SuiteSpec` of a suite, with any field overridden.
 
     Parameters
@@ -349,6 +358,9 @@ def default_spec(name: str, *, quick: bool = False, horizons: Sequence[int] | No
         The small grid used by ``--quick`` (all suites together in well under a minute).
     horizons, instances, methods, variants, seed, steps, time_limit, sequence_cap
         Overrides; ``methods`` as ``--methods`` tokens (see :func:`parse_methods`).
+    repeat : int
+        Timed solves per open-loop instance, at most; the row's times are their median. Repeats
+        stop once :data:`REPEAT_BUDGET_S` seconds are spent, so only fast solves are repeated.
     """
     if name not in SUITES:
         raise ModelError(f"suite: expected one of {SUITES} or 'all', got {name!r}")
@@ -364,12 +376,15 @@ def default_spec(name: str, *, quick: bool = False, horizons: Sequence[int] | No
     configs, linear = parse_methods(methods, quick)
     if time_limit is not None and time_limit <= 0:
         raise ModelError(f"time_limit: expected a positive number of seconds, got {time_limit!r}")
+    if isinstance(repeat, bool) or not isinstance(repeat, int) or repeat < 1:
+        raise ModelError(f"repeat: expected a positive integer, got {repeat!r}")
     spec = SuiteSpec(
         name=name, horizons=tuple(sorted(set(h))), instances=n if instances is None else int(instances),
         variants=tuple(variants) if variants is not None else VARIANTS, methods=tuple(configs),
         seed=int(seed), steps=(T if steps is None else int(steps)) if name == "closedloop" else 0,
         time_limit=tl if time_limit is None else float(time_limit),
         sequence_cap=SEQUENCE_CAP if sequence_cap is None else int(sequence_cap), include_linear=linear,
+        repeat=repeat,
     )
     if spec.instances < 1:
         raise ModelError(f"instances: expected a positive integer, got {spec.instances}")
@@ -390,7 +405,7 @@ def _task(spec: SuiteSpec, kind: str, cfg: MethodConfig, variant: str, N: int, i
     return Task(suite=spec.name, kind=kind, method=cfg.method, solver=cfg.solver, solver_arg=cfg.solver_arg,
                 variant=variant, horizon=int(N), instance=inst.index, seed=spec.seed, x0=inst.x0,
                 u_prev=inst.u_prev, steps=spec.steps, time_limit=kw.pop("time_limit", spec.time_limit),
-                formulation=cfg.formulation, **kw)
+                formulation=cfg.formulation, repeat=spec.repeat, **kw)
 
 
 def _capped(spec: SuiteSpec, cfg: MethodConfig, variant: str, N: int) -> str:
