@@ -14,7 +14,7 @@ import sys
 import time
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import pandas as pd
@@ -26,8 +26,9 @@ __all__ = ["load", "summarize", "ratios", "machine_info", "write_report", "plot_
 
 #: Statuses of rows that produced a valid answer.
 OK_STATUSES = ("optimal", "feasible", "completed")
-#: The configuration time ratios are taken against: the paper's RHOptC by enumeration (Clarabel).
-BASELINE = ("enumerate", "clarabel")
+#: The configurations time ratios are taken against, the first present in a group: the paper's
+#: RHOptC by enumeration (Clarabel), else the branch and bound (runs without enumeration).
+BASELINE = (("enumerate", "clarabel"), ("bnb", "daqp"))
 _SUITES = ("openloop", "closedloop", "scaling")
 _PACKAGES = ("hybridmpc", "numpy", "scipy", "pandas", "cvxpy", "clarabel", "daqp", "pyscipopt", "highspy",
              "gurobipy", "cplex", "xpress", "mosek", "matplotlib", "tqdm", "dask", "distributed", "control")
@@ -117,27 +118,33 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def ratios(summary: pd.DataFrame, baseline: tuple[str, str] = BASELINE) -> pd.DataFrame:
-    """Median solve time of every configuration relative to ``baseline`` in the same run.
+def ratios(summary: pd.DataFrame, baseline: Sequence[tuple[str, str]] = BASELINE) -> pd.DataFrame:
+    """Median solve time of every configuration relative to a baseline in the same run.
 
     One row per (suite, variant, horizon, method, solver[, formulation]) of the open-loop suites
-    where the baseline ran: ``ratio`` = median time / baseline median time (below 1 is faster)
-    and its inverse ``speedup``. Absolute times drift on a shared machine; these ratios do much
-    less.
+    where a baseline ran (the first of ``baseline``, ``(method, solver)`` pairs, with a finite
+    time; named in the ``baseline`` column): ``ratio`` = median time / baseline median time
+    (below 1 is faster) and its inverse ``speedup``. Absolute times drift on a shared machine;
+    these ratios do much less.
     """
+    if isinstance(baseline[0], str):
+        baseline = (baseline,)
     s = _with_formulation(summary[summary["suite"].isin(["openloop", "scaling"])])
     out = []
     for (suite, variant, N), g in s.groupby(["suite", "variant", "horizon"], sort=False):
-        base = g[(g["method"] == baseline[0]) & (g["solver"] == baseline[1])]["solve_time_median_s"]
-        if base.empty or not np.isfinite(base.iloc[0]) or base.iloc[0] <= 0:
+        for method, solver in baseline:
+            base = g[(g["method"] == method) & (g["solver"] == solver)]["solve_time_median_s"]
+            if not base.empty and np.isfinite(base.iloc[0]) and base.iloc[0] > 0:
+                break
+        else:
             continue
-        b = float(base.iloc[0])
+        b, name = float(base.iloc[0]), f"{method}/{solver}"
         for _, r in g.iterrows():
             t = r["solve_time_median_s"]
             row = {"suite": suite, "variant": variant, "horizon": N, "method": r["method"], "solver": r["solver"]}
             if "formulation" in r:
                 row["formulation"] = r["formulation"]
-            out.append(row | {"solve_time_median_s": t, "baseline": "/".join(baseline), "baseline_median_s": b,
+            out.append(row | {"solve_time_median_s": t, "baseline": name, "baseline_median_s": b,
                               "ratio": t / b, "speedup": b / t if t and t > 0 else np.nan})
     return pd.DataFrame(out)
 
