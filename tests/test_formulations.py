@@ -15,7 +15,7 @@ REL = 1e-6
 #: States per N (SCIP takes about 1 s per solve at N = 5); the default formulation is cross-checked
 #: on 25 states per N in test_exact.py, and the slow test below runs the others on 40 states at N = 4, 5.
 STATES = {2: 5, 3: 5, 4: 3, 5: 2}
-#: The formulations besides SCIP's default ('hull', which test_exact.py covers).
+#: The formulations besides SCIP's default ('bigm', which test_exact.py covers).
 OTHERS = [f for f in FORMULATIONS if f != default_formulation("SCIP")]
 
 
@@ -119,8 +119,7 @@ def test_models_are_dpp_and_cached_per_formulation(paper_problems):
 def test_root_is_off_by_default(paper_problems):
     sol = paper_problems[2].solve([0.0, 1.0, 1.0], 0.0, method="miqp")
     assert "root_value" not in sol.extra and "root_gap" not in sol.extra
-    assert sol.extra["formulation"] == default_formulation("SCIP") == "hull"
-    assert default_formulation("GUROBI") == "bigm"
+    assert sol.extra["formulation"] == default_formulation("SCIP") == default_formulation("GUROBI") == "bigm"
 
 
 def test_bad_formulation_is_reported(paper_problems):
@@ -173,3 +172,15 @@ def test_formulations_in_working_units():
         root = root_relaxation(problem, theta, f)
         assert root == pytest.approx(root_relaxation(plain, theta, f), rel=1e-6)
         assert sol.extra["root_gap"] == pytest.approx(root_gap(sol.cost, root), rel=1e-5, abs=1e-8)
+
+
+def test_default_scip_settings_on_the_restricted_problem():
+    """Found by the benchmark: SCIP on 'hull' with its aggregation separator off reported this state
+    (restricted problem, N = 7) 'optimal' at 6.83333, 7.4e-4 above the optimum 6.82827. The library's
+    defaults (bigm, SCIP's separators on) and 'hull' with the separators on are exact here."""
+    problem = seron2005(7, restricted=True)
+    x0, u_prev = np.array([0.213272, 1.253081, 1.651022]), 0.350969
+    exact = problem.solve(x0, u_prev, method="enumerate", solver="daqp")
+    for formulation in (None, "hull"):
+        sol = problem.solve(x0, u_prev, method="miqp", formulation=formulation)
+        assert sol.cost == pytest.approx(exact.cost, rel=REL), (formulation, sol.cost, exact.cost)

@@ -29,7 +29,7 @@ def _prepare_enumerate(problem, max_qps: int = 6561) -> None:
 def _prepare_miqp(problem) -> None:
     from .miqp import model
 
-    model(problem)  # the default formulation of the default solver (SCIP: 'hull')
+    model(problem)  # the default formulation of the default solver
 
 
 def _prepare_bnb(problem) -> None:

@@ -32,10 +32,7 @@ __all__ = ["solve_miqp", "MIQP_SOLVERS", "DEFAULT_FORMULATIONS", "default_formul
 
 #: MIQP solvers known to the library, the options that tighten their gap, and the pip extra.
 MIQP_SOLVERS = {
-    # SCIP's aggregation (c-MIR) separator is off: on the Section 4 problem it took 0.98 s of a
-    # 1.25 s solve at the root and closed no more of the gap (benchmarks/formulations)
-    "SCIP": ({"scip_params": {"limits/gap": 1e-9, "limits/absgap": 1e-10, "numerics/feastol": 1e-7,
-                              "separating/aggregation/freq": -1}},
+    "SCIP": ({"scip_params": {"limits/gap": 1e-9, "limits/absgap": 1e-10, "numerics/feastol": 1e-7}},
              "pyscipopt"),
     "GUROBI": ({"MIPGap": 1e-9, "MIPGapAbs": 1e-10}, "gurobipy"),
     "CPLEX": ({"cplex_params": {"mip.tolerances.mipgap": 1e-9, "mip.tolerances.absmipgap": 1e-10}}, "cplex"),
@@ -43,10 +40,13 @@ MIQP_SOLVERS = {
     "MOSEK": ({"mosek_params": {"MSK_DPAR_MIO_TOL_REL_GAP": 1e-9, "MSK_DPAR_MIO_TOL_ABS_GAP": 1e-10}}, "mosek"),
 }
 
-#: The formulation each solver is fastest on when none is named (measured on the Section 4
-#: problem, benchmarks/formulations): SCIP on 'hull' (with the aggregation separator off, 2.7-4.7x
-#: faster than on 'bigm'), every other solver on 'bigm' (Gurobi: 'hull' 20-25 % slower).
-DEFAULT_FORMULATIONS = {"SCIP": "hull"}
+#: The formulation each solver uses when none is named: 'bigm' everywhere (the formulation
+#: validated on the most data). Measured and rejected: SCIP on 'hull' with its aggregation (c-MIR)
+#: separator off is 3.4x faster at N = 5 but returned 'optimal' answers up to 7.4e-4 above the
+#: optimum on the restricted problem (4 of 20 states at N = 6, 7; tests/test_formulations.py keeps
+#: one as a regression case); 'hull' with SCIP's default separators is slower than 'bigm' beyond
+#: N = 3, and on Gurobi 20-25 % slower (benchmarks/formulations).
+DEFAULT_FORMULATIONS: dict[str, str] = {}
 
 _TIME_LIMIT = {
     "SCIP": lambda t: {"scip_params": {"limits/time": t}},
@@ -200,8 +200,7 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
         :func:`_polish`); its time is included in ``solve_time``.
     formulation : {'bigm', 'bigm-lp', 'hull'}, optional
         The MLD formulation (:data:`hybridmpc.mld.FORMULATIONS`); same optimum, different
-        relaxation. Default: the solver's (:data:`DEFAULT_FORMULATIONS`: 'hull' for SCIP, 'bigm'
-        for the others). The LP bounds of 'bigm-lp' (:func:`hybridmpc.bounds.lp_big_m`) are part of
+        relaxation. Default: the solver's (:data:`DEFAULT_FORMULATIONS`; 'bigm'). The LP bounds of 'bigm-lp' (:func:`hybridmpc.bounds.lp_big_m`) are part of
         the method: their time is in ``solve_time`` and is taken off ``time_limit``.
     root : bool
         Also solve the continuous relaxation (:func:`root_relaxation`, one Clarabel QP) and
