@@ -267,21 +267,22 @@ closed.groupby(["controller", "method", "solver", "variant"]).agg(
     step_ms=("solve_time_s", lambda s: 1e3 * s.median()), fallback=("fallback_rate", "mean")).round(5)"""),
     ("md", """## Conclusions (from the committed run in `benchmarks/results/`, 2026-12-14)
 
-* **Exactness holds.** Over 560 exact solves (N = 2…8, both variants) the largest |gap| is
-  7.3e-8 (MIQP+SCIP, before the library polished MIQP inputs); `bnb` and enumeration agree to
-  1e-13. The SVD method is never below the optimum (min gap −1.2e-15, rounding).
+* **Exactness holds.** Over 700 exact open-loop solves (N = 2…8, both variants) the largest |gap|
+  is 1.7e-8 (enumeration with Clarabel); the polished MIQP is within 1.3e-15, `bnb` and Gurobi
+  within 2.4e-13. The SVD method is never below the optimum (min gap −1.2e-15, rounding).
 * **SVD trades little in closed loop, more in open loop.** Its open-loop gap has median 1.5 %
   but a long tail (max 105 %); in closed loop (5 states × 40 steps, N = 5) its median cost 4.4648
   is 0.45 % above the exact RHOptC (4.4448) and *below* the paper's restricted RHOptC (4.4745,
   +0.67 %), while it takes the Lyapunov fallback at 92 % of the steps.
-* **It is not faster.** At N = 5 the SVD construction takes 21 ms median, more than enumerating
-  the QPs with DAQP (14 ms) and about 7× less than with Clarabel (153 ms): one interior-point LP
+* **It is not faster.** At N = 5 the SVD construction takes 15 ms median, more than enumerating
+  the QPs with DAQP (11 ms) and about 12× less than with Clarabel (177 ms): one interior-point LP
   per sequence costs as much as a small QP.
-* **Branch and bound is the fast exact method.** `bnb` solves N = 5 in 0.5 ms (about 1750×
-  faster than MIQP+SCIP's 869 ms in the same run) and stays under 4 ms up to N = 20 on the
-  exact problem, where enumeration stops being practical beyond N = 8.
-* **The linear controller that ignores the backlash** costs 2.1× the exact RHOptC in closed loop
-  (median 12.27)."""),
+* **Branch and bound is the fast exact method.** `bnb` solves N = 5 in 0.38 ms (about 2200×
+  faster than MIQP+SCIP's 839 ms and 76× faster than MIQP+Gurobi's 28 ms in the same run) and
+  stays under 2.5 ms up to N = 20 on the exact problem, where enumeration stops being practical
+  beyond N = 8.
+* **The linear controller that ignores the backlash** is 111 % above the exact RHOptC in closed
+  loop (median gap; median cost 12.27)."""),
 ]
 
 if __name__ == "__main__":
