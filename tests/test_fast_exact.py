@@ -20,6 +20,8 @@ from hybridmpc.simulate import simulate
 
 #: The methods this file covers (every fast exact method registered by the library).
 FAST = [m for m in hybridmpc.EXACT_METHODS if m not in ("enumerate", "miqp")]
+#: ... with their engines: 'bnb' runs compiled by default; its Python search is checked too.
+CASES = [pytest.param(m, {}, id=m) for m in FAST] + [pytest.param("bnb", {"engine": "python"}, id="bnb-python")]
 RTOL = 1e-6
 
 
@@ -62,6 +64,8 @@ def _check(problem, method, n, seed, states=None, **options):
         for j, mode in enumerate(sol.modes):
             assert mode - 1 in problem.allowed_modes(j)
         assert sol.n_qp >= 1 and sol.extra["nodes"] >= 1
+        if method == "bnb":
+            assert sol.extra["engine"] == options.get("engine", "compiled")
     for x0, u_prev in infeasible[:5]:
         with pytest.raises(InfeasibleError):
             problem.solve(x0, u_prev, method=method, **options)
@@ -73,32 +77,32 @@ def test_registered():
     assert FAST
 
 
-@pytest.mark.parametrize("method", FAST)
+@pytest.mark.parametrize("method, opts", CASES)
 @pytest.mark.parametrize("N, n", [(2, 30), (3, 30), (4, 30), (5, 30), (6, 8)])
-def test_seron2005_exact(method, N, n):
+def test_seron2005_exact(method, opts, N, n):
     problem, states = _reference("seron2005", N, n, 100 + N)
-    _check(problem, method, n, 100 + N, states)
+    _check(problem, method, n, 100 + N, states, **opts)
 
 
-@pytest.mark.parametrize("method", FAST)
+@pytest.mark.parametrize("method, opts", CASES)
 @pytest.mark.parametrize("N", [2, 3, 4, 5, 6])
-def test_seron2005_restricted(method, N):
+def test_seron2005_restricted(method, opts, N):
     problem, states = _reference("seron2005", N, 15, 200 + N, restricted=True)
-    _check(problem, method, 15, 200 + N, states)
+    _check(problem, method, 15, 200 + N, states, **opts)
 
 
-@pytest.mark.parametrize("method", FAST)
+@pytest.mark.parametrize("method, opts", CASES)
 @pytest.mark.parametrize("N", [2, 3, 4, 5, 6])
-def test_two_mode_pwa(method, N):
+def test_two_mode_pwa(method, opts, N):
     problem, states = _reference("two_mode_pwa", N, 12, 300 + N)
-    _check(problem, method, 12, 300 + N, states)
+    _check(problem, method, 12, 300 + N, states, **opts)
 
 
-@pytest.mark.parametrize("method", FAST)
+@pytest.mark.parametrize("method, opts", CASES)
 @pytest.mark.parametrize("N", [2, 3, 4, 5])
-def test_saturated_input(method, N):
+def test_saturated_input(method, opts, N):
     problem, states = _reference("saturated_input", N, 10, 400 + N)
-    _check(problem, method, 10, 400 + N, states)
+    _check(problem, method, 10, 400 + N, states, **opts)
 
 
 def test_seron2005_with_bounds_and_slow_rate():
@@ -129,11 +133,11 @@ def test_leaf_kinds_agree(leaves):
            leaves=leaves)
 
 
-@pytest.mark.parametrize("method", FAST)
-def test_horizon_one(method):
+@pytest.mark.parametrize("method, opts", CASES)
+def test_horizon_one(method, opts):
     # N = 1: the dead-zone leaf has two equalities on one variable (z_1 = z_0 and z_1 = 0)
-    _check(examples.seron2005(1), method, 10, 600)
-    _check(examples.seron2005(1, rate_limit=0.2), method, 5, 601)
+    _check(examples.seron2005(1), method, 10, 600, **opts)
+    _check(examples.seron2005(1, rate_limit=0.2), method, 5, 601, **opts)
 
 
 def test_prepare_changes_timing_not_results():
@@ -158,11 +162,11 @@ def test_regularization_only_where_singular():
     assert abs(lifted.cost - sol.cost) <= 1e-9 * max(1.0, sol.cost)
 
 
-@pytest.mark.parametrize("method", FAST)
-def test_infeasible_state(method):
+@pytest.mark.parametrize("method, opts", CASES)
+def test_infeasible_state(method, opts):
     problem = examples.seron2005(5)
     with pytest.raises(InfeasibleError, match="rate limit"):
-        problem.solve([10.0, 0.0, 0.0], 10.3, method=method)
+        problem.solve([10.0, 0.0, 0.0], 10.3, method=method, **opts)
 
 
 def test_incumbent_changes_work_not_result():
@@ -248,3 +252,75 @@ def test_restricted_incumbent_must_be_allowed():
     problem = examples.seron2005(4, restricted=True)  # no dead zone (mode 2) anywhere
     with pytest.raises(ModelError, match="not allowed"):
         problem.solve([0.0, 1.0, 1.0], 0.0, method="bnb", incumbent=[1, 2, 3, 1])
+
+
+# ----------------------------------------------------------------------------------------------
+# the compiled engine of 'bnb'
+# ----------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("kind, kwargs", [("seron2005", {}), ("seron2005", {"restricted": True}),
+                                          ("two_mode_pwa", {}), ("saturated_input", {})])
+def test_engines_choose_the_same_sequence(kind, kwargs):
+    """Same tree, bounds and pruning rule: the same optimum (and sequence, up to ties) at N = 2..7."""
+    for N in range(2, 8):
+        problem = getattr(examples, kind)(N, **kwargs)
+        rng = np.random.default_rng(700 + N)
+        for _ in range(8):
+            x0 = rng.uniform(-2.0, 2.0, problem.system.nx)
+            u_prev = float(rng.uniform(-1.5, 1.5))
+            try:
+                py = problem.solve(x0, u_prev, method="bnb", engine="python")
+            except InfeasibleError:
+                with pytest.raises(InfeasibleError):
+                    problem.solve(x0, u_prev, method="bnb", engine="compiled")
+                continue
+            co = problem.solve(x0, u_prev, method="bnb", engine="compiled")
+            assert co.extra["engine"] == "compiled"
+            assert co.cost == pytest.approx(py.cost, rel=1e-9, abs=1e-12), (N, x0, u_prev)
+            if (co.modes != py.modes).any():  # a tie: the other engine's sequence costs the same
+                assert problem.evaluate(x0, u_prev, co.inputs).cost == pytest.approx(py.cost, rel=1e-9, abs=1e-12)
+
+
+def _patched_search(monkeypatch, make):
+    from hybridmpc.methods import _kernel
+
+    real = _kernel.search
+    monkeypatch.setattr(_kernel, "search", lambda *args: make(real(*args)))
+
+
+def test_kernel_failure_falls_back_to_python(monkeypatch):
+    problem = examples.seron2005(5)
+    x0, u_prev = [0.2, 1.5, -0.7], 0.4
+    ref = problem.solve(x0, u_prev, method="bnb", engine="python")
+    from hybridmpc.methods._kernel import FAILED
+
+    _patched_search(monkeypatch, lambda out: (FAILED,) + out[1:])
+    sol = problem.solve(x0, u_prev, method="bnb")
+    assert sol.extra["engine"] == "python (compiled: numerical failure)"
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-12)
+
+
+def test_kernel_answer_is_checked_against_daqp(monkeypatch):
+    # a kernel value that the reference QP of the same leaf does not reproduce is not trusted
+    problem = examples.seron2005(5)
+    x0, u_prev = [0.2, 1.5, -0.7], 0.4
+    ref = problem.solve(x0, u_prev, method="bnb", engine="python")
+    _patched_search(monkeypatch, lambda out: (out[0], out[1], out[2] * 0.99, out[3]))
+    sol = problem.solve(x0, u_prev, method="bnb")
+    assert sol.extra["engine"] == "python (compiled: numerical failure)"
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-12)
+
+
+def test_compiled_limits_and_incumbents():
+    problem = examples.seron2005(6)
+    x0, u_prev = [0.3, -1.2, 0.8], -0.2
+    exact = problem.solve(x0, u_prev, method="bnb", engine="compiled")
+    limited = problem.solve(x0, u_prev, method="bnb", engine="compiled", max_nodes=1)
+    assert limited.extra["nodes"] == 1 and limited.status == "user_limit"
+    assert limited.cost >= exact.cost - 1e-9 * max(1.0, exact.cost)
+    timed = problem.solve(x0, u_prev, method="bnb", engine="compiled", time_limit=1e-9, incumbent=exact.modes)
+    assert timed.status == "user_limit" and timed.cost == pytest.approx(exact.cost, rel=1e-9)
+    assert timed.extra["incumbent_value"] == pytest.approx(exact.extra["qp_value"], rel=1e-9)
+    with pytest.raises(hybridmpc.SolverError, match="time_limit"):
+        problem.solve(x0, u_prev, method="bnb", engine="compiled", time_limit=1e-9)
+    with pytest.raises(ModelError, match="engine"):
+        problem.solve(x0, u_prev, method="bnb", engine="numba")

@@ -89,6 +89,7 @@ REG_EPS = 1e-10
 PRIMAL_TOL = 1e-9
 _CACHE_KEY = "bnb"
 LEAF_KINDS = ("lifted", "condensed")
+ENGINES = ("auto", "compiled", "python")
 #: Nodes (and, separately, leaves) kept with their DAQP workspaces per problem (about 30 kB each
 #: at N = 15); past it the cache is emptied and refilled on demand.
 MAX_CACHED = 20000
@@ -559,6 +560,7 @@ class _Tree:
         self.allowed = self.lifted.allowed
         self.n_sequences = problem.n_sequences
         self.default_leaves = "condensed" if self.lifted.regularization else "lifted"
+        self.kernel = None
         nm = sys.n_modes
         mask = np.zeros((N, nm), dtype=bool)
         for j, modes in enumerate(self.allowed):
@@ -572,6 +574,20 @@ class _Tree:
             bl = sys.backlash
             self.backlash = (bl.slope, bl.right, bl.left)
             self.match = self._match_backlash
+
+    def kernel_unavailable(self) -> str:
+        """Why the compiled engine does not apply here ('' when it does)."""
+        if self.problem.system.n_modes ** self.N >= 2 ** 62:
+            return f"n_modes**N = {self.problem.system.n_modes}**{self.N} does not fit the kernel's int64 codes"
+        return ""
+
+    def kernel_tables(self):
+        """The packed tables of :mod:`._kernel` (built on first use)."""
+        if self.kernel is None:
+            from ._kernel import Tables
+
+            self.kernel = Tables(self.lifted, self.problem.system)
+        return self.kernel
 
     def node(self, prefix: tuple[int, ...]) -> _QP:
         node = self.nodes.get(prefix)
@@ -665,9 +681,10 @@ def prepare(problem: HorizonProblem, max_qps: int = 1000, leaves: str | None = N
 
     Compiles the nodes breadth first, depth by depth, and the leaves when the whole tree fits,
     while the total stays within ``max_qps``, and sets up each one's DAQP workspace (the
-    factorizations). Solves then only pay for nodes deeper than that. Returns the number of QPs
-    prepared. Call it where a benchmark builds a method's model (e.g. 'enumerate' builds its
-    condensed QPs): it changes timings, never results.
+    factorizations). Solves then only pay for nodes deeper than that; the compiled engine's
+    tables are packed and its kernel compiled. Returns the number of (DAQP) QPs prepared. Call
+    it where a benchmark builds a method's model (e.g. 'enumerate' builds its condensed QPs): it
+    changes timings, never results.
     """
     if isinstance(max_qps, bool) or not isinstance(max_qps, (int, np.integer)) or max_qps < 0:
         raise ModelError(f"max_qps: expected a non-negative integer, got {max_qps!r}")
@@ -685,6 +702,9 @@ def prepare(problem: HorizonProblem, max_qps: int = 1000, leaves: str | None = N
             qp.solve(ctx)  # sets the workspace up; the value at theta = 0 is not used
         count += len(level)
         level = [p + (m,) for p in level for m in tree.allowed[depth]] if depth < tree.N else []
+    if not tree.kernel_unavailable():
+        # the compiled engine's tables, and its compilation (once per process; cached on disk)
+        _search_compiled(tree, ctx, np.zeros(tree.lifted.nt), [], None, None, kind)
     return count
 
 
@@ -722,7 +742,7 @@ def _incumbents(problem: HorizonProblem, incumbent) -> list[tuple[int, ...]]:
 
 def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = None,
               incumbent=None, max_nodes: int | None = None, time_limit: float | None = None,
-              leaves: str | None = None, **options) -> Solution:
+              leaves: str | None = None, engine: str = "auto", **options) -> Solution:
     """Exact best-first branch and bound over mode prefixes with relaxed-stage QP bounds (DAQP).
 
     Parameters
@@ -737,10 +757,19 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         :class:`SolverError` if none was found by then.
     time_limit : float, optional
         Seconds; the same as ``max_nodes`` when the search runs out of time (checked at every
-        node, so the overrun is one QP).
+        node, every 8 nodes in the compiled engine, so the overrun is a few QPs).
     leaves : {'lifted', 'condensed'}, optional
         How a full sequence is solved: the lifted QP (default) or the condenser's
         :class:`~hybridmpc.condense.ModeSequenceQP` (default when the lifted Hessian is singular).
+    engine : {'auto', 'compiled', 'python'}
+        Who runs the search. 'compiled' (:mod:`hybridmpc.methods._kernel`): the same tree,
+        bounds and pruning rule in numba, node QPs by Goldfarb–Idnani on the shared Hessian;
+        the optimal sequence's leaf is then re-solved here with DAQP, and a kernel failure or a
+        disagreement on that leaf's value (> 1e-7 relative) falls back to 'python'. 'auto' is
+        'compiled' wherever it applies (``n_modes**N < 2**62``: leaves are coded as integers)
+        and 'python' otherwise. With a regularised lifted Hessian (module notes) the kernel
+        ranks leaves by their lifted QPs and the winner is re-solved as ``leaves`` says (the
+        condensed QP by default). ``extra['engine']`` says which engine ran.
 
     Returns
     -------
@@ -749,7 +778,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         ``child_pruned`` (children discarded by their dual bound without a QP),
         ``lower_bound`` (the root relaxation), ``qp_value`` (the optimum as the QP gives it),
         ``incumbent_value`` (the upper bound from the ``incumbent`` option before the search,
-        inf without one), ``regularization`` (see the module notes), ``leaves``.
+        inf without one), ``regularization`` (see the module notes), ``leaves``, ``engine``.
 
     Raises
     ------
@@ -770,13 +799,84 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
             raise ModelError(f"time_limit: expected a positive number of seconds, got {time_limit!r}")
     if leaves is not None and leaves not in LEAF_KINDS:
         raise ModelError(f"leaves: expected one of {LEAF_KINDS}, got {leaves!r}")
+    if engine not in ENGINES:
+        raise ModelError(f"engine: expected one of {ENGINES}, got {engine!r}")
     seeds = _incumbents(problem, incumbent)
     tree = _tree(problem)
+    if engine != "python":
+        why = tree.kernel_unavailable()
+        if why and engine == "compiled":
+            raise ModelError(f"engine: 'compiled' does not apply to this problem: {why}")
+        engine = "python" if why else "compiled"
     leaf_kind = leaves or tree.default_leaves
     t0 = time.perf_counter()
-    deadline = None if time_limit is None else t0 + float(time_limit)
+    ctx = _Solve(tree.lifted, theta)
+    out = None
+    if engine == "compiled":
+        out = _search_compiled(tree, ctx, theta, seeds, max_nodes, time_limit, leaf_kind)
+        if out is None:
+            engine = "python (compiled: numerical failure)"
+    if out is None:
+        deadline = None if time_limit is None else t0 + float(time_limit)
+        out = _search_python(tree, ctx, seeds, max_nodes, deadline, leaf_kind)
+    elapsed = time.perf_counter() - t0
+    if out.best is None:
+        if out.status == "user_limit":
+            limit = f"max_nodes = {max_nodes} nodes" if time_limit is None or out.nodes == max_nodes \
+                else f"time_limit = {time_limit:g} s"
+            raise SolverError(f"bnb: no feasible mode sequence found within {limit}")
+        raise_infeasible(problem, theta, f"branch and bound over the {tree.n_sequences} mode sequences "
+                                         f"found none feasible")
+    leaf, w = out.best
+    extra = {"nodes": out.nodes, "child_pruned": out.child_pruned, "lower_bound": out.root_bound,
+             "qp_value": out.value, "incumbent_value": out.first_ub, "regularization": tree.lifted.regularization,
+             "leaves": leaf_kind, "engine": engine}
+    return finish(problem, theta, leaf.inputs(w, ctx), leaf.sequence, method="bnb", solver="daqp",
+                  status=out.status, solve_time=elapsed, n_sequences=tree.n_sequences, n_qp=out.n_qp, extra=extra)
+
+
+@dataclass
+class _Outcome:
+    """What a search found: ``best`` = (leaf, w) or None, and its counts."""
+
+    status: str
+    best: tuple | None
+    value: float
+    nodes: int
+    n_qp: int
+    child_pruned: int
+    root_bound: float | None
+    first_ub: float
+
+
+def _search_compiled(tree: _Tree, ctx: _Solve, theta: np.ndarray, seeds: list, max_nodes: int | None,
+                     time_limit: float | None, leaf_kind: str) -> _Outcome | None:
+    """The search in :mod:`._kernel`; the winner's leaf re-solved by DAQP. None: fall back."""
+    from ._kernel import FAILED, NONE_FEASIBLE, OPTIMAL, search
+
+    tables = tree.kernel_tables()
+    seed_arr = np.array(seeds, dtype=np.int64).reshape(len(seeds), tree.N)
+    code, seq, value, stats = search(np.asarray(theta, dtype=float), seed_arr, max_nodes or 0,
+                                     float(time_limit or 0.0), max_nodes is not None or time_limit is not None,
+                                     PRUNE_TOL, *tables.args())
+    if code == FAILED:
+        return None
+    nodes, n_qp, child_pruned = int(stats[0]), int(stats[1]), int(stats[2])
+    root = None if np.isnan(stats[3]) else float(stats[3])
+    status = "user_limit" if code not in (OPTIMAL, NONE_FEASIBLE) else "optimal"
+    if not np.isfinite(value):
+        return _Outcome(status, None, np.inf, nodes, n_qp, child_pruned, root, float(stats[4]))
+    leaf = tree.leaf(tuple(int(s) for s in seq), leaf_kind)
+    res = leaf.solve(ctx)
+    if res is None or abs(res[0] - value) > 1e-7 * max(1.0, abs(value)):
+        return None  # the reference QP disagrees with the kernel on its own answer
+    return _Outcome(status, (leaf, res[1]), res[0], nodes, n_qp + 1, child_pruned, root, float(stats[4]))
+
+
+def _search_python(tree: _Tree, ctx: _Solve, seeds: list, max_nodes: int | None, deadline: float | None,
+                   leaf_kind: str) -> _Outcome:
+    """The best-first search (module notes) in Python, node QPs by DAQP workspaces."""
     lifted = tree.lifted
-    ctx = _Solve(lifted, theta)
     t, scale, zt = ctx.t, ctx.scale, ctx.zt
     N = tree.N
     Zw, Zt, n_ch, child_modes = lifted.Zw, lifted.Zt, lifted.n_ch, lifted.child_modes
@@ -785,7 +885,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     # a guessed leaf (the modes that best match a relaxed optimum) gives an early incumbent; it
     # never cuts nodes in best-first order (measured: one QP more per solve), so only a search
     # that may stop early uses it
-    want_guess = max_nodes is not None or time_limit is not None
+    want_guess = max_nodes is not None or deadline is not None
     n_qp = nodes = child_pruned = 0
     solved_leaves: set[tuple[int, ...]] = set()
 
@@ -858,19 +958,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         if later is not None:
             order += 1
             heapq.heappush(heap, (later, -order, prefix + (guess,)))
-    elapsed = time.perf_counter() - t0
-    if best is None:
-        if status == "user_limit":
-            limit = f"max_nodes = {max_nodes} nodes" if deadline is None or nodes == max_nodes \
-                else f"time_limit = {time_limit:g} s"
-            raise SolverError(f"bnb: no feasible mode sequence found within {limit}")
-        raise_infeasible(problem, theta, f"branch and bound over the {tree.n_sequences} mode sequences "
-                                         f"found none feasible")
-    leaf, w = best
-    extra = {"nodes": nodes, "child_pruned": child_pruned, "lower_bound": root_bound, "qp_value": best_value,
-             "incumbent_value": first_ub, "regularization": lifted.regularization, "leaves": leaf_kind}
-    return finish(problem, theta, leaf.inputs(w, ctx), leaf.sequence, method="bnb", solver="daqp",
-                  status=status, solve_time=elapsed, n_sequences=tree.n_sequences, n_qp=n_qp, extra=extra)
+    return _Outcome(status, best, best_value, nodes, n_qp, child_pruned, root_bound, first_ub)
 
 
 # ----------------------------------------------------------------------------------------------

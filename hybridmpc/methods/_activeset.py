@@ -1,0 +1,409 @@
+"""A numba-compiled dense dual active-set QP solver (Goldfarb-Idnani) for many small QPs.
+
+Solves
+
+.. math::
+
+    \\min_w \\tfrac12 w^\\top H w + f^\\top w \\quad \\text{s.t.} \\quad
+    C_r w = d_r \\ (r \\in E), \\qquad C_r w \\le d_r \\ (r \\in I),
+
+with ``H`` symmetric positive definite, by the dual method of D. Goldfarb and A. Idnani, "A
+numerically stable dual method for solving strictly convex quadratic programs", *Mathematical
+Programming* 27 (1983) 1-33 -- the algorithm of the ``quadprog`` package and of QuadProg++. It
+starts at the unconstrained minimiser ``w = -H^{-1} f`` (which is dual feasible), adds the
+equalities, then repeatedly adds the most violated inequality, dropping active inequalities whose
+multiplier would turn negative, until the iterate is primal feasible (optimal) or a violated row
+provably cannot be satisfied (infeasible).
+
+Factors
+-------
+With ``H = L L'`` (lower Cholesky) and ``N`` the ``q`` active constraint normals (as columns),
+the method keeps an orthogonal-times-triangular factorisation
+
+.. math::
+
+    J = L^{-\\top} Q, \\qquad J^\\top N = \\begin{bmatrix} R \\\\ 0 \\end{bmatrix},
+
+``R`` (``q x q``) upper triangular. The first ``q`` columns ``J_1`` of ``J`` span the
+``H^{-1}``-range of the active normals, the others ``J_2`` their ``H``-orthogonal complement.
+For a new normal ``a`` with ``d = J' a``: the primal step direction is ``z = J_2 d_2`` and the
+change of the active multipliers is ``r = R^{-1} d_1``.
+
+* **Adding** ``a``: Givens rotations acting on columns ``n-1, n-2, ..., q`` of ``J`` zero
+  ``d[q+1:]`` into ``d[q]``; ``d[:q+1]`` becomes column ``q`` of ``R``.
+* **Dropping** the active column ``k``: deleting it leaves ``R`` upper Hessenberg from column
+  ``k`` on; Givens rotations on rows ``(k, k+1), (k+1, k+2), ...`` of ``R``, applied as well to
+  the matching columns of ``J``, restore the triangle.
+
+``J`` is stored transposed (``JT = J'``, initially ``L^{-1}``) so that those rotations and the
+products ``J' a`` and ``J_2 d_2`` run over contiguous rows.
+
+Every function is a plain ``numba.njit`` function with array arguments, so it can be called from
+other jitted code (a branch and bound that solves thousands of tiny QPs sharing one Hessian:
+factor ``H`` once with :func:`factor`, then call :func:`solve_qp` per QP).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["solve_qp", "factor", "OPTIMAL", "INFEASIBLE", "FAILED", "DEP_TOL"]
+
+#: Status codes returned by :func:`solve_qp`.
+OPTIMAL = 1
+INFEASIBLE = -1
+FAILED = -2
+#: A new constraint is linearly dependent on the active ones when the part of ``J' a`` outside the
+#: active range is at most this fraction of ``|J' a|`` (``|a|`` in the ``H^{-1}`` norm).
+DEP_TOL = 1e-10
+#: Multiplier changes ``r_k`` at most this fraction of ``max |r|`` count as zero (round-off).
+R_TOL = 1e-12
+
+
+@njit(cache=True)
+def factor(H):
+    """The initial factor ``J0 = L^{-T}`` of ``H = L L'`` (lower Cholesky).
+
+    Parameters
+    ----------
+    H : (n, n) float64 array
+        Symmetric positive definite.
+
+    Returns
+    -------
+    J0 : (n, n) float64 array
+        ``inv(L).T``, so that ``H^{-1} = J0 J0'``.
+    """
+    n = H.shape[0]
+    L = np.linalg.cholesky(H)
+    X = np.zeros((n, n))  # X = inv(L), lower triangular, by forward substitution on L X = I
+    for j in range(n):
+        X[j, j] = 1.0 / L[j, j]
+        for i in range(j + 1, n):
+            s = 0.0
+            for k in range(j, i):
+                s += L[i, k] * X[k, j]
+            X[i, j] = -s / L[i, i]
+    return np.ascontiguousarray(X.T)
+
+
+@njit(cache=True)
+def _project(JT, a, iq, R, dv, z, r):
+    """For the normal ``a``: ``dv = J' a``, ``z = J_2 dv_2``, ``r = R^{-1} dv_1``.
+
+    Returns ``(|dv_2|^2, |dv|^2)``; ``|dv_2|^2 = z' a`` is the curvature of the step along ``z``.
+    """
+    n = a.shape[0]
+    tot = 0.0
+    free = 0.0
+    for j in range(n):
+        s = 0.0
+        for k in range(n):
+            s += JT[j, k] * a[k]
+        dv[j] = s
+        tot += s * s
+        if j >= iq:
+            free += s * s
+    for k in range(n):
+        z[k] = 0.0
+    for j in range(iq, n):
+        s = dv[j]
+        if s != 0.0:
+            for k in range(n):
+                z[k] += s * JT[j, k]
+    for i in range(iq - 1, -1, -1):  # back substitution with R[:iq, :iq]
+        s = dv[i]
+        for j in range(i + 1, iq):
+            s -= R[i, j] * r[j]
+        r[i] = s / R[i, i]
+    return free, tot
+
+
+@njit(cache=True)
+def _add_constraint(JT, R, dv, iq):
+    """Append the normal with ``dv = J' a`` as active column ``iq``; returns the new count.
+
+    Givens rotations (symmetric reflections) zero ``dv[iq+1:]`` into ``dv[iq]`` and are applied
+    to the rows ``j-1, j`` of ``JT``; ``dv[:iq+1]`` becomes column ``iq`` of ``R``.
+    """
+    n = dv.shape[0]
+    for j in range(n - 1, iq, -1):
+        b = dv[j]
+        if b == 0.0:
+            continue
+        a = dv[j - 1]
+        h = np.hypot(a, b)
+        cc = a / h
+        ss = b / h
+        dv[j - 1] = h
+        dv[j] = 0.0
+        for k in range(n):
+            t1 = JT[j - 1, k]
+            t2 = JT[j, k]
+            JT[j - 1, k] = cc * t1 + ss * t2
+            JT[j, k] = ss * t1 - cc * t2
+    for i in range(iq + 1):
+        R[i, iq] = dv[i]
+    return iq + 1
+
+
+@njit(cache=True)
+def _drop_constraint(JT, R, act, u, iq, qq):
+    """Remove active position ``qq`` (of ``iq``; position ``iq`` holds the row being added and
+    shifts down with the others); returns the new count ``iq - 1``.
+
+    Deleting column ``qq`` of ``R`` leaves it upper Hessenberg; Givens rotations on the rows
+    ``(j, j+1)``, ``j = qq .. iq-2``, of ``R`` and of ``JT`` make it triangular again.
+    """
+    n = JT.shape[0]
+    for i in range(qq, iq):
+        act[i] = act[i + 1]
+        u[i] = u[i + 1]
+    for i in range(qq, iq - 1):
+        for j in range(i + 2):  # column i+1 of R has entries in rows 0..i+1
+            R[j, i] = R[j, i + 1]
+    act[iq] = -1
+    u[iq] = 0.0
+    for j in range(iq):
+        R[j, iq - 1] = 0.0
+    iq -= 1
+    for j in range(qq, iq):
+        b = R[j + 1, j]
+        if b == 0.0:
+            continue
+        a = R[j, j]
+        h = np.hypot(a, b)
+        cc = a / h
+        ss = b / h
+        R[j, j] = h
+        R[j + 1, j] = 0.0
+        for k in range(j + 1, iq):
+            t1 = R[j, k]
+            t2 = R[j + 1, k]
+            R[j, k] = cc * t1 + ss * t2
+            R[j + 1, k] = ss * t1 - cc * t2
+        for k in range(n):
+            t1 = JT[j, k]
+            t2 = JT[j + 1, k]
+            JT[j, k] = cc * t1 + ss * t2
+            JT[j + 1, k] = ss * t1 - cc * t2
+    return iq
+
+
+@njit(cache=True)
+def _objective(H, f, w):
+    n = w.shape[0]
+    v = 0.0
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += H[i, j] * w[j]
+        v += w[i] * (0.5 * s + f[i])
+    return v
+
+
+@njit(cache=True)
+def solve_qp(H, J0, f, C, d, tol, rows, neq, w):
+    """Solve ``min 0.5 w'Hw + f'w`` s.t. ``C[r] w = d[r]`` (``r`` in ``rows[:neq]``) and
+    ``C[r] w <= d[r]`` (``r`` in ``rows[neq:]``) by the Goldfarb-Idnani dual method.
+
+    Parameters
+    ----------
+    H : (n, n) float64 array
+        Symmetric positive definite Hessian (shared by all calls).
+    J0 : (n, n) float64 array
+        ``inv(L).T`` with ``H = L L'``, from :func:`factor` (computed once per ``H``).
+    f : (n,) float64 array
+        Linear term.
+    C : (M, n) float64 array
+        Global row table; only the rows listed in ``rows`` belong to this QP.
+    d : (M,) float64 array
+        Right-hand sides of the table.
+    tol : (M,) float64 array
+        Absolute feasibility tolerance of each row.
+    rows : (k,) int64 array
+        Indices into ``C``/``d``/``tol``: the first ``neq`` are equalities, the rest ``<=`` rows.
+    neq : int
+        Number of equalities.
+    w : (n,) float64 array
+        Output, written in place: the minimiser (when the status is 1).
+
+    Returns
+    -------
+    status : int
+        1 optimal, -1 infeasible, -2 iteration limit or numerical failure.
+    value : float
+        ``0.5 w'Hw + f'w`` at the returned ``w`` (``inf`` unless optimal).
+    iterations : int
+        Number of constraint additions and drops.
+
+    Notes
+    -----
+    An equality dependent on those already added is skipped when ``|C_r w - d_r| <= tol_r`` at
+    that point and makes the QP infeasible otherwise. Rows with all-zero coefficients are
+    checked directly (``d_r >= -tol_r``, ``|d_r| <= tol_r`` for equalities) and never enter the
+    active set. The inequality added next is the one with the largest violation
+    ``(C_r w - d_r) / |C_r|`` among those with ``C_r w - d_r > tol_r``.
+    """
+    n = H.shape[0]
+    k = rows.shape[0]
+    inf = np.inf
+    max_iter = 5 * (n + k) + 20
+
+    # row norms; rows without coefficients are decided here
+    norm = np.empty(k)
+    for i in range(k):
+        r_ = rows[i]
+        s = 0.0
+        for j in range(n):
+            s += C[r_, j] * C[r_, j]
+        norm[i] = np.sqrt(s)
+        if s == 0.0:
+            if d[r_] < -tol[r_] or (i < neq and d[r_] > tol[r_]):
+                return INFEASIBLE, inf, 0
+
+    JT = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            JT[i, j] = J0[j, i]
+    R = np.zeros((n, n))
+    dv = np.empty(n)
+    z = np.empty(n)
+    r = np.empty(n + 1)
+    a = np.empty(n)
+    u = np.zeros(n + 1)           # multipliers of the active positions (and of the row being added)
+    act = np.full(n + 1, -1)      # active positions -> index into `rows`
+    active = np.zeros(k, dtype=np.bool_)
+
+    # unconstrained minimiser w = -J J' f
+    for j in range(n):
+        w[j] = 0.0
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += JT[i, j] * f[j]
+        if s != 0.0:
+            for j in range(n):
+                w[j] -= s * JT[i, j]
+
+    iq = 0
+    it = 0
+    # ---- equalities: a = -C_r (the constraint a'w + d_r = 0), full steps of either sign
+    for i in range(neq):
+        if norm[i] == 0.0:
+            continue
+        r_ = rows[i]
+        s = d[r_]
+        for j in range(n):
+            a[j] = -C[r_, j]
+            s += a[j] * w[j]
+        free, tot = _project(JT, a, iq, R, dv, z, r)
+        if iq >= n or free <= DEP_TOL * DEP_TOL * tot:
+            # dependent on the equalities already added: a consistent one is redundant
+            if abs(s) <= tol[r_]:
+                continue
+            return INFEASIBLE, inf, it
+        t2 = -s / free
+        for j in range(n):
+            w[j] += t2 * z[j]
+        for j in range(iq):
+            u[j] -= t2 * r[j]
+        u[iq] = t2
+        act[iq] = i
+        active[i] = True
+        iq = _add_constraint(JT, R, dv, iq)
+        it += 1
+    nea = iq  # active equalities occupy positions 0..nea-1 and are never dropped
+
+    # ---- inequalities: the Goldfarb-Idnani main loop
+    while True:
+        # step 1: the most violated inactive row
+        ip = -1
+        best = 0.0
+        sp = 0.0
+        for i in range(neq, k):
+            if active[i] or norm[i] == 0.0:
+                continue
+            r_ = rows[i]
+            v = -d[r_]
+            for j in range(n):
+                v += C[r_, j] * w[j]
+            if v > tol[r_]:
+                score = v / norm[i]
+                if score > best:
+                    best = score
+                    ip = i
+                    sp = -v
+        if ip < 0:
+            for j in range(n):
+                if not np.isfinite(w[j]):
+                    return FAILED, inf, it
+            return OPTIMAL, _objective(H, f, w), it
+        rp = rows[ip]
+        for j in range(n):
+            a[j] = -C[rp, j]
+        u[iq] = 0.0
+        act[iq] = ip
+        # step 2: move along z (primal) and / or the multipliers until row ip is active
+        while True:
+            it += 1
+            if it > max_iter:
+                return FAILED, inf, it
+            free, tot = _project(JT, a, iq, R, dv, z, r)
+            dependent = iq >= n or free <= DEP_TOL * DEP_TOL * tot
+            # dual step length: the first active inequality whose multiplier reaches zero
+            rmax = 0.0
+            for j in range(iq):
+                if abs(r[j]) > rmax:
+                    rmax = abs(r[j])
+            rcut = R_TOL * rmax
+            t1 = inf
+            l = -1
+            for j in range(nea, iq):
+                if r[j] > rcut:
+                    tj = u[j] / r[j]
+                    if tj < t1:
+                        t1 = tj
+                        l = j
+            if t1 < 0.0:
+                t1 = 0.0
+            # primal step length: the full step to row ip
+            t2 = inf
+            if not dependent:
+                t2 = -sp / free
+                if t2 < 0.0:
+                    t2 = 0.0
+            if t1 == inf and t2 == inf:
+                return INFEASIBLE, inf, it
+            if t2 == inf:
+                # step in the dual space only, then drop the blocking row
+                for j in range(iq):
+                    u[j] -= t1 * r[j]
+                u[iq] += t1
+                for j in range(nea, iq):
+                    if u[j] < 0.0:
+                        u[j] = 0.0
+                active[act[l]] = False
+                iq = _drop_constraint(JT, R, act, u, iq, l)
+                continue
+            t = t1 if t1 < t2 else t2
+            for j in range(n):
+                w[j] += t * z[j]
+            for j in range(iq):
+                u[j] -= t * r[j]
+            u[iq] += t
+            for j in range(nea, iq):
+                if u[j] < 0.0:
+                    u[j] = 0.0
+            if t2 <= t1:
+                # full step: row ip becomes active
+                active[ip] = True
+                iq = _add_constraint(JT, R, dv, iq)
+                break
+            # partial step: drop the blocking row and go on towards row ip
+            active[act[l]] = False
+            iq = _drop_constraint(JT, R, act, u, iq, l)
+            sp = d[rp]
+            for j in range(n):
+                sp += a[j] * w[j]

@@ -1,0 +1,408 @@
+"""The numba Goldfarb-Idnani QP solver (:mod:`hybridmpc.methods._activeset`) against DAQP and
+Clarabel: random QPs, degenerate and dependent rows, and the node QPs of the branch and bound."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numba import njit
+
+daqp = pytest.importorskip("daqp")
+
+from hybridmpc.bench.suites import make_problem, sample_instances  # noqa: E402
+from hybridmpc.methods._activeset import FAILED, INFEASIBLE, OPTIMAL, factor, solve_qp  # noqa: E402
+from hybridmpc.methods.bnb import _Solve, _tree  # noqa: E402
+from hybridmpc.qp import solve_qp as reference_qp  # noqa: E402
+
+
+def _tol(C, extra=None, scale=1.0):
+    s = 1.0 + np.abs(C).sum(axis=1)
+    if extra is not None:
+        s = s + np.abs(extra).sum(axis=1)
+    return 1e-9 * s * scale
+
+
+def _ours(H, f, C, d, neq, tol=None, J0=None):
+    """``(status, value, w, iterations)`` of :func:`solve_qp` on all rows of ``C`` (equalities first)."""
+    C = np.ascontiguousarray(C, dtype=float).reshape(-1, H.shape[0])
+    d = np.ascontiguousarray(d, dtype=float)
+    tol = _tol(C) if tol is None else tol
+    w = np.empty(H.shape[0])
+    st, v, it = solve_qp(H, factor(H) if J0 is None else J0, f, C, d, tol,
+                         np.arange(C.shape[0], dtype=np.int64), neq, w)
+    return st, v, w, it
+
+
+def _daqp(H, f, C, d, neq):
+    """DAQP on the same QP: ``(optimal?, value)``."""
+    m = C.shape[0]
+    sense = np.zeros(m, dtype=np.intc)
+    sense[:neq] = 5
+    lower = np.where(sense == 5, d, -1e30)
+    _, fval, flag, _ = daqp.solve(H, f, np.ascontiguousarray(C, dtype=float), np.array(d, dtype=float), lower,
+                                  sense, primal_tol=1e-9)
+    assert flag in (1, 2, -1), f"DAQP exit flag {flag}"
+    return flag in (1, 2), fval
+
+
+def _clarabel(H, f, C, d, neq):
+    """Clarabel (equalities as two inequalities): ``(optimal?, value)``."""
+    L = np.vstack([C, -C[:neq]])
+    b = np.concatenate([d, -d[:neq]])
+    res = reference_qp(0.5 * H, 0.5 * f, L, b, solver="clarabel")  # w'(H/2)w + f'w
+    assert res.status in ("optimal", "infeasible")
+    return res.status == "optimal", res.value
+
+
+def _assert_feasible(C, d, tol, neq, w):
+    r = C @ w - d
+    assert np.all(np.abs(r[:neq]) <= 1.001 * tol[:neq] + 1e-12)
+    assert np.all(r[neq:] <= 1.001 * tol[neq:] + 1e-12)
+
+
+def _random_spd(rng, n):
+    A = rng.standard_normal((n, n))
+    return A @ A.T + 0.1 * np.eye(n)
+
+
+# ----------------------------------------------------------------------------------------------
+# random QPs
+# ----------------------------------------------------------------------------------------------
+def _random_qp(rng):
+    n = int(rng.integers(2, 31))
+    H = _random_spd(rng, n)
+    f = 3.0 * rng.standard_normal(n)
+    m = int(rng.integers(0, 3 * n))
+    C = rng.standard_normal((m, n))
+    d = rng.standard_normal(m)
+    if m > 1 and rng.random() < 0.3:  # a contradictory pair: usually an empty set
+        C[1] = -C[0]
+        d[1] = -d[0] - 0.5 * rng.random()
+    neq = int(rng.integers(1, n // 2 + 1)) if rng.random() < 0.5 else 0
+    E = rng.standard_normal((neq, n))
+    e = rng.standard_normal(neq)
+    return H, f, np.vstack([E, C]), np.concatenate([e, d]), neq
+
+
+def test_random_qps_match_daqp():
+    rng = np.random.default_rng(20240601)
+    outcomes = {True: 0, False: 0}
+    for _ in range(400):
+        H, f, C, d, neq = _random_qp(rng)
+        st, v, w, _ = _ours(H, f, C, d, neq)
+        ok, ref = _daqp(H, f, C, d, neq)
+        assert st in (OPTIMAL, INFEASIBLE)
+        assert (st == OPTIMAL) == ok
+        outcomes[ok] += 1
+        if ok:
+            assert v == pytest.approx(ref, rel=1e-8, abs=1e-8)
+            assert v == pytest.approx(0.5 * w @ H @ w + f @ w, rel=1e-12, abs=1e-12)
+            _assert_feasible(C, d, _tol(C), neq, w)
+        else:
+            assert v == np.inf
+    assert min(outcomes.values()) >= 50  # both feasible and empty sets were exercised
+
+
+def test_unconstrained_and_factor():
+    rng = np.random.default_rng(1)
+    H = _random_spd(rng, 7)
+    J0 = factor(H)
+    assert np.allclose(J0 @ J0.T, np.linalg.inv(H))
+    assert np.array_equal(np.triu(J0), J0)  # inv(L).T is upper triangular
+    f = rng.standard_normal(7)
+    st, v, w, it = _ours(H, f, np.zeros((0, 7)), np.zeros(0), 0)
+    assert (st, it) == (OPTIMAL, 0)
+    assert np.allclose(w, -np.linalg.solve(H, f))
+    assert v == pytest.approx(-0.5 * f @ np.linalg.solve(H, f))
+
+
+def test_callable_from_njit_and_row_subset():
+    """Only the listed rows of the global table count, in the listed order."""
+    @njit
+    def both(H, J0, f, C, d, tol, rows_a, rows_b, w):
+        a = solve_qp(H, J0, f, C, d, tol, rows_a, 1, w)
+        b = solve_qp(H, J0, f, C, d, tol, rows_b, 0, w)
+        return a[0], a[1], b[0], b[1]
+
+    H = np.eye(2)
+    f = np.array([-2.0, -2.0])
+    C = np.array([[1.0, 0.0], [0.0, 1.0], [1.0, 1.0], [-1.0, 0.0]])
+    d = np.array([0.5, 0.25, 1.0, 10.0])
+    tol = _tol(C)
+    w = np.empty(2)
+    sa, va, sb, vb = both(H, factor(H), f, C, d, tol, np.array([1, 2], dtype=np.int64),
+                          np.array([0, 3], dtype=np.int64), w)
+    # rows_a: w2 = 0.25 (equality) and w1 + w2 <= 1 -> w = (0.75, 0.25)
+    assert sa == OPTIMAL and va == pytest.approx(0.5 * (0.75 ** 2 + 0.25 ** 2) - 2.0)
+    # rows_b: w1 <= 0.5 -> w = (0.5, 2)
+    assert sb == OPTIMAL and vb == pytest.approx(0.5 * (0.25 + 4.0) - 2.0 * 2.5)
+    assert np.allclose(w, [0.5, 2.0])
+
+
+def test_nan_data_is_a_failure_not_a_crash():
+    H = np.eye(3)
+    st, v, _, _ = _ours(H, np.array([np.nan, 0.0, 0.0]), np.ones((1, 3)), np.ones(1), 0)
+    assert st == FAILED and v == np.inf
+
+
+# ----------------------------------------------------------------------------------------------
+# dependent equalities
+# ----------------------------------------------------------------------------------------------
+def test_dependent_equalities_consistent_are_skipped():
+    rng = np.random.default_rng(2)
+    for trial in range(40):
+        n = int(rng.integers(3, 15))
+        H = _random_spd(rng, n)
+        f = rng.standard_normal(n)
+        me = int(rng.integers(1, n))
+        E = rng.standard_normal((me, n))
+        e = rng.standard_normal(me)
+        mix = rng.standard_normal(me)
+        # a combination, a multiple and an exact repeat of rows already added
+        E2 = np.vstack([E, mix @ E, 3.0 * E[0], E[-1]])
+        e2 = np.concatenate([e, [mix @ e], [3.0 * e[0]], [e[-1]]])
+        Ci = rng.standard_normal((n, n))
+        di = rng.standard_normal(n) + 3.0
+        C = np.vstack([E2, Ci])
+        d = np.concatenate([e2, di])
+        neq = me + 3
+        st, v, w, _ = _ours(H, f, C, d, neq)
+        ok, ref = _daqp(H, f, np.vstack([E, Ci]), np.concatenate([e, di]), me)  # the independent QP
+        assert (st == OPTIMAL) == ok
+        if ok:
+            assert v == pytest.approx(ref, rel=1e-8, abs=1e-8)
+            _assert_feasible(C, d, _tol(C), neq, w)
+
+
+def test_dependent_equalities_inconsistent_are_infeasible():
+    rng = np.random.default_rng(3)
+    for trial in range(40):
+        n = int(rng.integers(3, 15))
+        H = _random_spd(rng, n)
+        f = rng.standard_normal(n)
+        me = int(rng.integers(1, n))
+        E = rng.standard_normal((me, n))
+        e = rng.standard_normal(me)
+        mix = rng.standard_normal(me)
+        C = np.vstack([E, mix @ E, rng.standard_normal((n, n))])
+        d = np.concatenate([e, [mix @ e + 1e-3 * (1 + abs(mix @ e))], rng.standard_normal(n) + 3.0])
+        st, v, _, _ = _ours(H, f, C, d, me + 1)
+        assert st == INFEASIBLE and v == np.inf
+        assert not _clarabel(H, f, C, d, me + 1)[0]
+
+
+def test_chain_of_equalities():
+    """``x_{j+1} = x_j`` for all j and ``x_0 = a``, ``x_N = b``: dependent, feasible iff a = b."""
+    n = 6
+    H = np.diag(np.arange(1.0, n + 1))
+    f = np.linspace(-1, 1, n)
+    chain = np.zeros((n - 1, n))
+    for j in range(n - 1):
+        chain[j, j], chain[j, j + 1] = -1.0, 1.0
+    first, last = np.eye(n)[:1], np.eye(n)[-1:]
+    C = np.vstack([chain, first, last])
+    st, v, w, _ = _ours(H, f, C, np.r_[np.zeros(n - 1), 0.3, 0.3], n + 1)
+    assert st == OPTIMAL
+    assert np.allclose(w, 0.3)
+    assert v == pytest.approx(0.5 * 0.09 * H.trace() + 0.3 * f.sum())
+    st, v, _, _ = _ours(H, f, C, np.r_[np.zeros(n - 1), 0.3, 0.3 + 1e-6], n + 1)
+    assert st == INFEASIBLE and v == np.inf
+
+
+# ----------------------------------------------------------------------------------------------
+# duplicated, scaled, degenerate and zero rows
+# ----------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("seed", range(4))
+def test_duplicate_and_scaled_rows(seed):
+    rng = np.random.default_rng(10 + seed)
+    for _ in range(25):
+        n = int(rng.integers(2, 15))
+        H = _random_spd(rng, n)
+        f = 5.0 * rng.standard_normal(n)
+        m = n
+        C = rng.standard_normal((m, n))
+        d = rng.standard_normal(m)
+        s = rng.uniform(0.1, 10.0, m)
+        Cd = np.vstack([C, C, s[:, None] * C])
+        dd = np.concatenate([d, d, s * d])
+        p = rng.permutation(3 * m)
+        st, v, w, _ = _ours(H, f, Cd[p], dd[p], 0)
+        ok, ref = _daqp(H, f, C, d, 0)  # the QP without the copies
+        assert (st == OPTIMAL) == ok
+        if ok:
+            assert v == pytest.approx(ref, rel=1e-8, abs=1e-8)
+            _assert_feasible(Cd[p], dd[p], _tol(Cd[p]), 0, w)
+
+
+@pytest.mark.parametrize("with_eq", [False, True])
+def test_degenerate_vertex_more_active_rows_than_variables(with_eq):
+    rng = np.random.default_rng(20 + with_eq)
+    for _ in range(50):
+        n = int(rng.integers(2, 12))
+        H = _random_spd(rng, n)
+        x0 = rng.standard_normal(n)
+        C = rng.standard_normal((2 * n + 3, n))
+        d = C @ x0  # every row passes through x0
+        f = -H @ (x0 + 3.0 * rng.standard_normal(n))
+        if with_eq:
+            C = np.vstack([C[:1], C, 2.0 * C[:3]])
+            d = np.concatenate([d[:1], d, 2.0 * d[:3]])
+        neq = int(with_eq)
+        st, v, w, _ = _ours(H, f, C, d, neq)
+        ok, ref = _daqp(H, f, C, d, neq)
+        assert ok and st == OPTIMAL
+        assert v == pytest.approx(ref, rel=1e-8, abs=1e-8)
+        _assert_feasible(C, d, _tol(C), neq, w)
+
+
+def test_vertex_cone_tight_at_one_point():
+    """``w_i <= 0``, ``-w_i <= 0`` and ``sum w <= 0``: the feasible set is the origin."""
+    n = 5
+    C = np.vstack([np.eye(n), -np.eye(n), np.ones((1, n)), -np.ones((1, n))])
+    f = np.arange(1.0, n + 1) * (-1) ** np.arange(n)
+    st, v, w, _ = _ours(np.eye(n), f, C, np.zeros(C.shape[0]), 0)
+    assert st == OPTIMAL and np.allclose(w, 0.0, atol=1e-12) and abs(v) < 1e-12
+
+
+def test_zero_rows():
+    H = np.eye(2)
+    f = np.array([-1.0, 0.0])
+    A = np.array([[1.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
+    tol = np.full(3, 1e-9)
+    # 0 <= 0, 0 <= tiny negative (within tol): feasible, the zero row is ignored
+    for b in (0.0, -1e-12, 5.0):
+        st, v, w, _ = _ours(H, f, A, np.array([0.5, b, 2.0]), 0, tol=tol)
+        assert st == OPTIMAL and np.allclose(w, [0.5, 0.0]) and v == pytest.approx(0.125 - 0.5)
+    st, v, _, _ = _ours(H, f, A, np.array([0.5, -1e-6, 2.0]), 0, tol=tol)
+    assert st == INFEASIBLE and v == np.inf
+    # as an equality: 0 = b is feasible iff |b| <= tol
+    Ae = A[[1, 0, 2]]
+    st, _, w, _ = _ours(H, f, Ae, np.array([1e-12, 0.5, 2.0]), 1, tol=tol)
+    assert st == OPTIMAL and np.allclose(w, [0.5, 0.0])
+    st, _, _, _ = _ours(H, f, Ae, np.array([1e-6, 0.5, 2.0]), 1, tol=tol)
+    assert st == INFEASIBLE
+
+
+def test_contradictory_and_parallel_rows():
+    H = np.diag([1.0, 2.0, 3.0])
+    f = np.array([1.0, -1.0, 0.5])
+    c = np.array([1.0, 2.0, -1.0])
+    base = np.vstack([np.eye(3), -np.eye(3)])
+    db = np.full(6, 2.0)
+    # c w <= 1 and -c w <= -1.5: empty; with -1 instead: the hyperplane c w = 1
+    for rhs2, feasible in ((-1.5, False), (-1.0, True), (-0.5, True)):
+        C = np.vstack([base, c, -c])
+        d = np.concatenate([db, [1.0, rhs2]])
+        st, v, w, _ = _ours(H, f, C, d, 0)
+        ok, ref = _clarabel(H, f, C, d, 0)
+        assert ok == feasible and (st == OPTIMAL) == feasible
+        if feasible:
+            assert v == pytest.approx(ref, rel=1e-7, abs=1e-7)
+            _assert_feasible(C, d, _tol(C), 0, w)
+
+
+# ----------------------------------------------------------------------------------------------
+# the node QPs of the branch and bound
+# ----------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def instances():
+    return sample_instances(20)
+
+
+def _prefixes(tree, N, leaves):
+    out, level = [()], [()]
+    for j in range(N if leaves else N - 1):
+        level = [p + (m,) for p in level for m in tree.allowed[j]]
+        out += level
+    return out
+
+
+@pytest.mark.parametrize("variant,N,sample", [("exact", 3, None), ("exact", 5, None), ("restricted", 5, None),
+                                              ("restricted", 8, None), ("exact", 8, 600)])
+def test_node_qps_match_bnb(instances, variant, N, sample):
+    """Every node QP (and lifted leaf) of the tree at 20 states: value and feasibility as in
+    the library's own DAQP solve (:meth:`_QP.solve`)."""
+    p = make_problem(variant, N)
+    tree = _tree(p)
+    L = tree.lifted
+    H = L.H2
+    J0 = factor(H)
+    prefixes = _prefixes(tree, N, leaves=True)
+    if sample is not None:
+        rng = np.random.default_rng(N)
+        prefixes = [prefixes[i] for i in rng.choice(len(prefixes), sample, replace=False)]
+    counts = {"optimal": 0, "infeasible": 0}
+    w = np.empty(L.n)
+    for inst in instances:
+        ctx = _Solve(L, p.theta(np.asarray(inst.x0), inst.u_prev))
+        for prefix in prefixes:
+            qp = tree.node(prefix) if len(prefix) < N else tree.leaf(prefix, "lifted")
+            ref = qp.solve(ctx)
+            feasible = True
+            if qp.fix is not None:  # rows without variables, as the library checks them
+                r = qp.fix @ ctx.t
+                ft = qp.fix_tol * ctx.scale
+                feasible = not np.any((r < -ft) | (qp.fix_eq & (np.abs(r) > ft)))
+            eq = qp.sense == 5
+            rows = np.concatenate([np.flatnonzero(eq), np.flatnonzero(~eq)]).astype(np.int64)
+            rhs = qp.Rt @ ctx.t
+            tol = _tol(qp.A, qp.Rt, ctx.scale)
+            st, v, _ = solve_qp(H, J0, ctx.f, qp.A, rhs, tol, rows, int(eq.sum()), w) if feasible \
+                else (INFEASIBLE, np.inf, 0)
+            assert st in (OPTIMAL, INFEASIBLE), (prefix, st)
+            assert (st == OPTIMAL) == (ref is not None), prefix
+            if ref is not None:
+                counts["optimal"] += 1
+                assert v + ctx.offset == pytest.approx(ref[0], rel=1e-9, abs=1e-9), prefix
+                _assert_feasible(qp.A[rows], rhs[rows], tol[rows], int(eq.sum()), w)
+            else:
+                counts["infeasible"] += 1
+    assert min(counts.values()) > 0
+
+
+def _raw_rows(lifted, prefix, t, scale):
+    """The node's rows as :meth:`_Lifted.rows` gives them -- dependent equalities included, rows
+    without variables as zero rows -- equalities first: ``(C, d, tol, neq)``."""
+    ineq, eq = lifted.rows(prefix)
+
+    def stack(blocks):
+        A = [b[0] for b in blocks] + [np.zeros((b[2].shape[0], lifted.n)) for b in blocks]
+        R = [b[1] for b in blocks] + [b[2] for b in blocks]
+        return np.vstack(A), np.vstack(R)
+
+    Ai, Ri = stack(ineq)
+    Ae, Re = stack(eq)
+    C = np.ascontiguousarray(np.vstack([Ae, Ai]))
+    Rt = np.vstack([Re, Ri])
+    return C, Rt @ t, _tol(C, Rt, scale), Ae.shape[0]
+
+
+@pytest.mark.parametrize("N", [3, 5, 8])
+def test_raw_dependent_equalities_of_the_dead_zone_leaf(instances, N):
+    """The all-dead-zone leaf chains ``v_j = z_j``, ..., ``z_N = 0``: its raw equalities are
+    dependent -- consistent when ``z_0 = 0`` (instance 0), contradictory otherwise."""
+    p = make_problem("exact", N)
+    tree = _tree(p)
+    L = tree.lifted
+    H = L.H2
+    J0 = factor(H)
+    others = _prefixes(tree, N, leaves=True)[:: 3 ** (N - 2)]
+    seen = set()
+    w = np.empty(L.n)
+    for inst in instances:
+        ctx = _Solve(L, p.theta(np.asarray(inst.x0), inst.u_prev))
+        for prefix in [tuple([1] * N)] + others:
+            C, d, tol, neq = _raw_rows(L, prefix, ctx.t, ctx.scale)
+            if prefix == tuple([1] * N):
+                Ae = C[:neq][np.abs(C[:neq]).sum(axis=1) > 0]
+                assert np.linalg.matrix_rank(Ae) < Ae.shape[0]  # really dependent
+            qp = tree.node(prefix) if len(prefix) < N else tree.leaf(prefix, "lifted")
+            ref = qp.solve(ctx)
+            st, v, _ = solve_qp(H, J0, ctx.f, C, d, tol, np.arange(C.shape[0], dtype=np.int64), neq, w)
+            assert (st == OPTIMAL) == (ref is not None), prefix
+            if ref is not None:
+                assert v + ctx.offset == pytest.approx(ref[0], rel=1e-9, abs=1e-9), prefix
+                _assert_feasible(C, d, tol, neq, w)
+            if prefix == tuple([1] * N):
+                seen.add(st)
+    assert seen == {OPTIMAL, INFEASIBLE}
