@@ -9,10 +9,10 @@ from numba import njit
 
 daqp = pytest.importorskip("daqp")
 
-from hybridmpc.bench.suites import make_problem, sample_instances  # noqa: E402
-from hybridmpc.methods._activeset import FAILED, INFEASIBLE, OPTIMAL, factor, solve_qp  # noqa: E402
-from hybridmpc.methods.bnb import _Solve, _tree  # noqa: E402
-from hybridmpc.qp import solve_qp as reference_qp  # noqa: E402
+from hybridmpc.bench.suites import make_problem, sample_instances
+from hybridmpc.methods._activeset import FAILED, INFEASIBLE, OPTIMAL, factor, solve_qp
+from hybridmpc.methods.bnb import _Solve, _tree
+from hybridmpc.qp import solve_qp as reference_qp
 
 
 def _tol(C, extra=None, scale=1.0):

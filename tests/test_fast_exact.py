@@ -299,12 +299,12 @@ def test_kernel_failure_falls_back_to_python(monkeypatch):
     assert sol.cost == pytest.approx(ref.cost, rel=1e-12)
 
 
-def test_kernel_answer_is_checked_against_daqp(monkeypatch):
-    # a kernel value that the reference QP of the same leaf does not reproduce is not trusted
+def test_kernel_answer_is_checked_by_resimulation(monkeypatch):
+    # a kernel value that the re-simulated inputs do not reproduce is not trusted
     problem = examples.seron2005(5)
     x0, u_prev = [0.2, 1.5, -0.7], 0.4
     ref = problem.solve(x0, u_prev, method="bnb", engine="python")
-    _patched_search(monkeypatch, lambda out: (out[0], out[1], out[2] * 0.99, out[3]))
+    _patched_search(monkeypatch, lambda out: out[:3] + (out[3] * 0.99, out[4]))
     sol = problem.solve(x0, u_prev, method="bnb")
     assert sol.extra["engine"] == "python (compiled: numerical failure)"
     assert sol.cost == pytest.approx(ref.cost, rel=1e-12)

@@ -48,7 +48,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["solve_qp", "factor", "OPTIMAL", "INFEASIBLE", "FAILED", "DEP_TOL"]
+__all__ = ["DEP_TOL", "FAILED", "INFEASIBLE", "OPTIMAL", "factor", "solve_qp"]
 
 #: Status codes returned by :func:`solve_qp`.
 OPTIMAL = 1
@@ -259,9 +259,8 @@ def solve_qp(H, J0, f, C, d, tol, rows, neq, w):
         for j in range(n):
             s += C[r_, j] * C[r_, j]
         norm[i] = np.sqrt(s)
-        if s == 0.0:
-            if d[r_] < -tol[r_] or (i < neq and d[r_] > tol[r_]):
-                return INFEASIBLE, inf, 0
+        if s == 0.0 and (d[r_] < -tol[r_] or (i < neq and d[r_] > tol[r_])):
+            return INFEASIBLE, inf, 0
 
     JT = np.empty((n, n))
     for i in range(n):

@@ -13,9 +13,10 @@ region and the dynamics equalities of a mode at a stage, the terminal equality) 
 rows of one global table ``C w <= / = Rt t`` plus a range of rows without variables
 ``Fx t >= 0 / = 0``. A node selects blocks by its prefix, as :meth:`_Lifted.rows` does.
 
-The kernel only decides *which* mode sequence is optimal; the caller re-solves that sequence's
-leaf with the reference QP (DAQP) and re-simulates it, and falls back to the Python search if
-the kernel reports a numerical failure or disagrees with the reference on the leaf value.
+The kernel returns the best sequence and its lifted minimizer; the caller re-simulates the
+inputs through the true system and falls back to the Python search when the kernel reports a
+numerical failure or no feasible sequence, or when (for the backlash) the re-simulated cost
+differs from the kernel's QP value (:func:`hybridmpc.methods.bnb.solve_bnb`).
 """
 
 from __future__ import annotations
@@ -239,8 +240,9 @@ def search(theta, seeds, max_nodes, time_limit, guess_leaves, prune_tol,
     ``time_limit`` <= 0 mean no limit; ``guess_leaves``: solve the best-matching leaf of the
     first relaxed optimum for an early incumbent.
 
-    Returns ``(code, best_sequence, best_value, stats)``: ``code`` one of OPTIMAL, USER_LIMIT,
-    NONE_FEASIBLE, FAILED; ``stats`` = [nodes, n_qp, child_pruned, root_bound, first_ub].
+    Returns ``(code, best_sequence, best_w, best_value, stats)``: ``code`` one of OPTIMAL,
+    USER_LIMIT, NONE_FEASIBLE, FAILED; ``best_w`` the lifted minimizer of the best leaf (its
+    first N entries are the inputs); ``stats`` = [nodes, n_qp, child_pruned, root_bound, first_ub].
     """
     n = H2.shape[0]
     nt1 = theta.shape[0] + 1
@@ -264,6 +266,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_leaves, prune_tol,
     modes = np.zeros(N, dtype=np.int64)
     seq = np.zeros(N, dtype=np.int64)
     best_seq = np.zeros(N, dtype=np.int64)
+    best_w = np.zeros(n)
     best_value = np.inf
     cut = np.inf
     solved = {np.int64(-1)}
@@ -286,10 +289,11 @@ def search(theta, seeds, max_nodes, time_limit, guess_leaves, prune_tol,
                              region, gap, rows, w)
         n_qp += 1
         if st == -2:
-            return FAILED, best_seq, best_value, np.array([nodes, n_qp, child_pruned, root_bound, np.inf])
+            return FAILED, best_seq, best_w, best_value, np.array([nodes, n_qp, child_pruned, root_bound, np.inf])
         if st == 1 and value + offset < best_value:
             best_value = value + offset
             best_seq[:] = seeds[s]
+            best_w[:] = w
             cut = best_value - prune_tol * max(1.0, abs(best_value))
     first_ub = best_value
 
@@ -333,6 +337,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_leaves, prune_tol,
             if st == 1 and value + offset < best_value:
                 best_value = value + offset
                 best_seq[:] = prefix
+                best_w[:] = w
                 cut = best_value - prune_tol * max(1.0, abs(best_value))
             continue
         st, value = _node_qp(prefix, k, N, H2, J0, f, C, d, tol, bounds, fixv, ftol, scale, common, term, relax,
@@ -371,6 +376,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_leaves, prune_tol,
                     if leaf_value < best_value:
                         best_value = leaf_value
                         best_seq[:] = seq
+                        best_w[:] = w
                         cut = best_value - prune_tol * max(1.0, abs(best_value))
                     if realizable and leaf_value <= value + prune_tol * max(1.0, abs(value)):
                         continue  # the relaxed optimum is a true trajectory: the node is closed
@@ -424,4 +430,4 @@ def search(theta, seeds, max_nodes, time_limit, guess_leaves, prune_tol,
                 used += 1
     if code_out == OPTIMAL and best_value == np.inf:
         code_out = NONE_FEASIBLE
-    return code_out, best_seq, best_value, np.array([nodes, n_qp, child_pruned, root_bound, first_ub])
+    return code_out, best_seq, best_w, best_value, np.array([nodes, n_qp, child_pruned, root_bound, first_ub])

@@ -65,6 +65,7 @@ the unregularized ones by at most ``1e-10 lambda_max |P_null w*|^2`` (reported a
 
 from __future__ import annotations
 
+import functools
 import heapq
 import time
 from dataclasses import dataclass
@@ -704,7 +705,7 @@ def prepare(problem: HorizonProblem, max_qps: int = 1000, leaves: str | None = N
         level = [p + (m,) for p in level for m in tree.allowed[depth]] if depth < tree.N else []
     if not tree.kernel_unavailable():
         # the compiled engine's tables, and its compilation (once per process; cached on disk)
-        _search_compiled(tree, ctx, np.zeros(tree.lifted.nt), [], None, None, kind)
+        _search_compiled(tree, np.zeros(tree.lifted.nt), [], None, None, kind)
     return count
 
 
@@ -764,8 +765,9 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     engine : {'auto', 'compiled', 'python'}
         Who runs the search. 'compiled' (:mod:`hybridmpc.methods._kernel`): the same tree,
         bounds and pruning rule in numba, node QPs by Goldfarb–Idnani on the shared Hessian;
-        the optimal sequence's leaf is then re-solved here with DAQP, and a kernel failure or a
-        disagreement on that leaf's value (> 1e-7 relative) falls back to 'python'. 'auto' is
+        its answer is re-simulated, and a numerical failure, no feasible sequence, infeasible
+        inputs or (for the backlash) a re-simulated cost off the kernel's QP value by more than
+        1e-7 relative fall back to 'python'. 'auto' is
         'compiled' wherever it applies (``n_modes**N < 2**62``: leaves are coded as integers)
         and 'python' otherwise. With a regularised lifted Hessian (module notes) the kernel
         ranks leaves by their lifted QPs and the winner is re-solved as ``leaves`` says (the
@@ -810,37 +812,26 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         engine = "python" if why else "compiled"
     leaf_kind = leaves or tree.default_leaves
     t0 = time.perf_counter()
-    ctx = _Solve(tree.lifted, theta)
-    out = None
     if engine == "compiled":
-        out = _search_compiled(tree, ctx, theta, seeds, max_nodes, time_limit, leaf_kind)
-        if out is None:
-            engine = "python (compiled: numerical failure)"
-    if out is None:
-        deadline = None if time_limit is None else t0 + float(time_limit)
-        out = _search_python(tree, ctx, seeds, max_nodes, deadline, leaf_kind)
-    elapsed = time.perf_counter() - t0
-    if out.best is None:
-        if out.status == "user_limit":
-            limit = f"max_nodes = {max_nodes} nodes" if time_limit is None or out.nodes == max_nodes \
-                else f"time_limit = {time_limit:g} s"
-            raise SolverError(f"bnb: no feasible mode sequence found within {limit}")
-        raise_infeasible(problem, theta, f"branch and bound over the {tree.n_sequences} mode sequences "
-                                         f"found none feasible")
-    leaf, w = out.best
-    extra = {"nodes": out.nodes, "child_pruned": out.child_pruned, "lower_bound": out.root_bound,
-             "qp_value": out.value, "incumbent_value": out.first_ub, "regularization": tree.lifted.regularization,
-             "leaves": leaf_kind, "engine": engine}
-    return finish(problem, theta, leaf.inputs(w, ctx), leaf.sequence, method="bnb", solver="daqp",
-                  status=out.status, solve_time=elapsed, n_sequences=tree.n_sequences, n_qp=out.n_qp, extra=extra)
+        out = _search_compiled(tree, theta, seeds, max_nodes, time_limit, leaf_kind)
+        if out is not None:
+            sol = _conclude(problem, tree, theta, out, t0, engine, max_nodes, time_limit, leaf_kind,
+                            check=isinstance(problem.system, BacklashSystem))
+            if sol is not None:
+                return sol
+        engine = "python (compiled: numerical failure)"
+    deadline = None if time_limit is None else t0 + float(time_limit)
+    out = _search_python(tree, _Solve(tree.lifted, theta), seeds, max_nodes, deadline, leaf_kind)
+    return _conclude(problem, tree, theta, out, t0, engine, max_nodes, time_limit, leaf_kind)
 
 
 @dataclass
 class _Outcome:
-    """What a search found: ``best`` = (leaf, w) or None, and its counts."""
+    """What a search found: the best sequence (None if none) with its inputs and value, and counts."""
 
     status: str
-    best: tuple | None
+    sequence: tuple[int, ...] | None
+    inputs: np.ndarray | None
     value: float
     nodes: int
     n_qp: int
@@ -849,28 +840,75 @@ class _Outcome:
     first_ub: float
 
 
-def _search_compiled(tree: _Tree, ctx: _Solve, theta: np.ndarray, seeds: list, max_nodes: int | None,
-                     time_limit: float | None, leaf_kind: str) -> _Outcome | None:
-    """The search in :mod:`._kernel`; the winner's leaf re-solved by DAQP. None: fall back."""
-    from ._kernel import FAILED, NONE_FEASIBLE, OPTIMAL, search
+def _conclude(problem: HorizonProblem, tree: _Tree, theta: np.ndarray, out: _Outcome, t0: float, engine: str,
+              max_nodes: int | None, time_limit: float | None, leaf_kind: str, check: bool = False):
+    """The :class:`Solution` of a search (re-simulated by :func:`finish`), or the error it calls for.
 
-    tables = tree.kernel_tables()
-    seed_arr = np.array(seeds, dtype=np.int64).reshape(len(seeds), tree.N)
-    code, seq, value, stats = search(np.asarray(theta, dtype=float), seed_arr, max_nodes or 0,
-                                     float(time_limit or 0.0), max_nodes is not None or time_limit is not None,
-                                     PRUNE_TOL, *tables.args())
-    if code == FAILED:
+    With ``check`` (the compiled engine on the backlash) None instead of a Solution the caller
+    should not trust: inputs that :func:`finish` finds infeasible, or a re-simulated cost that
+    differs from the search's QP value by more than 1e-7 relative. (The backlash (3) is
+    continuous, so a leaf's QP value is the cost of its inputs; a discontinuous PWA system can
+    leave a region boundary in the other mode when re-simulated, and there the two differ.)
+    """
+    elapsed = time.perf_counter() - t0
+    if out.sequence is None:
+        if out.status == "user_limit":
+            limit = f"max_nodes = {max_nodes} nodes" if time_limit is None or out.nodes == max_nodes \
+                else f"time_limit = {time_limit:g} s"
+            raise SolverError(f"bnb: no feasible mode sequence found within {limit}")
+        raise_infeasible(problem, theta, f"branch and bound over the {tree.n_sequences} mode sequences "
+                                         f"found none feasible")
+    extra = {"nodes": out.nodes, "child_pruned": out.child_pruned, "lower_bound": out.root_bound,
+             "qp_value": out.value, "incumbent_value": out.first_ub, "regularization": tree.lifted.regularization,
+             "leaves": leaf_kind, "engine": engine}
+    try:
+        sol = finish(problem, theta, out.inputs, out.sequence, method="bnb", solver="daqp", status=out.status,
+                     solve_time=elapsed, n_sequences=tree.n_sequences, n_qp=out.n_qp, extra=extra)
+    except SolverError:
+        if check:
+            return None
+        raise
+    if check and abs(sol.cost - out.value) > 1e-7 * max(1.0, abs(out.value)):
         return None
-    nodes, n_qp, child_pruned = int(stats[0]), int(stats[1]), int(stats[2])
-    root = None if np.isnan(stats[3]) else float(stats[3])
-    status = "user_limit" if code not in (OPTIMAL, NONE_FEASIBLE) else "optimal"
-    if not np.isfinite(value):
-        return _Outcome(status, None, np.inf, nodes, n_qp, child_pruned, root, float(stats[4]))
-    leaf = tree.leaf(tuple(int(s) for s in seq), leaf_kind)
-    res = leaf.solve(ctx)
-    if res is None or abs(res[0] - value) > 1e-7 * max(1.0, abs(value)):
-        return None  # the reference QP disagrees with the kernel on its own answer
-    return _Outcome(status, (leaf, res[1]), res[0], nodes, n_qp + 1, child_pruned, root, float(stats[4]))
+    return sol
+
+
+@functools.cache
+def _kernel():
+    """:mod:`._kernel`, imported (with numba) on first use."""
+    from . import _kernel as kernel
+
+    return kernel
+
+
+def _search_compiled(tree: _Tree, theta: np.ndarray, seeds: list, max_nodes: int | None,
+                     time_limit: float | None, leaf_kind: str) -> _Outcome | None:
+    """The search of :mod:`._kernel`. None when it failed numerically or found nothing feasible
+    (the Python search then decides)."""
+    kernel = _kernel()
+    seed_arr = np.array(seeds, dtype=np.int64).reshape(len(seeds), tree.N)
+    code, seq, w, value, stats = kernel.search(
+        theta, seed_arr, max_nodes or 0, float(time_limit or 0.0), max_nodes is not None or time_limit is not None,
+        PRUNE_TOL, *tree.kernel_tables().args())
+    if code == kernel.FAILED or code == kernel.NONE_FEASIBLE:
+        return None
+    status = "optimal" if code == kernel.OPTIMAL else "user_limit"
+    nodes, n_qp, child_pruned, root, first_ub = stats.tolist()
+    root = None if root != root else root
+    sequence = inputs = None
+    if value < np.inf:
+        sequence = tuple(seq.tolist())
+        inputs = w[:tree.N]
+        if leaf_kind != "lifted" or tree.lifted.regularization:
+            # the kernel ranks lifted leaves; the answer is the leaf QP the caller asked for
+            ctx = _Solve(tree.lifted, theta)
+            leaf = tree.leaf(sequence, leaf_kind)
+            res = leaf.solve(ctx)
+            if res is None:
+                return None
+            value, inputs = res[0], leaf.inputs(res[1], ctx)
+            n_qp += 1
+    return _Outcome(status, sequence, inputs, value, int(nodes), int(n_qp), int(child_pruned), root, first_ub)
 
 
 def _search_python(tree: _Tree, ctx: _Solve, seeds: list, max_nodes: int | None, deadline: float | None,
@@ -958,7 +996,11 @@ def _search_python(tree: _Tree, ctx: _Solve, seeds: list, max_nodes: int | None,
         if later is not None:
             order += 1
             heapq.heappush(heap, (later, -order, prefix + (guess,)))
-    return _Outcome(status, best, best_value, nodes, n_qp, child_pruned, root_bound, first_ub)
+    if best is None:
+        return _Outcome(status, None, None, best_value, nodes, n_qp, child_pruned, root_bound, first_ub)
+    leaf, w = best
+    return _Outcome(status, leaf.sequence, leaf.inputs(w, ctx), best_value, nodes, n_qp, child_pruned, root_bound,
+                    first_ub)
 
 
 # ----------------------------------------------------------------------------------------------
