@@ -266,7 +266,7 @@ class HorizonProblem:
         lo, hi = self.input_bounds
         viol = max(max(steps) - self.rate_limit, lo - min(us), max(us) - hi)
         if self.terminal is not None:
-            viol = max(viol, float(np.abs(self.terminal @ x[-1]).max()))
+            viol = max([viol, *map(abs, (self.terminal @ x[-1]).tolist())])
         return Evaluation(cost, x, max(0.0, viol))
 
     @cached_property

@@ -190,6 +190,9 @@ def test_warm_and_cold_closed_loops_agree():
                        ("cold", BnBController(problem, warm_start=False)),
                        ("rhc", RecedingHorizonController(problem, "bnb"))]:
         frames[name] = simulate(problem.system, ctrl, [0.0, 2.0, -1.0], 0.0, steps=25, disturbance=dist)
+    frames["python"] = simulate(problem.system, BnBController(problem, engine="python"), [0.0, 2.0, -1.0], 0.0,
+                                steps=25, disturbance=dist)
+    np.testing.assert_allclose(frames["warm"].u, frames["python"].u, atol=1e-8)
     np.testing.assert_allclose(frames["warm"].u, frames["cold"].u, atol=1e-8)
     np.testing.assert_allclose(frames["warm"].u, frames["rhc"].u, atol=1e-8)
     assert (frames["warm"].modes == frames["cold"].modes).all()

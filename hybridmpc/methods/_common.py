@@ -10,6 +10,8 @@ from ..problem import HorizonProblem, Solution
 
 def check_options(method: str, options: dict, allowed: tuple[str, ...]) -> None:
     """Reject unknown keyword arguments, listing the valid ones."""
+    if not options:
+        return
     unknown = sorted(set(options) - set(allowed))
     if unknown:
         raise ModelError(f"{unknown[0]}: unknown option of method {method!r}; valid options: {sorted(allowed)}")

@@ -54,6 +54,16 @@ incumbent; the ``incumbent`` option (e.g. the previous plan shifted, :class:`BnB
 and, when ``max_nodes`` or ``time_limit`` may stop the search, the leaf whose modes best match
 the first relaxed optimum give a feasible answer early, they do not cut nodes.
 
+Engines
+-------
+The search runs compiled by default (``engine='compiled'``, :mod:`._kernel`): the same tables,
+order, child bounds, realizability test and pruning rule in one numba call, with every node QP
+solved by the Goldfarb–Idnani dual method (:mod:`._activeset`) on the lifted Hessian, factored
+once per problem. ``engine='python'`` is the search below in Python with one DAQP workspace per
+node; it is the fallback whenever the kernel reports a numerical failure or no feasible
+sequence, or its answer does not survive re-simulation. Measured at N = 5 (paper example, one
+state, ``timeit``): about 1/3 of the Python search's time per solve.
+
 Exactness: a node is pruned when its bound is at least ``UB - 1e-9 max(1, |UB|)``; the cost is
 within 1e-9 relative of the optimum over the allowed sequences (the exact 3^N problem by
 default). The heuristics (realizability, incumbents, order) change the work, never the pruning
@@ -561,7 +571,7 @@ class _Tree:
         self.allowed = self.lifted.allowed
         self.n_sequences = problem.n_sequences
         self.default_leaves = "condensed" if self.lifted.regularization else "lifted"
-        self.kernel = None
+        self.no_seeds = np.zeros((0, N), dtype=np.int64)
         nm = sys.n_modes
         mask = np.zeros((N, nm), dtype=bool)
         for j, modes in enumerate(self.allowed):
@@ -576,19 +586,18 @@ class _Tree:
             self.backlash = (bl.slope, bl.right, bl.left)
             self.match = self._match_backlash
 
+    @functools.cached_property
     def kernel_unavailable(self) -> str:
         """Why the compiled engine does not apply here ('' when it does)."""
         if self.problem.system.n_modes ** self.N >= 2 ** 62:
             return f"n_modes**N = {self.problem.system.n_modes}**{self.N} does not fit the kernel's int64 codes"
         return ""
 
-    def kernel_tables(self):
-        """The packed tables of :mod:`._kernel` (built on first use)."""
-        if self.kernel is None:
-            from ._kernel import Tables
-
-            self.kernel = Tables(self.lifted, self.problem.system)
-        return self.kernel
+    @functools.cached_property
+    def kernel_args(self) -> tuple:
+        """The packed tables of :mod:`._kernel`, as :func:`._kernel.search` takes them (built on
+        first use)."""
+        return _kernel().Tables(self.lifted, self.problem.system).args()
 
     def node(self, prefix: tuple[int, ...]) -> _QP:
         node = self.nodes.get(prefix)
@@ -703,7 +712,7 @@ def prepare(problem: HorizonProblem, max_qps: int = 1000, leaves: str | None = N
             qp.solve(ctx)  # sets the workspace up; the value at theta = 0 is not used
         count += len(level)
         level = [p + (m,) for p in level for m in tree.allowed[depth]] if depth < tree.N else []
-    if not tree.kernel_unavailable():
+    if not tree.kernel_unavailable:
         # the compiled engine's tables, and its compilation (once per process; cached on disk)
         _search_compiled(tree, np.zeros(tree.lifted.nt), [], None, None, kind)
     return count
@@ -806,7 +815,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     seeds = _incumbents(problem, incumbent)
     tree = _tree(problem)
     if engine != "python":
-        why = tree.kernel_unavailable()
+        why = tree.kernel_unavailable
         if why and engine == "compiled":
             raise ModelError(f"engine: 'compiled' does not apply to this problem: {why}")
         engine = "python" if why else "compiled"
@@ -886,10 +895,10 @@ def _search_compiled(tree: _Tree, theta: np.ndarray, seeds: list, max_nodes: int
     """The search of :mod:`._kernel`. None when it failed numerically or found nothing feasible
     (the Python search then decides)."""
     kernel = _kernel()
-    seed_arr = np.array(seeds, dtype=np.int64).reshape(len(seeds), tree.N)
+    seed_arr = np.array(seeds, dtype=np.int64) if seeds else tree.no_seeds
     code, seq, w, value, stats = kernel.search(
         theta, seed_arr, max_nodes or 0, float(time_limit or 0.0), max_nodes is not None or time_limit is not None,
-        PRUNE_TOL, *tree.kernel_tables().args())
+        PRUNE_TOL, *tree.kernel_args)
     if code == kernel.FAILED or code == kernel.NONE_FEASIBLE:
         return None
     status = "optimal" if code == kernel.OPTIMAL else "user_limit"
@@ -1028,7 +1037,7 @@ class BnBController:
     name : str
         Label in simulation frames.
     **options
-        Further options of :func:`solve_bnb` (e.g. ``max_nodes``).
+        Further options of :func:`solve_bnb`: ``max_nodes``, ``time_limit``, ``leaves``, ``engine``.
     """
 
     def __init__(self, problem: HorizonProblem, warm_start: bool = True, name: str = "bnb", **options) -> None:
@@ -1036,7 +1045,7 @@ class BnBController:
             raise ModelError(f"problem: expected a HorizonProblem, got {type(problem).__name__}")
         if "incumbent" in options:
             raise ModelError("incumbent: set by BnBController itself from the previous plan; do not pass it")
-        check_options("bnb", options, ("max_nodes",))
+        check_options("bnb", options, ("max_nodes", "time_limit", "leaves", "engine"))
         self.problem = problem
         self.warm_start = bool(warm_start)
         self.options = options
