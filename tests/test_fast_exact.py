@@ -227,10 +227,11 @@ def test_max_nodes():
     limited = problem.solve(x0, u_prev, method="bnb", max_nodes=1)
     assert limited.status in ("user_limit", "optimal")
     assert limited.cost >= exact.cost - 1e-9 * max(1.0, exact.cost)
-    timed = problem.solve(x0, u_prev, method="bnb", time_limit=1e-9, incumbent=exact.modes)
+    # the Python engine reads the clock at every node (the compiled one: test_compiled_limits...)
+    timed = problem.solve(x0, u_prev, method="bnb", time_limit=1e-9, incumbent=exact.modes, engine="python")
     assert timed.status == "user_limit" and timed.cost == pytest.approx(exact.cost, rel=1e-9)
     with pytest.raises(hybridmpc.SolverError, match="time_limit"):
-        problem.solve(x0, u_prev, method="bnb", time_limit=1e-9)
+        problem.solve(x0, u_prev, method="bnb", time_limit=1e-9, engine="python")
 
 
 @pytest.mark.parametrize("options, match", [
@@ -314,16 +315,29 @@ def test_kernel_answer_is_checked_by_resimulation(monkeypatch):
 
 
 def test_compiled_limits_and_incumbents():
+    from hybridmpc.methods._kernel import CLOCK_EVERY
+
     problem = examples.seron2005(6)
     x0, u_prev = [0.3, -1.2, 0.8], -0.2
     exact = problem.solve(x0, u_prev, method="bnb", engine="compiled")
     limited = problem.solve(x0, u_prev, method="bnb", engine="compiled", max_nodes=1)
     assert limited.extra["nodes"] == 1 and limited.status == "user_limit"
     assert limited.cost >= exact.cost - 1e-9 * max(1.0, exact.cost)
-    timed = problem.solve(x0, u_prev, method="bnb", engine="compiled", time_limit=1e-9, incumbent=exact.modes)
-    assert timed.status == "user_limit" and timed.cost == pytest.approx(exact.cost, rel=1e-9)
-    assert timed.extra["incumbent_value"] == pytest.approx(exact.extra["qp_value"], rel=1e-9)
-    with pytest.raises(hybridmpc.SolverError, match="time_limit"):
-        problem.solve(x0, u_prev, method="bnb", engine="compiled", time_limit=1e-9)
     with pytest.raises(ModelError, match="engine"):
         problem.solve(x0, u_prev, method="bnb", engine="numba")
+    # the clock is read every CLOCK_EVERY nodes: a search that needs more stops at the first reading
+    problem = examples.seron2005(10, restricted=True)
+    x0, u_prev = [0.0, 2.0, -1.0], 0.0
+    exact = problem.solve(x0, u_prev, method="bnb", engine="compiled")
+    assert exact.extra["nodes"] > CLOCK_EVERY
+    timed = problem.solve(x0, u_prev, method="bnb", engine="compiled", time_limit=1e-9, incumbent=exact.modes)
+    assert timed.status == "user_limit" and timed.extra["nodes"] == CLOCK_EVERY - 1
+    assert timed.cost == pytest.approx(exact.cost, rel=1e-9)
+    assert timed.extra["incumbent_value"] == pytest.approx(exact.extra["qp_value"], rel=1e-9)
+    # without an incumbent: the guessed leaves of nodes 8..15 (feasible, not better), or the error
+    try:
+        guessed = problem.solve(x0, u_prev, method="bnb", engine="compiled", time_limit=1e-9)
+    except hybridmpc.SolverError as exc:
+        assert "no feasible mode sequence found within time_limit" in str(exc)
+    else:
+        assert guessed.status == "user_limit" and guessed.cost >= exact.cost - 1e-9 * exact.cost

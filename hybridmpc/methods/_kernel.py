@@ -32,6 +32,8 @@ from ._activeset import factor, solve_qp
 #: Kernel exit codes.
 OPTIMAL, USER_LIMIT, NONE_FEASIBLE, FAILED = 0, 1, 2, 3
 _REALIZE_TOL = 1e-7
+#: The deadline is checked every this many nodes (reading the clock leaves compiled code).
+CLOCK_EVERY = 16
 
 
 class Tables:
@@ -231,14 +233,16 @@ def _code(prefix, N, nm):
 
 
 @njit(cache=True)
-def search(theta, seeds, max_nodes, time_limit, guess_leaves, prune_tol,
+def search(theta, seeds, max_nodes, deadline, guess_after, prune_tol,
            N, nm, H2, J0, Kf, Yhat, C, Rt, tol, Fx, ftol, bounds, ginv, common, term, relax, region, gap,
            Xw, Xt, allowed, A, B, c, reg_ptr, Ex, Eu, e):
     """The best-first search at ``theta`` (see :func:`hybridmpc.methods.bnb.solve_bnb`).
 
-    ``seeds`` (s, N) int64: incumbent sequences (0-based) solved first; ``max_nodes`` <= 0 and
-    ``time_limit`` <= 0 mean no limit; ``guess_leaves``: solve the best-matching leaf of the
-    first relaxed optimum for an early incumbent.
+    ``seeds`` (s, N) int64: incumbent sequences (0-based) solved first; ``max_nodes`` <= 0
+    means no node limit; ``deadline``: a ``time.perf_counter()`` value, checked every
+    :data:`CLOCK_EVERY` nodes (<= 0: none); ``guess_after``: from this many nodes on, while no
+    incumbent is known, solve the leaf that best matches each relaxed optimum (an early
+    feasible answer for a search that may be stopped).
 
     Returns ``(code, best_sequence, best_w, best_value, stats)``: ``code`` one of OPTIMAL,
     USER_LIMIT, NONE_FEASIBLE, FAILED; ``best_w`` the lifted minimizer of the best leaf (its
@@ -274,10 +278,6 @@ def search(theta, seeds, max_nodes, time_limit, guess_leaves, prune_tol,
     n_qp = 0
     child_pruned = 0
     root_bound = np.nan
-    t_start = 0.0
-    if time_limit > 0.0:
-        with objmode(t_start="float64"):
-            t_start = time.perf_counter()
 
     # one leaf: (status, value) and the incumbent update
     for s in range(seeds.shape[0]):
@@ -313,11 +313,11 @@ def search(theta, seeds, max_nodes, time_limit, guess_leaves, prune_tol,
         if max_nodes > 0 and nodes >= max_nodes:
             code_out = USER_LIMIT
             break
-        if time_limit > 0.0 and (nodes & 7) == 0:
+        if deadline > 0.0 and nodes % CLOCK_EVERY == CLOCK_EVERY - 1:
             now = 0.0
-            with objmode(now="float64"):
+            with objmode(now="float64"):  # about 10 us: not at every node
                 now = time.perf_counter()
-            if now - t_start > time_limit:
+            if now > deadline:
                 code_out = USER_LIMIT
                 break
         nodes += 1
@@ -353,7 +353,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_leaves, prune_tol,
             root_bound = value
         if value >= cut:
             continue
-        guess = guess_leaves and best_value == np.inf
+        guess = nodes >= guess_after and best_value == np.inf
         realizable = _match(w, xt, Xw, k, N, allowed, A, B, c, reg_ptr, Ex, Eu, e, modes)
         guess_mode = modes[k]
         if realizable or guess:

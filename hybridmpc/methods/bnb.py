@@ -753,12 +753,13 @@ def _incumbents(problem: HorizonProblem, incumbent) -> list[tuple[int, ...]]:
 def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = None,
               incumbent=None, max_nodes: int | None = None, time_limit: float | None = None,
               leaves: str | None = None, engine: str = "auto", **options) -> Solution:
-    """Exact best-first branch and bound over mode prefixes with relaxed-stage QP bounds (DAQP).
+    """Exact best-first branch and bound over mode prefixes with relaxed-stage QP bounds.
 
     Parameters
     ----------
     solver : {'daqp'}, optional
-        The QP backend (only DAQP: node workspaces are kept between solves).
+        The QP backend of the Python engine and of condensed leaves (only DAQP: node workspaces
+        are kept between solves); the compiled engine solves its node QPs itself.
     incumbent : sequence of int, or list of them, optional
         Mode sequences (1-based modes, length N) solved first for an upper bound, e.g. the
         previous step's optimal sequence shifted by one. They change the work, not the result.
@@ -767,7 +768,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         :class:`SolverError` if none was found by then.
     time_limit : float, optional
         Seconds; the same as ``max_nodes`` when the search runs out of time (checked at every
-        node, every 8 nodes in the compiled engine, so the overrun is a few QPs).
+        node, every 16 nodes in the compiled engine, so the overrun is a few QPs).
     leaves : {'lifted', 'condensed'}, optional
         How a full sequence is solved: the lifted QP (default) or the condenser's
         :class:`~hybridmpc.condense.ModeSequenceQP` (default when the lifted Hessian is singular).
@@ -776,11 +777,11 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         bounds and pruning rule in numba, node QPs by Goldfarb–Idnani on the shared Hessian;
         its answer is re-simulated, and a numerical failure, no feasible sequence, infeasible
         inputs or (for the backlash) a re-simulated cost off the kernel's QP value by more than
-        1e-7 relative fall back to 'python'. 'auto' is
-        'compiled' wherever it applies (``n_modes**N < 2**62``: leaves are coded as integers)
-        and 'python' otherwise. With a regularised lifted Hessian (module notes) the kernel
-        ranks leaves by their lifted QPs and the winner is re-solved as ``leaves`` says (the
-        condensed QP by default). ``extra['engine']`` says which engine ran.
+        1e-7 relative fall back to 'python'. 'auto' is 'compiled' wherever it applies
+        (``n_modes**N < 2**62``: leaves are coded as integers) and 'python' otherwise. With a
+        regularised lifted Hessian (module notes) the kernel ranks leaves by their lifted QPs
+        and the winner is re-solved as ``leaves`` says (the condensed QP by default).
+        ``extra['engine']`` says which engine ran.
 
     Returns
     -------
@@ -896,9 +897,12 @@ def _search_compiled(tree: _Tree, theta: np.ndarray, seeds: list, max_nodes: int
     (the Python search then decides)."""
     kernel = _kernel()
     seed_arr = np.array(seeds, dtype=np.int64) if seeds else tree.no_seeds
-    code, seq, w, value, stats = kernel.search(
-        theta, seed_arr, max_nodes or 0, float(time_limit or 0.0), max_nodes is not None or time_limit is not None,
-        PRUNE_TOL, *tree.kernel_args)
+    deadline = 0.0 if time_limit is None else time.perf_counter() + float(time_limit)
+    # guessed leaves only where the search may stop early: from the root under max_nodes, from
+    # the first clock reading on under a time limit (a short search never reads the clock)
+    guess_after = 0 if max_nodes is not None else kernel.CLOCK_EVERY // 2 if time_limit is not None else 1 << 62
+    code, seq, w, value, stats = kernel.search(theta, seed_arr, max_nodes or 0, deadline, guess_after, PRUNE_TOL,
+                                               *tree.kernel_args)
     if code == kernel.FAILED or code == kernel.NONE_FEASIBLE:
         return None
     status = "optimal" if code == kernel.OPTIMAL else "user_limit"
