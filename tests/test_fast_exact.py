@@ -280,6 +280,11 @@ def test_engines_choose_the_same_sequence(kind, kwargs):
             co = problem.solve(x0, u_prev, method="bnb", engine="compiled")
             assert co.extra["engine"] == "compiled"
             assert co.cost == pytest.approx(py.cost, rel=1e-9, abs=1e-12), (N, x0, u_prev)
+            # limits that do not stop the search switch guessed leaves on: same answer, no fallback
+            for limits in ({"time_limit": 60.0}, {"max_nodes": 10 ** 6}):
+                lim = problem.solve(x0, u_prev, method="bnb", engine="compiled", **limits)
+                assert lim.extra["engine"] == "compiled" and lim.status == "optimal", limits
+                assert lim.cost == pytest.approx(py.cost, rel=1e-9, abs=1e-12), (N, x0, u_prev, limits)
             if (co.modes != py.modes).any():  # a tie: the other engine's sequence costs the same
                 assert problem.evaluate(x0, u_prev, co.inputs).cost == pytest.approx(py.cost, rel=1e-9, abs=1e-12)
 
@@ -315,8 +320,6 @@ def test_kernel_answer_is_checked_by_resimulation(monkeypatch):
 
 
 def test_compiled_limits_and_incumbents():
-    from hybridmpc.methods._kernel import CLOCK_EVERY
-
     problem = examples.seron2005(6)
     x0, u_prev = [0.3, -1.2, 0.8], -0.2
     exact = problem.solve(x0, u_prev, method="bnb", engine="compiled")
@@ -325,19 +328,24 @@ def test_compiled_limits_and_incumbents():
     assert limited.cost >= exact.cost - 1e-9 * max(1.0, exact.cost)
     with pytest.raises(ModelError, match="engine"):
         problem.solve(x0, u_prev, method="bnb", engine="numba")
-    # the clock is read every CLOCK_EVERY nodes: a search that needs more stops at the first reading
+    timed = problem.solve(x0, u_prev, method="bnb", engine="compiled", time_limit=1e-9, incumbent=exact.modes)
+    assert timed.status == "user_limit" and timed.extra["nodes"] == 0
+    assert timed.cost == pytest.approx(exact.cost, rel=1e-9)
+    assert timed.extra["incumbent_value"] == pytest.approx(exact.extra["qp_value"], rel=1e-9)
+    with pytest.raises(hybridmpc.SolverError, match="no feasible mode sequence found within time_limit"):
+        problem.solve(x0, u_prev, method="bnb", engine="compiled", time_limit=1e-9)
+    # a generous limit changes nothing
+    roomy = problem.solve(x0, u_prev, method="bnb", engine="compiled", time_limit=60.0)
+    assert roomy.status == "optimal" and roomy.cost == pytest.approx(exact.cost, rel=1e-12)
+    # a search stopped part way (restricted problem, weak bound) answers with a guessed leaf or
+    # says it found none
     problem = examples.seron2005(10, restricted=True)
     x0, u_prev = [0.0, 2.0, -1.0], 0.0
     exact = problem.solve(x0, u_prev, method="bnb", engine="compiled")
-    assert exact.extra["nodes"] > CLOCK_EVERY
-    timed = problem.solve(x0, u_prev, method="bnb", engine="compiled", time_limit=1e-9, incumbent=exact.modes)
-    assert timed.status == "user_limit" and timed.extra["nodes"] == CLOCK_EVERY - 1
-    assert timed.cost == pytest.approx(exact.cost, rel=1e-9)
-    assert timed.extra["incumbent_value"] == pytest.approx(exact.extra["qp_value"], rel=1e-9)
-    # without an incumbent: the guessed leaves of nodes 8..15 (feasible, not better), or the error
+    limit = 0.3 * exact.solve_time
     try:
-        guessed = problem.solve(x0, u_prev, method="bnb", engine="compiled", time_limit=1e-9)
+        guessed = problem.solve(x0, u_prev, method="bnb", engine="compiled", time_limit=limit)
     except hybridmpc.SolverError as exc:
         assert "no feasible mode sequence found within time_limit" in str(exc)
     else:
-        assert guessed.status == "user_limit" and guessed.cost >= exact.cost - 1e-9 * exact.cost
+        assert guessed.status in ("user_limit", "optimal") and guessed.cost >= exact.cost - 1e-9 * exact.cost

@@ -21,19 +21,40 @@ differs from the kernel's QP value (:func:`hybridmpc.methods.bnb.solve_bnb`).
 
 from __future__ import annotations
 
+import ctypes
 import heapq
 import time
 
 import numpy as np
-from numba import njit, objmode
+from numba import njit
 
 from ._activeset import factor, solve_qp
 
 #: Kernel exit codes.
 OPTIMAL, USER_LIMIT, NONE_FEASIBLE, FAILED = 0, 1, 2, 3
 _REALIZE_TOL = 1e-7
-#: The deadline is checked every this many nodes (reading the clock leaves compiled code).
-CLOCK_EVERY = 16
+#: Under a time limit, guessed leaves (an early feasible answer) start at this node.
+GUESS_AFTER = 8
+
+
+def _c_clock():
+    """``clock_gettime`` of the C library and ``CLOCK_MONOTONIC``, or ``(None, 0)``.
+
+    The kernel reads the clock for ``time_limit`` itself (about 50 ns; numba's object mode
+    costs about 0.5 ms a call). The function is an argument of :func:`search`, not a global, so
+    the compiled kernel stays cacheable.
+    """
+    try:
+        fn = ctypes.CDLL(None).clock_gettime
+        clock_id = time.CLOCK_MONOTONIC
+    except (AttributeError, OSError, TypeError):  # pragma: no cover - e.g. Windows
+        return None, 0
+    fn.argtypes = [ctypes.c_int, ctypes.c_void_p]
+    fn.restype = ctypes.c_int
+    return fn, clock_id
+
+
+CLOCK, CLOCK_ID = _c_clock()
 
 
 class Tables:
@@ -225,6 +246,13 @@ def _match(w, xt, Xw, k, N, allowed, A, B, c, reg_ptr, Ex, Eu, e, modes):
 
 
 @njit(cache=True)
+def _seconds(clock, clock_id, stamp):
+    """``clock_gettime(clock_id)`` in seconds (``stamp``: an int64[2] timespec)."""
+    clock(clock_id, stamp.ctypes.data)
+    return stamp[0] + 1e-9 * stamp[1]
+
+
+@njit(cache=True)
 def _code(prefix, N, nm):
     code = 0
     for j in range(N - 1, -1, -1):
@@ -233,16 +261,16 @@ def _code(prefix, N, nm):
 
 
 @njit(cache=True)
-def search(theta, seeds, max_nodes, deadline, guess_after, prune_tol,
+def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock, clock_id,
            N, nm, H2, J0, Kf, Yhat, C, Rt, tol, Fx, ftol, bounds, ginv, common, term, relax, region, gap,
            Xw, Xt, allowed, A, B, c, reg_ptr, Ex, Eu, e):
     """The best-first search at ``theta`` (see :func:`hybridmpc.methods.bnb.solve_bnb`).
 
     ``seeds`` (s, N) int64: incumbent sequences (0-based) solved first; ``max_nodes`` <= 0
-    means no node limit; ``deadline``: a ``time.perf_counter()`` value, checked every
-    :data:`CLOCK_EVERY` nodes (<= 0: none); ``guess_after``: from this many nodes on, while no
-    incumbent is known, solve the leaf that best matches each relaxed optimum (an early
-    feasible answer for a search that may be stopped).
+    means no node limit; ``time_limit`` seconds (<= 0: none), read from ``clock(clock_id, .)``
+    (:data:`CLOCK`) at every node; ``guess_after``: from this many nodes on, while no incumbent
+    is known, solve the leaf that best matches each relaxed optimum (an early feasible answer
+    for a search that may be stopped).
 
     Returns ``(code, best_sequence, best_w, best_value, stats)``: ``code`` one of OPTIMAL,
     USER_LIMIT, NONE_FEASIBLE, FAILED; ``best_w`` the lifted minimizer of the best leaf (its
@@ -265,6 +293,8 @@ def search(theta, seeds, max_nodes, deadline, guess_after, prune_tol,
     xt = np.empty((N + 1, Xt.shape[1]))
     for j in range(N + 1):
         xt[j] = Xt[j] @ t
+    stamp = np.zeros(2, dtype=np.int64)
+    t_start = _seconds(clock, clock_id, stamp) if time_limit > 0.0 else 0.0
     rows = np.empty(C.shape[0], dtype=np.int64)
     w = np.empty(n)
     modes = np.zeros(N, dtype=np.int64)
@@ -313,11 +343,7 @@ def search(theta, seeds, max_nodes, deadline, guess_after, prune_tol,
         if max_nodes > 0 and nodes >= max_nodes:
             code_out = USER_LIMIT
             break
-        if deadline > 0.0 and nodes % CLOCK_EVERY == CLOCK_EVERY - 1:
-            now = 0.0
-            with objmode(now="float64"):  # about 10 us: not at every node
-                now = time.perf_counter()
-            if now > deadline:
+        if time_limit > 0.0 and _seconds(clock, clock_id, stamp) - t_start > time_limit:
                 code_out = USER_LIMIT
                 break
         nodes += 1
@@ -370,7 +396,6 @@ def search(theta, seeds, max_nodes, deadline, guess_after, prune_tol,
                 if st == -2:
                     code_out = FAILED
                     break
-                w[:] = wk
                 if st == 1:
                     leaf_value += offset
                     if leaf_value < best_value:
@@ -380,6 +405,7 @@ def search(theta, seeds, max_nodes, deadline, guess_after, prune_tol,
                         cut = best_value - prune_tol * max(1.0, abs(best_value))
                     if realizable and leaf_value <= value + prune_tol * max(1.0, abs(value)):
                         continue  # the relaxed optimum is a true trajectory: the node is closed
+                w[:] = wk  # the node's optimum again, for its children's bounds
         # the children's dual bounds (bnb._Lifted.child_bounds): best violated row of each mode
         for m in range(nm):
             bounds_buf[m] = np.inf

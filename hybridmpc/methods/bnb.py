@@ -589,6 +589,8 @@ class _Tree:
     @functools.cached_property
     def kernel_unavailable(self) -> str:
         """Why the compiled engine does not apply here ('' when it does)."""
+        if _kernel().CLOCK is None:  # pragma: no cover - platform without clock_gettime
+            return "the C library has no clock_gettime (the kernel's clock for time_limit)"
         if self.problem.system.n_modes ** self.N >= 2 ** 62:
             return f"n_modes**N = {self.problem.system.n_modes}**{self.N} does not fit the kernel's int64 codes"
         return ""
@@ -768,7 +770,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         :class:`SolverError` if none was found by then.
     time_limit : float, optional
         Seconds; the same as ``max_nodes`` when the search runs out of time (checked at every
-        node, every 16 nodes in the compiled engine, so the overrun is a few QPs).
+        node, so the overrun is one QP).
     leaves : {'lifted', 'condensed'}, optional
         How a full sequence is solved: the lifted QP (default) or the condenser's
         :class:`~hybridmpc.condense.ModeSequenceQP` (default when the lifted Hessian is singular).
@@ -897,11 +899,11 @@ def _search_compiled(tree: _Tree, theta: np.ndarray, seeds: list, max_nodes: int
     (the Python search then decides)."""
     kernel = _kernel()
     seed_arr = np.array(seeds, dtype=np.int64) if seeds else tree.no_seeds
-    deadline = 0.0 if time_limit is None else time.perf_counter() + float(time_limit)
     # guessed leaves only where the search may stop early: from the root under max_nodes, from
-    # the first clock reading on under a time limit (a short search never reads the clock)
-    guess_after = 0 if max_nodes is not None else kernel.CLOCK_EVERY // 2 if time_limit is not None else 1 << 62
-    code, seq, w, value, stats = kernel.search(theta, seed_arr, max_nodes or 0, deadline, guess_after, PRUNE_TOL,
+    # node GUESS_AFTER on under a time limit (a short search does not pay for them)
+    guess_after = 0 if max_nodes is not None else kernel.GUESS_AFTER if time_limit is not None else 1 << 62
+    code, seq, w, value, stats = kernel.search(theta, seed_arr, max_nodes or 0, float(time_limit or 0.0),
+                                               guess_after, PRUNE_TOL, kernel.CLOCK, kernel.CLOCK_ID,
                                                *tree.kernel_args)
     if code == kernel.FAILED or code == kernel.NONE_FEASIBLE:
         return None
