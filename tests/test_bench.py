@@ -326,3 +326,16 @@ def test_cli_runs_several_suites_in_one_process():
     assert [s.name for s in specs] == ["openloop", "scaling"] and {s.repeat for s in specs} == {5}
     every = specs_from_args(parser.parse_args(["bench", "--out", "x"]))
     assert [s.name for s in every] == ["openloop", "closedloop", "scaling"]
+
+
+def test_bnb_engine_fallback_is_reported(tmp_path, monkeypatch):
+    from hybridmpc.methods import _kernel
+
+    real = _kernel.search
+    monkeypatch.setattr(_kernel, "search", lambda *args: (_kernel.FAILED,) + real(*args)[1:])
+    spec = [default_spec("openloop", quick=True, horizons=[2], instances=2, variants=["exact"], methods=["bnb"])]
+    run_benchmark(tmp_path, spec, progress=False, report=False)
+    rows = pd.read_csv(tmp_path / "openloop.csv")
+    bnb = rows[rows["method"] == "bnb"]
+    assert len(bnb) == 2 and (bnb["status"] == "optimal").all()
+    assert bnb["message"].str.contains("engine: python (compiled: numerical failure)", regex=False).all()

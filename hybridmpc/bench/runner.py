@@ -412,6 +412,9 @@ def _solve_once(problem: Any, task: Task, messages: list[str]) -> tuple[dict, fl
                    method_time_s=sol.solve_time, n_qp=sol.n_qp, n_pruned=sol.n_pruned,
                    nodes=sol.extra.get("nodes"), u0=sol.first_input, violation=sol.violation,
                    modes="".join(str(int(m)) for m in sol.modes))
+        engine = sol.extra.get("engine", "")
+        if engine.startswith("python ("):  # 'bnb' fell back from its compiled search: say so
+            messages.append(f"engine: {engine}")
     elif isinstance(err, InfeasibleError):
         out.update(status="infeasible")
         messages.insert(0, str(err))
