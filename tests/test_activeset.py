@@ -10,7 +10,14 @@ from numba import njit
 daqp = pytest.importorskip("daqp")
 
 from hybridmpc.bench.suites import make_problem, sample_instances
-from hybridmpc.methods._activeset import FAILED, INFEASIBLE, OPTIMAL, factor, solve_qp
+from hybridmpc.methods._activeset import (
+    FAILED,
+    INFEASIBLE,
+    OPTIMAL,
+    factor,
+    solve_qp,
+    solve_qp_warm,
+)
 from hybridmpc.methods.bnb import _Solve, _tree
 from hybridmpc.qp import solve_qp as reference_qp
 
@@ -406,3 +413,203 @@ def test_raw_dependent_equalities_of_the_dead_zone_leaf(instances, N):
             if prefix == tuple([1] * N):
                 seen.add(st)
     assert seen == {OPTIMAL, INFEASIBLE}
+
+
+# ----------------------------------------------------------------------------------------------
+# warm starts (solve_qp_warm)
+# ----------------------------------------------------------------------------------------------
+def _warm(H, J0, f, C, d, tol, rows, neq, guess):
+    """``(status, value, w, iterations, active rows)`` of :func:`solve_qp_warm`."""
+    n = H.shape[0]
+    w = np.full(n, np.nan)
+    out = np.full(n, -7, dtype=np.int64)
+    guess = np.ascontiguousarray(guess, dtype=np.int64)
+    st, v, it, na = solve_qp_warm(H, J0, f, C, d, tol, rows, neq, w, guess, guess.shape[0], out)
+    if st != OPTIMAL:
+        assert na == 0
+    return st, v, w, it, out[:na].copy()
+
+
+def _check_warm(H, J0, f, C, d, tol, rows, neq, guess, cold):
+    """The warm solve from ``guess`` agrees with the cold one ``cold = (status, value)``;
+    returns ``(iterations, active rows)``."""
+    st, v, w, it, act = _warm(H, J0, f, C, d, tol, rows, neq, guess)
+    assert st == cold[0]
+    if st == OPTIMAL:
+        assert v == pytest.approx(cold[1], rel=1e-9, abs=1e-9)
+        assert v == pytest.approx(0.5 * w @ H @ w + f @ w, rel=1e-12, abs=1e-12)
+        _assert_feasible(C[rows], d[rows], tol[rows], neq, w)
+        assert len(set(act.tolist())) == act.size
+        assert set(act.tolist()) <= set(rows[neq:].tolist())
+        assert np.all(np.abs(C[act] @ w - d[act]) <= 1e-7 * (1.0 + np.abs(C[act]).sum(axis=1) + np.abs(d[act])))
+    else:
+        assert v == np.inf
+    return it, act
+
+
+def _guesses(rng, rows, neq, opt, M):
+    """The exact active set, a random subset of the rows, garbage (foreign / out-of-QP ids,
+    duplicates, equalities) and a shuffled, duplicated exact set."""
+    k = rows.shape[0]
+    sub = rng.choice(rows, int(rng.integers(0, k + 1)), replace=False) if k else rows[:0]
+    garbage = np.concatenate([rng.integers(-3, M + 5, 2 * k + 3), rows[:neq], sub[:3], sub[:3]])
+    dup = rng.permutation(np.concatenate([opt, opt, rng.choice(rows, min(k, 2))]))
+    return {"exact": opt, "random": sub, "garbage": garbage, "dup": dup}
+
+
+def test_warm_with_no_guess_is_the_cold_solve():
+    rng = np.random.default_rng(7)
+    for _ in range(100):
+        H, f, C, d, neq = _random_qp(rng)
+        tol = _tol(C)
+        J0 = factor(H)
+        rows = np.arange(C.shape[0], dtype=np.int64)
+        st, v, w, it = _ours(H, f, C, d, neq, J0=J0)
+        st2, v2, w2, it2, _ = _warm(H, J0, f, C, d, tol, rows, neq, rows[:0])
+        assert (st2, it2) == (st, it) and (v2 == v) and (st != OPTIMAL or np.array_equal(w, w2))
+
+
+def test_warm_random_qps():
+    """Random QPs, embedded in a larger global table (rows listed in a shuffled order)."""
+    rng = np.random.default_rng(20240602)
+    stats = {"exact": [], "infeasible": 0}
+    for _ in range(300):
+        H, f, C0, d0, neq = _random_qp(rng)
+        n, k = H.shape[0], C0.shape[0]
+        extra = int(rng.integers(0, 10))  # foreign rows of the table (a violated one among them)
+        C = np.vstack([rng.standard_normal((extra, n)), C0])
+        d = np.concatenate([rng.standard_normal(extra) - 5.0, d0])
+        rows = np.concatenate([extra + np.arange(neq), extra + neq + rng.permutation(k - neq)]).astype(np.int64)
+        tol = _tol(C)
+        J0 = factor(H)
+        w = np.empty(n)
+        cold = solve_qp(H, J0, f, C, d, tol, rows, neq, w)[:2]
+        it0, opt = _check_warm(H, J0, f, C, d, tol, rows, neq, rows[:0], cold)
+        if cold[0] != OPTIMAL:
+            stats["infeasible"] += 1
+            opt = rows[neq:][: n]
+        for name, g in _guesses(rng, rows, neq, opt, C.shape[0]).items():
+            it, _ = _check_warm(H, J0, f, C, d, tol, rows, neq, g, cold)
+            if name == "exact" and cold[0] == OPTIMAL:
+                stats["exact"].append((it0, it))
+    assert stats["infeasible"] >= 30
+    cold_it, warm_it = np.array(stats["exact"]).T
+    print(f"iterations cold / warm from the exact active set: {cold_it.sum()} / {warm_it.sum()}")
+
+
+def _table(L):
+    """All split blocks of the lifted problem in one global row table (as the compiled search
+    packs them): ``(C, Rt, fix, blocks)`` with ``blocks[id(split)] = (row range, fix range)``."""
+    splits = [L.s_common, L.s_term] + list(L.s_relax)
+    for j in range(L.N):
+        for i in L.allowed[j]:
+            splits += [L.s_region[j][i], L.s_gap[j][i]]
+    C, Rt, F, blocks, r0, f0 = [], [], [], {}, 0, 0
+    for sp in splits:
+        A, R, fix = sp
+        blocks[id(sp)] = (np.arange(r0, r0 + A.shape[0]), np.arange(f0, f0 + fix.shape[0]))
+        r0 += A.shape[0]
+        f0 += fix.shape[0]
+        C.append(A)
+        Rt.append(R)
+        F.append(fix)
+    return np.ascontiguousarray(np.vstack(C)), np.vstack(Rt), np.vstack(F), blocks
+
+
+class _Nodes:
+    """Node QPs of one problem on the global table, at one theta."""
+
+    def __init__(self, p, N):
+        self.tree = _tree(p)
+        self.L = L = self.tree.lifted
+        self.p = p
+        self.H = np.ascontiguousarray(L.H2)
+        self.J0 = factor(self.H)
+        self.C, self.Rt, self.F, self.blocks = _table(L)
+        self.tol0 = _tol(self.C, self.Rt)
+
+    def at(self, inst):
+        self.ctx = _Solve(self.L, self.p.theta(np.asarray(inst.x0), inst.u_prev))
+        self.d = self.Rt @ self.ctx.t
+        self.tol = self.tol0 * self.ctx.scale
+        fv = self.F @ self.ctx.t
+        self.fix_bad = fv < -1e-9 * (1.0 + np.abs(self.F).sum(axis=1)) * self.ctx.scale
+        self.fix_big = np.abs(fv) > 1e-9 * (1.0 + np.abs(self.F).sum(axis=1)) * self.ctx.scale
+
+    def rows(self, prefix):
+        """``(rows, neq)``, or ``None`` when a row without variables fails."""
+        ineq, eq = self.L.rows(prefix)
+        out = []
+        for blocks, is_eq in ((eq, True), (ineq, False)):
+            for sp in blocks:
+                r, fx = self.blocks[id(sp)]
+                if self.fix_bad[fx].any() or (is_eq and self.fix_big[fx].any()):
+                    return None
+                out.append(r)
+        return np.concatenate(out).astype(np.int64), sum(self.blocks[id(sp)][0].size for sp in eq)
+
+
+@pytest.mark.parametrize("variant,N,n_parents", [("exact", 5, 40), ("restricted", 5, 40), ("exact", 8, 25)])
+def test_warm_node_qps_from_the_parent(instances, variant, N, n_parents):
+    """Child node QPs warm-started from the parent's active set (and the other guesses) give
+    the cold status and value; the cold value is the library's (DAQP) one."""
+    P = _Nodes(make_problem(variant, N), N)
+    tree = P.tree
+    prefixes = _prefixes(tree, N, leaves=False)
+    rng = np.random.default_rng(N)
+    prefixes = [prefixes[i] for i in sorted(rng.choice(len(prefixes), min(n_parents, len(prefixes)), replace=False))]
+    counts = {"optimal": 0, "infeasible": 0}
+    iters = []
+    w = np.empty(P.L.n)
+    for inst in instances[:8]:
+        P.at(inst)
+        for prefix in prefixes:
+            pr = P.rows(prefix)
+            if pr is None:
+                continue
+            rows, neq = pr
+            cold = solve_qp(P.H, P.J0, P.ctx.f, P.C, P.d, P.tol, rows, neq, w)[:2]
+            if cold[0] != OPTIMAL:
+                continue
+            _, parent_act = _check_warm(P.H, P.J0, P.ctx.f, P.C, P.d, P.tol, rows, neq, rows[:0], cold)
+            for m in tree.allowed[len(prefix)]:
+                child = prefix + (m,)
+                cr = P.rows(child)
+                if cr is None:
+                    continue
+                crows, cneq = cr
+                st, v, it = solve_qp(P.H, P.J0, P.ctx.f, P.C, P.d, P.tol, crows, cneq, w)
+                ref = (tree.node(child) if len(child) < N else tree.leaf(child, "lifted")).solve(P.ctx)
+                assert (st == OPTIMAL) == (ref is not None), child
+                if ref is not None:
+                    assert v + P.ctx.offset == pytest.approx(ref[0], rel=1e-9, abs=1e-9), child
+                counts["optimal" if st == OPTIMAL else "infeasible"] += 1
+                wit, opt = _check_warm(P.H, P.J0, P.ctx.f, P.C, P.d, P.tol, crows, cneq, parent_act, (st, v))
+                iters.append((it, wit))
+                if st != OPTIMAL:
+                    opt = parent_act
+                for g in _guesses(rng, crows, cneq, opt, P.C.shape[0]).values():
+                    _check_warm(P.H, P.J0, P.ctx.f, P.C, P.d, P.tol, crows, cneq, g, (st, v))
+    assert min(counts.values()) > 0
+    cold_it, warm_it = np.array(iters).T
+    print(f"iterations cold / warm from the parent: {cold_it.sum()} / {warm_it.sum()}")
+
+
+def test_warm_infeasible_stays_infeasible():
+    """Contradictory pairs: infeasible whatever rows are guessed (both of the pair included)."""
+    rng = np.random.default_rng(11)
+    for _ in range(60):
+        n = int(rng.integers(2, 12))
+        H = _random_spd(rng, n)
+        f = rng.standard_normal(n)
+        C = rng.standard_normal((2 * n, n))
+        d = rng.standard_normal(2 * n) + 1.0
+        c = rng.standard_normal(n)
+        C = np.vstack([C, c, -c])
+        d = np.concatenate([d, [0.3, -0.3 - 1e-4 - rng.random()]])
+        rows = np.arange(C.shape[0], dtype=np.int64)
+        tol = _tol(C)
+        J0 = factor(H)
+        assert _ours(H, f, C, d, 0, J0=J0)[0] == INFEASIBLE
+        for g in (rows[-2:], rows, rng.permutation(rows)[:n], rows[::-1]):
+            assert _warm(H, J0, f, C, d, tol, rows, 0, g)[0] == INFEASIBLE

@@ -40,7 +40,9 @@ products ``J' a`` and ``J_2 d_2`` run over contiguous rows.
 
 Every function is a plain ``numba.njit`` function with array arguments, so it can be called from
 other jitted code (a branch and bound that solves thousands of tiny QPs sharing one Hessian:
-factor ``H`` once with :func:`factor`, then call :func:`solve_qp` per QP).
+factor ``H`` once with :func:`factor`, then call :func:`solve_qp` per QP). :func:`solve_qp_warm`
+starts from a guessed active set (e.g. the parent node's) instead of the unconstrained minimiser
+and returns the final active set; it reaches the same optimum.
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["DEP_TOL", "FAILED", "INFEASIBLE", "OPTIMAL", "factor", "solve_qp"]
+__all__ = ["DEP_TOL", "FAILED", "INFEASIBLE", "OPTIMAL", "factor", "solve_qp", "solve_qp_warm"]
 
 #: Status codes returned by :func:`solve_qp`.
 OPTIMAL = 1
@@ -246,6 +248,54 @@ def solve_qp(H, J0, f, C, d, tol, rows, neq, w):
     active set. The inequality added next is the one with the largest violation
     ``(C_r w - d_r) / |C_r|`` among those with ``C_r w - d_r > tol_r``.
     """
+    st, v, it, _ = _solve(H, J0, f, C, d, tol, rows, neq, w, np.empty(0, dtype=np.int64), 0,
+                          np.empty(0, dtype=np.int64))
+    return st, v, it
+
+
+@njit(cache=True)
+def solve_qp_warm(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out):
+    """As :func:`solve_qp`, starting from a guessed active set.
+
+    Parameters
+    ----------
+    H, J0, f, C, d, tol, rows, neq, w
+        As for :func:`solve_qp`.
+    guess : (G,) int64 array
+        GLOBAL row ids (indices into ``C``/``d``/``tol``, like the entries of ``rows``) thought
+        active at the optimum; only ``guess[:n_guess]`` are used. Ids that are not among the
+        inequalities ``rows[neq:]`` of this QP, duplicates, zero rows and rows linearly
+        dependent on those already taken are ignored.
+    n_guess : int
+        Number of entries of ``guess`` to use (0: the cold start of :func:`solve_qp`).
+    active_out : (>= n,) int64 array
+        Output: with status 1, ``active_out[:n_active]`` are the GLOBAL row ids of the
+        inequalities active at the optimum (a guess for the QPs of the children).
+
+    Returns
+    -------
+    status, value, iterations
+        As for :func:`solve_qp` (the same optimum, to round-off, whatever the guess).
+    n_active : int
+        Number of active inequalities written to ``active_out`` (0 unless optimal).
+
+    Notes
+    -----
+    After the equalities, the guessed rows are added as if they were equalities (full steps of
+    either sign). Then, while a guessed row has a negative multiplier (below ``-R_TOL`` times
+    the largest), the most negative one is dropped and the iterate re-minimised over the
+    remaining active set (``w -= J_2 J_2' g``, ``u = R^{-1} J_1' g`` with ``g = H w + f``). The
+    result minimises the objective over its active set with non-negative inequality
+    multipliers -- a valid start (S-pair) for the Goldfarb-Idnani main loop, which then runs
+    as in the cold solve.
+    """
+    return _solve(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out)
+
+
+@njit(cache=True)
+def _solve(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out):
+    """The solver behind :func:`solve_qp` and :func:`solve_qp_warm` (see there);
+    returns ``(status, value, iterations, n_active)``."""
     n = H.shape[0]
     k = rows.shape[0]
     inf = np.inf
@@ -260,7 +310,7 @@ def solve_qp(H, J0, f, C, d, tol, rows, neq, w):
             s += C[r_, j] * C[r_, j]
         norm[i] = np.sqrt(s)
         if s == 0.0 and (d[r_] < -tol[r_] or (i < neq and d[r_] > tol[r_])):
-            return INFEASIBLE, inf, 0
+            return INFEASIBLE, inf, 0, 0
 
     JT = np.empty((n, n))
     for i in range(n):
@@ -302,7 +352,7 @@ def solve_qp(H, J0, f, C, d, tol, rows, neq, w):
             # dependent on the equalities already added: a consistent one is redundant
             if abs(s) <= tol[r_]:
                 continue
-            return INFEASIBLE, inf, it
+            return INFEASIBLE, inf, it, 0
         t2 = -s / free
         for j in range(n):
             w[j] += t2 * z[j]
@@ -314,6 +364,77 @@ def solve_qp(H, J0, f, C, d, tol, rows, neq, w):
         iq = _add_constraint(JT, R, dv, iq)
         it += 1
     nea = iq  # active equalities occupy positions 0..nea-1 and are never dropped
+
+    # ---- warm start: the guessed inequalities as equalities, then restore dual feasibility
+    if n_guess > 0:
+        for gi in range(n_guess):
+            if iq >= n:
+                break
+            g = guess[gi]
+            pos = -1
+            for i in range(neq, k):
+                if rows[i] == g and not active[i] and norm[i] != 0.0:
+                    pos = i
+                    break
+            if pos < 0:
+                continue
+            s = d[g]
+            for j in range(n):
+                a[j] = -C[g, j]
+                s += a[j] * w[j]
+            free, tot = _project(JT, a, iq, R, dv, z, r)
+            if free <= DEP_TOL * DEP_TOL * tot:
+                continue  # dependent on the active set: leave it to the main loop
+            t2 = -s / free
+            for j in range(n):
+                w[j] += t2 * z[j]
+            for j in range(iq):
+                u[j] -= t2 * r[j]
+            u[iq] = t2
+            act[iq] = pos
+            active[pos] = True
+            iq = _add_constraint(JT, R, dv, iq)
+            it += 1
+        while iq > nea:
+            umax = 0.0
+            for j in range(iq):
+                umax = max(umax, abs(u[j]))
+            worst = -R_TOL * umax
+            l = -1
+            for j in range(nea, iq):
+                if u[j] < worst:
+                    worst = u[j]
+                    l = j
+            if l < 0:
+                break
+            # drop the most negative multiplier and re-minimise over the remaining active set
+            active[act[l]] = False
+            u[iq] = 0.0
+            act[iq] = -1
+            iq = _drop_constraint(JT, R, act, u, iq, l)
+            it += 1
+            for i in range(n):  # z = g = H w + f
+                s = f[i]
+                for j in range(n):
+                    s += H[i, j] * w[j]
+                z[i] = s
+            for i in range(n):  # dv = J' g
+                s = 0.0
+                for j in range(n):
+                    s += JT[i, j] * z[j]
+                dv[i] = s
+            for i in range(iq, n):  # w -= J_2 J_2' g
+                s = dv[i]
+                if s != 0.0:
+                    for j in range(n):
+                        w[j] -= s * JT[i, j]
+            for i in range(iq - 1, -1, -1):  # u = R^{-1} J_1' g
+                s = dv[i]
+                for j in range(i + 1, iq):
+                    s -= R[i, j] * u[j]
+                u[i] = s / R[i, i]
+        for j in range(nea, iq):
+            u[j] = max(u[j], 0.0)
 
     # ---- inequalities: the Goldfarb-Idnani main loop
     while True:
@@ -337,8 +458,12 @@ def solve_qp(H, J0, f, C, d, tol, rows, neq, w):
         if ip < 0:
             for j in range(n):
                 if not np.isfinite(w[j]):
-                    return FAILED, inf, it
-            return OPTIMAL, _objective(H, f, w), it
+                    return FAILED, inf, it, 0
+            m_out = active_out.shape[0]
+            for j in range(nea, iq):
+                if j - nea < m_out:
+                    active_out[j - nea] = rows[act[j]]
+            return OPTIMAL, _objective(H, f, w), it, iq - nea
         rp = rows[ip]
         for j in range(n):
             a[j] = -C[rp, j]
@@ -348,7 +473,7 @@ def solve_qp(H, J0, f, C, d, tol, rows, neq, w):
         while True:
             it += 1
             if it > max_iter:
-                return FAILED, inf, it
+                return FAILED, inf, it, 0
             free, tot = _project(JT, a, iq, R, dv, z, r)
             dependent = iq >= n or free <= DEP_TOL * DEP_TOL * tot
             # dual step length: the first active inequality whose multiplier reaches zero
@@ -374,7 +499,7 @@ def solve_qp(H, J0, f, C, d, tol, rows, neq, w):
                 if t2 < 0.0:
                     t2 = 0.0
             if t1 == inf and t2 == inf:
-                return INFEASIBLE, inf, it
+                return INFEASIBLE, inf, it, 0
             if t2 == inf:
                 # step in the dual space only, then drop the blocking row
                 for j in range(iq):

@@ -3,7 +3,9 @@
 :func:`search` runs the best-first branch and bound of :mod:`hybridmpc.methods.bnb` (same node
 QPs, same child bounds, same realizability test, same pruning rule) as one numba-compiled call,
 with the node QPs solved by the Goldfarb–Idnani method of :mod:`hybridmpc.methods._activeset`
-(every QP of the tree shares the lifted Hessian, factored once per problem). Measured on the
+(every QP of the tree shares the lifted Hessian, factored once per problem), each warm-started
+from its parent's active set (measured with ``benchmarks/bnb_engines.py``: 10–20 % less search
+time at N = 10, 15; no change at N = 5). Measured on the
 paper example, the Python search spends about half its time in per-node bookkeeping and the
 rest in DAQP calls through its Python wrapper; both go away here.
 
@@ -28,7 +30,7 @@ import time
 import numpy as np
 from numba import njit
 
-from ._activeset import factor, solve_qp
+from ._activeset import factor, solve_qp_warm
 
 #: Kernel exit codes.
 OPTIMAL, USER_LIMIT, NONE_FEASIBLE, FAILED = 0, 1, 2, 3
@@ -154,16 +156,20 @@ def _fix_ok(b, bounds, fixv, ftol, scale):
 
 @njit(cache=True)
 def _node_qp(prefix, k, N, H2, J0, f, C, d, tol, bounds, fixv, ftol, scale, common, term, relax, region, gap,
-             rows, w):
-    """Solve the QP of the node ``prefix[:k]`` (a leaf when ``k == N``): ``(status, value)``."""
+             rows, w, guess, n_guess, active):
+    """Solve the QP of the node ``prefix[:k]`` (a leaf when ``k == N``): ``(status, value, n_active)``.
+
+    ``guess[:n_guess]``: rows (global ids) thought active, e.g. the parent's active set; the
+    active inequalities of the optimum are written to ``active[:n_active]``.
+    """
     # the blocks of the node (bnb._Lifted.rows): equalities first
     if not (_fix_ok(common, bounds, fixv, ftol, scale) and _fix_ok(term, bounds, fixv, ftol, scale)):
-        return -1, np.inf
+        return -1, np.inf, 0
     cnt = 0
     for j in range(k):
         b = gap[j, prefix[j]]
         if not _fix_ok(b, bounds, fixv, ftol, scale):
-            return -1, np.inf
+            return -1, np.inf, 0
         cnt = _add_block(b, bounds, rows, cnt)
     cnt = _add_block(term, bounds, rows, cnt)
     neq = cnt
@@ -171,15 +177,15 @@ def _node_qp(prefix, k, N, H2, J0, f, C, d, tol, bounds, fixv, ftol, scale, comm
     for j in range(k):
         b = region[j, prefix[j]]
         if not _fix_ok(b, bounds, fixv, ftol, scale):
-            return -1, np.inf
+            return -1, np.inf, 0
         cnt = _add_block(b, bounds, rows, cnt)
     for j in range(k, N):
         b = relax[j]
         if not _fix_ok(b, bounds, fixv, ftol, scale):
-            return -1, np.inf
+            return -1, np.inf, 0
         cnt = _add_block(b, bounds, rows, cnt)
-    status, value, _ = solve_qp(H2, J0, f, C, d, tol, rows[:cnt], neq, w)
-    return status, value
+    status, value, _, n_active = solve_qp_warm(H2, J0, f, C, d, tol, rows[:cnt], neq, w, guess, n_guess, active)
+    return status, value, n_active
 
 
 @njit(cache=True)
@@ -297,6 +303,8 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock, c
     t_start = _seconds(clock, clock_id, stamp) if time_limit > 0.0 else 0.0
     rows = np.empty(C.shape[0], dtype=np.int64)
     w = np.empty(n)
+    active = np.empty(n + 1, dtype=np.int64)       # the active rows of the last QP
+    node_active = np.empty(n + 1, dtype=np.int64)  # ... of the node being expanded
     modes = np.zeros(N, dtype=np.int64)
     seq = np.zeros(N, dtype=np.int64)
     best_seq = np.zeros(N, dtype=np.int64)
@@ -315,8 +323,8 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock, c
         if code in solved:
             continue
         solved.add(code)
-        st, value = _node_qp(seeds[s], N, N, H2, J0, f, C, d, tol, bounds, fixv, ftol, scale, common, term, relax,
-                             region, gap, rows, w)
+        st, value, _ = _node_qp(seeds[s], N, N, H2, J0, f, C, d, tol, bounds, fixv, ftol, scale, common, term,
+                                relax, region, gap, rows, w, active, 0, active)
         n_qp += 1
         if st == -2:
             return FAILED, best_seq, best_w, best_value, np.array([nodes, n_qp, child_pruned, root_bound, np.inf])
@@ -331,6 +339,9 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock, c
     cap = 64
     arena = np.zeros((cap, N), dtype=np.int64)
     depth = np.zeros(cap, dtype=np.int64)
+    # each node's warm start: its parent's active rows
+    guesses = np.zeros((cap, n + 1), dtype=np.int64)
+    n_guesses = np.zeros(cap, dtype=np.int64)
     used = 1
     heap = [(-np.inf, 0, 0)]
     order = 0
@@ -354,8 +365,8 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock, c
             if code in solved:
                 continue
             solved.add(code)
-            st, value = _node_qp(prefix, N, N, H2, J0, f, C, d, tol, bounds, fixv, ftol, scale, common, term,
-                                 relax, region, gap, rows, w)
+            st, value, _ = _node_qp(prefix, N, N, H2, J0, f, C, d, tol, bounds, fixv, ftol, scale, common, term,
+                                    relax, region, gap, rows, w, guesses[node], n_guesses[node], active)
             n_qp += 1
             if st == -2:
                 code_out = FAILED
@@ -366,8 +377,8 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock, c
                 best_w[:] = w
                 cut = best_value - prune_tol * max(1.0, abs(best_value))
             continue
-        st, value = _node_qp(prefix, k, N, H2, J0, f, C, d, tol, bounds, fixv, ftol, scale, common, term, relax,
-                             region, gap, rows, w)
+        st, value, n_act = _node_qp(prefix, k, N, H2, J0, f, C, d, tol, bounds, fixv, ftol, scale, common, term,
+                                    relax, region, gap, rows, w, guesses[node], n_guesses[node], active)
         n_qp += 1
         if st == -2:
             code_out = FAILED
@@ -375,6 +386,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock, c
         if st != 1:
             continue
         value += offset
+        node_active[:n_act] = active[:n_act]
         if np.isnan(root_bound):
             root_bound = value
         if value >= cut:
@@ -390,8 +402,8 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock, c
                 solved.add(code)
                 # the leaf's QP overwrites w: take the children's data first
                 wk = w.copy()
-                st, leaf_value = _node_qp(seq, N, N, H2, J0, f, C, d, tol, bounds, fixv, ftol, scale, common, term,
-                                          relax, region, gap, rows, w)
+                st, leaf_value, _ = _node_qp(seq, N, N, H2, J0, f, C, d, tol, bounds, fixv, ftol, scale, common,
+                                             term, relax, region, gap, rows, w, node_active, n_act, active)
                 n_qp += 1
                 if st == -2:
                     code_out = FAILED
@@ -447,10 +459,18 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock, c
                     grown_d = np.zeros(cap, dtype=np.int64)
                     grown_d[:used] = depth[:used]
                     depth = grown_d
+                    grown_g = np.zeros((cap, n + 1), dtype=np.int64)
+                    grown_g[:used] = guesses[:used]
+                    guesses = grown_g
+                    grown_n = np.zeros(cap, dtype=np.int64)
+                    grown_n[:used] = n_guesses[:used]
+                    n_guesses = grown_n
                     prefix = arena[node]
                 arena[used, :k] = prefix[:k]
                 arena[used, k] = m
                 depth[used] = k + 1
+                guesses[used, :n_act] = node_active[:n_act]
+                n_guesses[used] = n_act
                 order += 1
                 heapq.heappush(heap, (cb, -order, used))
                 used += 1
