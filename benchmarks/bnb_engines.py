@@ -1,11 +1,13 @@
 """'bnb' engines side by side: the compiled search against the Python one (same tree, same answers).
 
-Run: python benchmarks/bnb_engines.py [n_states]   (default 15 states, N = 5, 10, 15; about 1 min)
+Run: python benchmarks/bnb_engines.py [n_states]   (default 15 states, N = 5, 10, 15; a few seconds)
 
 For each horizon and each of the harness's open-loop states (``hybridmpc.bench.suites``) the two
 engines are timed alternately (7 rounds, median per state) around ``problem.solve`` -- the wall
 time the harness reports -- and by the method's own timer (``Solution.solve_time``, the search).
 Prints the medians over the states, their ratio and the largest cost difference between engines.
+Repeating a state favours the Python engine a little: its per-node DAQP workspaces start from
+the active sets of the same state's previous solve, the compiled search from the parent's.
 """
 from __future__ import annotations
 

@@ -274,13 +274,13 @@ closed.groupby(["controller", "method", "solver", "variant"]).agg(
   but a long tail (max 105 %); in closed loop (5 states × 40 steps, N = 5) its median cost 4.4648
   is 0.45 % above the exact RHOptC (4.4448) and *below* the paper's restricted RHOptC (4.4745,
   +0.67 %), while it takes the Lyapunov fallback at 92 % of the steps.
-* **It is not faster.** At N = 5 the SVD construction takes 15 ms median, more than enumerating
-  the QPs with DAQP (11 ms) and about 12× less than with Clarabel (177 ms): one interior-point LP
+* **It is not faster.** At N = 5 the SVD construction takes 23 ms median, more than enumerating
+  the QPs with DAQP (10 ms) and about 5× less than with Clarabel (122 ms): one interior-point LP
   per sequence costs as much as a small QP.
-* **Branch and bound is the fast exact method.** `bnb` solves N = 5 in 0.38 ms (about 2200×
-  faster than MIQP+SCIP's 839 ms and 76× faster than MIQP+Gurobi's 28 ms in the same run) and
-  stays under 2.5 ms up to N = 20 on the exact problem, where enumeration stops being practical
-  beyond N = 8.
+* **Branch and bound is the fast exact method.** `bnb` (its compiled search) solves N = 5 in
+  0.25 ms (about 3400× faster than MIQP+SCIP's 851 ms and 147× faster than MIQP+Gurobi's 37 ms
+  in the same run) and stays under 4 ms up to N = 20 on the exact problem, where enumeration
+  stops being practical beyond N = 8.
 * **The linear controller that ignores the backlash** is 111 % above the exact RHOptC in closed
   loop (median gap; median cost 12.27)."""),
 ]

@@ -5,9 +5,9 @@ QPs, same child bounds, same realizability test, same pruning rule) as one numba
 with the node QPs solved by the Goldfarb–Idnani method of :mod:`hybridmpc.methods._activeset`
 (every QP of the tree shares the lifted Hessian, factored once per problem), each warm-started
 from its parent's active set (measured with ``benchmarks/bnb_engines.py``: 10–20 % less search
-time at N = 10, 15; no change at N = 5). Measured on the
-paper example, the Python search spends about half its time in per-node bookkeeping and the
-rest in DAQP calls through its Python wrapper; both go away here.
+time at N = 10, 15; no change at N = 5). On the paper example the Python search spends about
+half its time in per-node bookkeeping and the rest in DAQP calls through its Python wrapper;
+both go away here.
 
 The tables are the lifted ones of :class:`hybridmpc.methods.bnb._Lifted`, packed by
 :class:`Tables` into flat arrays: every row block (common rows, the relaxation of a stage, the
@@ -93,15 +93,15 @@ class Tables:
                 self.region[j, i] = block(lifted.s_region[j][i], False)
                 self.gap[j, i] = block(lifted.s_gap[j][i], True)
         nt1 = lifted.nt + 1
-        self.C = np.ascontiguousarray(np.vstack(C)) if C else np.zeros((0, n))
+        self.C = np.ascontiguousarray(np.vstack(C))
         self.Rt = np.ascontiguousarray(np.vstack(Rt))
         self.tol = np.concatenate(tol)
-        self.Fx = np.ascontiguousarray(np.vstack(Fx)) if sum(len(f) for f in Fx) else np.zeros((0, nt1))
+        self.Fx = np.ascontiguousarray(np.vstack(Fx).reshape(-1, nt1))
         self.ftol = np.concatenate(ftol)
         self.bounds = np.array([starts, ends, fstarts, fends, is_eq], dtype=np.int64).T.copy()
         Hinv = np.linalg.inv(lifted.H2)
-        # c' H2^-1 c of every row: the child bound of a violated row is v^2 / (2 c' H^-1 c) ...
-        # with H2 = 2H, (c'w - d)^2 / (c' H^-1 c) = (c'w - d)^2 / (2 c' H2^-1 c)
+        # a child's bound gains (c'w - d)^2 / (c' H^-1 c) from a violated row (bnb._Lifted.child_bounds);
+        # with H2 = 2H, c' H^-1 c = 2 c' H2^-1 c
         g = 2.0 * np.einsum("ij,ij->i", self.C, self.C @ Hinv)
         big = np.maximum(np.abs(self.C).max(axis=1, initial=0.0), np.abs(self.Rt).max(axis=1, initial=0.0))
         self.ginv = np.where(g > 1e-12 * (1.0 + big) ** 2, 1.0 / np.maximum(g, 1e-300), 0.0)
@@ -121,13 +121,12 @@ class Tables:
         self.c = np.ascontiguousarray(np.stack([m.c for m in modes]))
         counts = [m.e.size for m in modes]
         self.reg_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        self.Ex = np.ascontiguousarray(np.vstack([m.Ex for m in modes])) if sum(counts) else np.zeros((0, nx))
+        self.Ex = np.ascontiguousarray(np.vstack([m.Ex for m in modes]).reshape(-1, nx))
         self.Eu = np.concatenate([m.Eu for m in modes])
         self.e = np.concatenate([m.e for m in modes])
-        #: the kernel codes leaves as base-nm integers: nm^N must fit in int64
-        self.fits = nm ** N < 2 ** 62
 
     def args(self) -> tuple:
+        """The tables in the order of :func:`search`'s arguments after ``clock_id``."""
         return (self.N, self.nm, self.H2, self.J0, self.Kf, self.Yhat, self.C, self.Rt, self.tol, self.Fx,
                 self.ftol, self.bounds, self.ginv, self.common, self.term, self.relax, self.region, self.gap,
                 self.Xw, self.Xt, self.allowed, self.A, self.B, self.c, self.reg_ptr, self.Ex, self.Eu, self.e)
@@ -260,6 +259,7 @@ def _seconds(clock, clock_id, stamp):
 
 @njit(cache=True)
 def _code(prefix, N, nm):
+    """The leaf ``prefix[:N]`` as one integer (base ``nm``), for the set of solved leaves."""
     code = 0
     for j in range(N - 1, -1, -1):
         code = code * nm + prefix[j]
@@ -317,7 +317,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock, c
     child_pruned = 0
     root_bound = np.nan
 
-    # one leaf: (status, value) and the incumbent update
+    # the incumbents' leaves first (cold QPs)
     for s in range(seeds.shape[0]):
         code = _code(seeds[s], N, nm)
         if code in solved:
