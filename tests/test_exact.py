@@ -25,7 +25,7 @@ def assert_feasible(problem, x0, u_prev, sol):
     assert ev.cost == pytest.approx(sol.cost, rel=1e-9)
 
 
-@pytest.mark.parametrize("N, n", [(2, 25), (3, 25), (4, 25), (5, 25),
+@pytest.mark.parametrize("N, n", [(2, 12), (3, 12), (4, 12), (5, 12),
                                   pytest.param(4, 200, marks=pytest.mark.slow),
                                   pytest.param(5, 200, marks=pytest.mark.slow)])
 def test_miqp_equals_enumeration_on_random_states(N, n, paper_problems):

@@ -13,7 +13,7 @@ from conftest import random_states
 
 REL = 1e-6
 #: States per N (SCIP takes about 1 s per solve at N = 5); the default formulation is cross-checked
-#: on 25 states per N in test_exact.py, and the slow test below runs the others on 40 states at N = 4, 5.
+#: on 12 states per N in test_exact.py, and the slow test below runs the others on 40 states at N = 4, 5.
 STATES = {2: 5, 3: 5, 4: 3, 5: 2}
 #: The formulations besides SCIP's default ('bigm', which test_exact.py covers).
 OTHERS = [f for f in FORMULATIONS if f != default_formulation("SCIP")]
