@@ -30,7 +30,7 @@ OK_STATUSES = ("optimal", "feasible", "completed")
 #: RHOptC by enumeration (Clarabel), else the branch and bound (runs without enumeration).
 BASELINE = (("enumerate", "clarabel"), ("bnb", "daqp"))
 _SUITES = ("openloop", "closedloop", "scaling")
-_PACKAGES = ("hybridmpc", "numpy", "scipy", "pandas", "cvxpy", "clarabel", "daqp", "pyscipopt", "highspy",
+_PACKAGES = ("hybridmpc", "numpy", "scipy", "pandas", "cvxpy", "clarabel", "daqp", "pyscipopt", "highspy", "numba",
              "gurobipy", "cplex", "xpress", "mosek", "matplotlib", "tqdm", "dask", "distributed", "control")
 
 
