@@ -194,6 +194,20 @@ def _drop_constraint(JT, R, act, u, iq, qq):
 
 
 @njit(cache=True)
+def _full_step(JT, R, dv, z, r, u, w, act, t2, iq, pos):
+    """Step ``t2`` along ``z`` (multipliers along ``-r``) and make position ``pos`` of the QP's
+    rows active as column ``iq`` (an equality, or a guessed row taken as one); returns the new
+    count."""
+    for j in range(w.shape[0]):
+        w[j] += t2 * z[j]
+    for j in range(iq):
+        u[j] -= t2 * r[j]
+    u[iq] = t2
+    act[iq] = pos
+    return _add_constraint(JT, R, dv, iq)
+
+
+@njit(cache=True)
 def _objective(H, f, w):
     n = w.shape[0]
     v = 0.0
@@ -353,15 +367,8 @@ def _solve(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out):
             if abs(s) <= tol[r_]:
                 continue
             return INFEASIBLE, inf, it, 0
-        t2 = -s / free
-        for j in range(n):
-            w[j] += t2 * z[j]
-        for j in range(iq):
-            u[j] -= t2 * r[j]
-        u[iq] = t2
-        act[iq] = i
         active[i] = True
-        iq = _add_constraint(JT, R, dv, iq)
+        iq = _full_step(JT, R, dv, z, r, u, w, act, -s / free, iq, i)
         it += 1
     nea = iq  # active equalities occupy positions 0..nea-1 and are never dropped
 
@@ -385,15 +392,8 @@ def _solve(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out):
             free, tot = _project(JT, a, iq, R, dv, z, r)
             if free <= DEP_TOL * DEP_TOL * tot:
                 continue  # dependent on the active set: leave it to the main loop
-            t2 = -s / free
-            for j in range(n):
-                w[j] += t2 * z[j]
-            for j in range(iq):
-                u[j] -= t2 * r[j]
-            u[iq] = t2
-            act[iq] = pos
             active[pos] = True
-            iq = _add_constraint(JT, R, dv, iq)
+            iq = _full_step(JT, R, dv, z, r, u, w, act, -s / free, iq, pos)
             it += 1
         while iq > nea:
             umax = 0.0

@@ -355,8 +355,8 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock, c
             code_out = USER_LIMIT
             break
         if time_limit > 0.0 and _seconds(clock, clock_id, stamp) - t_start > time_limit:
-                code_out = USER_LIMIT
-                break
+            code_out = USER_LIMIT
+            break
         nodes += 1
         k = depth[node]
         prefix = arena[node]

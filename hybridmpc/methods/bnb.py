@@ -63,9 +63,9 @@ once per problem. ``engine='python'`` is the search below in Python with one DAQ
 node; it is the fallback whenever the kernel reports a numerical failure or no feasible
 sequence, or its answer does not survive re-simulation. Measured with
 ``python benchmarks/bnb_engines.py`` (15 states, the two engines interleaved): the Python search
-takes about 2× the compiled one's time at N = 5, 1.2× at N = 10 and the same at N = 15, where
-the node QPs have 30 variables and DAQP's per-node workspaces (warm from the node's previous
-solve) are as fast as the compiled solver.
+takes about 2× the compiled one's time at N = 5, 1.2× at N = 10 and 0.86–1.0× at N = 15 (two
+runs), where the node QPs have 30 variables and DAQP's per-node workspaces (warm from the
+node's previous solve) are as fast as the compiled solver.
 
 Exactness: a node is pruned when its bound is at least ``UB - 1e-9 max(1, |UB|)``; the cost is
 within 1e-9 relative of the optimum over the allowed sequences (the exact 3^N problem by
