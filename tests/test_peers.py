@@ -50,7 +50,7 @@ def test_rows_verdicts_and_timing_columns(tiny):
     assert list(df.columns) == PEER_COLUMNS
     assert set(df["problem"]) == {"seron2005", "humanoid_walls"} and set(df["variant"]) == {"exact"}
     ran = df[df["status"] != "skipped"]
-    assert set(ran["method"]) == {"bnb", "enumerate", "daqp-bnb"}
+    assert set(ran["method"]) == {"bnb", "enumerate", "daqp-bnb"} | (set() if peers.gurobi_unavailable() else {"gurobipy"})
     assert (ran["status"] == "optimal").all() and (ran["verdict"] == "agrees").all(), ran
     assert (ran["gap"].abs() <= 1e-6).all()
     assert (ran["n_timed"] >= 1).all() and (ran["n_timed"] <= peers.REPEAT).all()
@@ -73,6 +73,10 @@ def test_gurobipy_rows_are_skipped_cleanly(tiny):
     if peers.gurobi_unavailable():
         assert (gur["status"] == "skipped").all() and gur["message"].str.startswith("skipped: gurobipy").all()
         assert gur["cost"].isna().all() and gur["solve_time_s"].isna().all()
+    else:  # it runs: persistent model, exact answers, timed like the other peers
+        assert (gur["status"] == "optimal").all() and (gur["verdict"] == "agrees").all(), gur
+        assert (gur["formulation"] == "bigm").all() and gur["modes"].notna().all()
+        assert (gur["n_timed"] >= 1).all() and (gur["build_time_s"] > 0).all() and (gur["nodes"] >= 0).all()
 
 
 def test_gurobipy_without_licence_is_a_skip(monkeypatch):
@@ -232,3 +236,101 @@ def test_bnb_runs_as_its_persistent_solver(tmp_path, monkeypatch):
     df = pd.read_csv(tmp_path / "p" / "peers.csv")
     bnb = df[df["method"] == "bnb"]
     assert len(bnb) == 1 and bnb["verdict"].iloc[0] == "agrees" and len(calls) >= 2  # warm-up + timed calls
+
+
+def _gurobi():
+    """gurobipy with a usable licence (the test skips otherwise)."""
+    gp = pytest.importorskip("gurobipy")
+    if peers.gurobi_unavailable():
+        pytest.skip(peers.gurobi_unavailable())
+    return gp
+
+
+@pytest.mark.parametrize("name", ["seron2005", "dead_zone"])
+def test_gurobipy_is_a_persistent_model_with_exact_answers(name):
+    """Built once (Threads=1, tight tolerances); a solve only updates the right-hand sides, and the
+    answers, re-simulated, are the exact optimum (enumeration)."""
+    _gurobi()
+    from hybridmpc.bench.problems import make_problem, sample_instances
+    from hybridmpc.bounds import big_m
+
+    problem = make_problem("exact", 3, name)
+    instances = sample_instances(4, 0, name)
+    thetas = [problem.theta(np.asarray(i.x0), i.u_prev) for i in instances]
+    bigm = big_m(problem, thetas[0])
+    for theta in thetas[1:]:
+        bigm = peers.union(bigm, big_m(problem, theta))
+    peer = peers.GurobiMLD(peers.dense_mld(problem, bigm))
+    model, size = peer.model, (peer.model.NumVars, peer.model.NumConstrs, peer.model.NumQNZs)
+    assert model.Params.Threads == 1 and model.Params.MIPGap == pytest.approx(1e-9)
+    for inst, theta in zip(instances, thetas):
+        status, v, info = peer.solve(theta)
+        assert peer.model is model and (model.NumVars, model.NumConstrs, model.NumQNZs) == size
+        assert np.asarray(peer.eq.RHS) == pytest.approx(peer.mld.b0 + peer.mld.Bt @ theta)
+        try:
+            best = problem.solve(np.asarray(inst.x0), inst.u_prev, method="enumerate", solver="daqp")
+        except Exception:  # an infeasible state
+            assert status == "infeasible" and v is None
+            continue
+        inputs, modes = peer.mld.answer(v)
+        ev = problem.evaluate(np.asarray(inst.x0), inst.u_prev, inputs)
+        assert status == "optimal" and info["flag"] == 2
+        assert ev.cost == pytest.approx(best.cost, rel=1e-7)
+        assert ev.violation <= problem.feasibility_tol(np.asarray(inst.x0), theta[:problem.nu])
+
+
+def _size_limited(gp) -> bool:
+    """Whether the licence is the size-limited one (a model of 2001 variables is refused)."""
+    m = gp.Model(env=peers._gurobi_env())
+    m.addMVar(2001)
+    try:
+        m.optimize()
+    except gp.GurobiError as exc:
+        return exc.errno == 10010
+    finally:
+        m.dispose()
+    return False
+
+
+def test_gurobipy_over_the_size_limited_licence_is_a_skipped_row(tmp_path, monkeypatch):
+    """A model over the bundled licence's limit (Gurobi refuses it at the first optimize, not at
+    build) is a 'skipped' row with Gurobi's message, not an error or a crash."""
+    gp = _gurobi()
+    limited = _size_limited(gp)
+    real = peers.dense_mld
+
+    def padded(problem, bigm, extra=2100):  # the same MLD with unused free variables appended
+        m = real(problem, bigm)
+        n = m.P.shape[0]
+        P = np.zeros((n + extra, n + extra))
+        P[:n, :n] = m.P
+        return peers.DenseMLD(P=P, q=np.concatenate([m.q, np.zeros(extra)]),
+                              A=np.hstack([m.A, np.zeros((m.A.shape[0], extra))]), b0=m.b0, Bt=m.Bt,
+                              F=np.hstack([m.F, np.zeros((m.F.shape[0], extra))]), g0=m.g0, Gt=m.Gt,
+                              binary=m.binary, inputs=m.inputs, shape_u=m.shape_u, shape_delta=m.shape_delta,
+                              bigm=m.bigm)
+
+    monkeypatch.setattr(peers, "dense_mld", padded)
+    run_benchmark(tmp_path, _spec(methods=["gurobipy", "enumerate:daqp"], instances=2), progress=False,
+                  report=False)
+    df = pd.read_csv(tmp_path / "peers.csv")
+    gur = df[df["method"] == "gurobipy"]
+    assert len(gur) == 2
+    if limited:
+        assert (gur["status"] == "skipped").all(), gur
+        assert gur["message"].str.startswith("skipped: gurobipy: Model too large for size-limited license").all()
+        assert gur["cost"].isna().all() and gur["solve_time_s"].isna().all()
+        assert (gur["verdict"] != "wrong").all()
+    else:  # an unrestricted licence solves it
+        assert (gur["status"] == "optimal").all() and (gur["verdict"] == "agrees").all(), gur
+
+
+def test_licence_limit_messages():
+    class SizeLimit(Exception):
+        errno = 10010
+
+    assert peers.licence_limit("gurobipy", SizeLimit("Model too large for size-limited license")).startswith(
+        "skipped: gurobipy: Model too large")
+    assert peers.licence_limit("gurobipy", RuntimeError("No Gurobi license found"))
+    assert peers.licence_limit("gurobipy", RuntimeError("numerical trouble")) == ""
+    assert peers.licence_limit("daqp-bnb", SizeLimit("license")) == ""

@@ -10,8 +10,11 @@ re-simulated through the true system and checked against the exact reference (``
   of unit length; a solve updates the linear term and the bounds (affine in the state) and calls
   DAQP's C solver, at its default settings.
 * ``gurobipy`` -- a persistent Gurobi model of the same MLD (built once, right-hand sides updated
-  per solve, ``Threads=1``, tolerances 1e-9), when ``gurobipy`` imports and has a licence;
-  'skipped' rows otherwise.
+  per solve, ``Threads=1``, tolerances 1e-9, Gurobi's defaults otherwise), when ``gurobipy``
+  imports and has a licence; 'skipped' rows otherwise, and for a model over the size-limited
+  licence that pip's gurobipy bundles (2000 variables or constraints). The model is not reset
+  between solves: a repeat at the same state may start from the previous answer (Gurobi's own
+  re-solve; ``bnb`` starts each call afresh).
 * CVXPY + each installed MIQP solver: the library's own method ``miqp``, and ``enumerate`` (the
   exact reference), through :meth:`HorizonProblem.solve`; hybridmpc's ``bnb`` as its persistent
   solver, :class:`hybridmpc.methods.bnb.BnBSolver` (built once per problem like the peers' models;
@@ -42,7 +45,7 @@ from ..status import ERROR, FEASIBLE, INFEASIBLE, NAMES, OPTIMAL, SKIPPED, SOLVE
 from .configs import MethodConfig, parse_methods
 
 __all__ = ["PEERS", "REPEAT", "BUDGET_S", "DEFAULT_METHODS", "DenseMLD", "dense_mld", "covers", "union", "DaqpBnB",
-           "GurobiMLD", "parse_peers", "solve_peer", "gurobi_unavailable"]
+           "GurobiMLD", "parse_peers", "solve_peer", "gurobi_unavailable", "licence_limit"]
 
 #: The native peers: method name -> (solver label, formulation label).
 PEERS = {"daqp-bnb": ("daqp", "bigm-condensed"), "gurobipy": ("GUROBI", "bigm")}
@@ -284,7 +287,11 @@ class GurobiMLD:
     """A persistent gurobipy model of the MLD: built once, right-hand sides updated per solve
     (``theta``, the state of the first solve, is not needed to build it)."""
 
-    _STATUS = {2: NAMES[OPTIMAL], 3: NAMES[INFEASIBLE], 4: NAMES[INFEASIBLE], 9: NAMES[USER_LIMIT]}
+    #: Gurobi's status codes -> row status: 2 optimal; 3, 4 infeasible (4, infeasible or unbounded:
+    #: the cost is bounded below, so infeasible); 7-10 the iteration, node, time and solution
+    #: limits; 13 'feasible' (a suboptimal answer, read and checked); the rest solver errors.
+    _STATUS = {2: NAMES[OPTIMAL], 3: NAMES[INFEASIBLE], 4: NAMES[INFEASIBLE], 7: NAMES[USER_LIMIT],
+               8: NAMES[USER_LIMIT], 9: NAMES[USER_LIMIT], 10: NAMES[USER_LIMIT], 13: NAMES[FEASIBLE]}
 
     def __init__(self, mld: DenseMLD, time_limit: float | None = None, theta: np.ndarray | None = None) -> None:
         import gurobipy as gp
@@ -317,6 +324,17 @@ class GurobiMLD:
 
 
 _BUILDERS: dict[str, Callable[..., Any]] = {"daqp-bnb": DaqpBnB, "gurobipy": GurobiMLD}
+
+
+def licence_limit(method: str, exc: BaseException) -> str:
+    """The 'skipped' message of a gurobipy failure for want of a licence ('' for another failure).
+
+    Gurobi raises the size limit of its bundled licence (error 10010, 'Model too large for
+    size-limited license') at the first ``optimize``, not when the model is built.
+    """
+    if method != "gurobipy" or not (getattr(exc, "errno", None) == 10010 or "icense" in str(exc)):
+        return ""
+    return f"skipped: gurobipy: {exc}"[:500]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -366,7 +384,8 @@ def solve_peer(task: Any, problem: HorizonProblem) -> dict:
     ``modes``; an answer outside the constraints gets ``verdict`` 'wrong'); ``walls`` are the
     wall times of up to ``task.repeat`` calls within :data:`BUDGET_S`, after an untimed warm-up
     (``warmup_time_s``). A failure of the peer is a status ('error' with its message for an
-    exception; 'skipped' for gurobipy without a licence), never an exception.
+    exception; 'skipped' for gurobipy without a licence, or with a model over its size-limited
+    licence: :func:`licence_limit`), never an exception.
     """
     from ..bounds import big_m
 
@@ -376,8 +395,8 @@ def solve_peer(task: Any, problem: HorizonProblem) -> dict:
     try:
         entry, build = _peer(task, problem, theta, big_m(problem, theta))
     except Exception as exc:
-        if task.method == "gurobipy" and "icense" in str(exc):
-            return {"status": NAMES[SKIPPED], "message": f"skipped: gurobipy: {exc}"[:500]}
+        if licence_limit(task.method, exc):
+            return {"status": NAMES[SKIPPED], "message": licence_limit(task.method, exc)}
         return {"status": NAMES[ERROR], "message": f"build: {type(exc).__name__}: {exc}"[:500]}
     peer = entry["peer"]
 
@@ -398,6 +417,8 @@ def solve_peer(task: Any, problem: HorizonProblem) -> dict:
             if answer is None or len(walls) >= task.repeat or sum(walls) >= BUDGET_S:
                 break
     except Exception as exc:
+        if licence_limit(task.method, exc):  # a model over the size-limited licence: a skip, not a failure
+            return {"status": NAMES[SKIPPED], "build_time_s": build, "message": licence_limit(task.method, exc)}
         return {"status": NAMES[ERROR], "build_time_s": build, "message": f"{type(exc).__name__}: {exc}"[:500]}
     out = {"status": status, "build_time_s": build, "warmup_time_s": entry["warm"], "nodes": info["nodes"],
            "walls": walls}
