@@ -12,7 +12,8 @@ re-simulated through the true system and checked against the exact reference (``
 * ``gurobipy`` -- a persistent Gurobi model of the same MLD (built once, right-hand sides updated
   per solve, ``Threads=1``, tolerances 1e-9, Gurobi's defaults otherwise), when ``gurobipy``
   imports and has a licence; 'skipped' rows otherwise, and for a model over the size-limited
-  licence that pip's gurobipy bundles (2000 variables or constraints). The model is not reset
+  licence that pip's gurobipy bundles (200 variables with a quadratic objective, as here; 2000
+  variables or linear constraints otherwise). The model is not reset
   between solves: a repeat at the same state may start from the previous answer (Gurobi's own
   re-solve; ``bnb`` starts each call afresh).
 * CVXPY + each installed MIQP solver: the library's own method ``miqp``, and ``enumerate`` (the
