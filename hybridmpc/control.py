@@ -171,6 +171,7 @@ class BnBController:
         self.name = name
         self.Q, self.R = problem.Q, problem.R
         self.previous: np.ndarray | None = None
+        self._mode_strings: dict[bytes, str] = {}
 
     @property
     def step(self):
@@ -193,7 +194,11 @@ class BnBController:
             self.previous = None
             raise
         self.previous = sol.modes
-        return ControlStep(sol.first_input, time.perf_counter() - t0, _modes_str(sol.modes), sol,
+        key = sol.modes.tobytes()
+        modes = self._mode_strings.get(key)
+        if modes is None:  # (the plans of a loop repeat: 1.3 us a string saved)
+            modes = self._mode_strings[key] = _modes_str(sol.modes)
+        return ControlStep(sol.first_input, time.perf_counter() - t0, modes, sol,
                            {"nodes": sol.extra["nodes"], "n_qp": sol.n_qp, "method_time": sol.solve_time,
                             "path": self.solver.last_path})
 

@@ -6,7 +6,7 @@ Pure data, re-exported by :mod:`hybridmpc.problem`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -73,7 +73,29 @@ class Solution:
     extra: dict[str, Any] = field(default_factory=dict)
     slack: np.ndarray | None = None
 
+    @classmethod
+    def trusted(cls, **values) -> "Solution":
+        """The Solution with these field ``values`` (every field, by name), built without the frozen
+        dataclass's ``object.__setattr__`` per field (about 0.3 us instead of 1.9 us): for
+        compiled code that returns at microsecond rates (:mod:`hybridmpc.methods.bnb.step`).
+        Nothing is checked or converted, as in the dataclass's own ``__init__``.
+
+        Raises
+        ------
+        TypeError
+            When ``values`` do not name exactly the Solution's fields.
+        """
+        if values.keys() != _SOLUTION_FIELDS:
+            raise TypeError(f"Solution.trusted: expected the fields {sorted(_SOLUTION_FIELDS)}, got {sorted(values)}")
+        sol = object.__new__(cls)
+        sol.__dict__.update(values)
+        return sol
+
     @property
     def first_input(self):
         """The input a receding-horizon controller applies, ``u_0`` (a float, or an (nu,) array)."""
         return float(self.inputs[0]) if self.inputs.ndim == 1 else self.inputs[0].copy()
+
+
+#: The names of the Solution's fields (:meth:`Solution.trusted`).
+_SOLUTION_FIELDS = frozenset(f.name for f in fields(Solution))

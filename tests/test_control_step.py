@@ -7,6 +7,8 @@ outside its path (another working unit, references, soft bounds, options) to the
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -141,3 +143,54 @@ def test_a_time_limit_stays_on_the_compiled_path():
     assert stopped.cost >= ref.cost * (1 - 1e-12)
     ev = problem.evaluate(inst.x0, inst.u_prev, stopped.inputs)
     assert ev.violation <= 1e-6 and ev.cost == pytest.approx(stopped.cost, rel=1e-12)
+
+
+def test_the_packed_constants_are_the_step_data():
+    from hybridmpc.methods.bnb import method
+    from hybridmpc.methods.bnb.step import STEP_LAYOUT, pack
+
+    problem = examples.humanoid_walls(3)  # 3 inputs: every dimension of the layout is used
+    step = CompiledStep(problem)
+    F, I, L = step._packed
+    assert L.shape == (len(STEP_LAYOUT), 5) and F.dtype == float and I.dtype == np.int64
+    data = dict(zip([name for name, _ in STEP_LAYOUT[11:]], (*method._tree(problem.working_at(problem.unit)).kernel_args,
+                                                           *plan_data(problem))))
+    for k, (name, ndim) in enumerate(STEP_LAYOUT[11:], start=11):
+        kind, offset, *shape = L[k].tolist()
+        value = np.asarray(data[name])
+        buf = F if kind == 0 else I
+        view = buf[offset:offset + value.size].reshape(value.shape)
+        assert kind == (0 if value.dtype.kind == "f" else 2 if value.dtype.kind == "b" else 1), name
+        assert tuple(shape[:ndim]) == value.shape and np.array_equal(view, value), name
+    scalars = dict(last=np.zeros(2, dtype=np.int64), auto=True, unit=1.0, data_scale=1.0, rate_matters=True,
+                   check_value=True, max_nodes=0, time_limit=0.0, guess_after=1, prune_tol=1e-9, clock_id=1)
+    bad = dict(data, **scalars, N=np.zeros(2))  # N is a scalar
+    with pytest.raises(ValueError, match="pack: N has 1 dimensions, the layout says 0"):
+        pack(bad)
+
+
+def test_a_trusted_solution_is_the_dataclasss():
+    sol = examples.seron2005(3).solve([0.0, 1.0, 1.0], 0.0, method="bnb")
+    values = {f.name: getattr(sol, f.name) for f in dataclasses.fields(hm.Solution)}
+    fast = hm.Solution.trusted(**values)
+    assert type(fast) is hm.Solution and all(getattr(fast, k) is v for k, v in values.items())
+    assert fast.first_input == sol.first_input
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        fast.cost = 0.0
+    del values["slack"]
+    with pytest.raises(TypeError, match="Solution.trusted: expected the fields"):
+        hm.Solution.trusted(**values)
+
+
+def test_the_plan_passed_back_is_the_warm_start_and_any_plan_gives_the_optimum():
+    problem = examples.seron2005(5)
+    step = CompiledStep(problem)
+    x0, u_prev = [0.2, 1.2, 1.6], 0.3
+    first = step(x0, u_prev)
+    assert step._last_modes[0] is first.modes and np.array_equal(step._last_modes[1], first.modes - 1)
+    x1 = first.states[1]
+    again = step(x1, first.first_input, first.modes)  # the returned plan: its 0-based modes reused
+    ref = problem.solve(x1, first.first_input, method="bnb")
+    assert again.cost == pytest.approx(ref.cost, rel=1e-12) and np.array_equal(again.modes, ref.modes)
+    other = step(x1, first.first_input, np.array([1, 1, 1, 1, 1]))  # another plan: converted, same optimum
+    assert other.cost == pytest.approx(ref.cost, rel=1e-12)

@@ -33,7 +33,7 @@ from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 from . import activeset
 from .activeset import _solve
 
-__all__ = ["search", "node_blocks", "blocks_ok", "child_bounds", "match", "CLOCK", "CLOCK_ID", "GUESS_AFTER",
+__all__ = ["search", "node_blocks", "blocks_ok", "child_bounds", "match", "HAS_CLOCK", "CLOCK_ID", "GUESS_AFTER",
            "compile_search", "cache_dir", "COMPILE_SECONDS"]
 
 _REALIZE_TOL = 1e-7
@@ -41,24 +41,23 @@ _REALIZE_TOL = 1e-7
 GUESS_AFTER = 8
 
 
-def _c_clock():
-    """``clock_gettime`` of the C library and ``CLOCK_MONOTONIC``, or ``(None, 0)``.
-
-    The kernel reads the clock for ``time_limit`` itself (about 50 ns; numba's object mode
-    costs about 0.5 ms a call). The function is an argument of :func:`search`, not a global, so
-    the compiled kernel stays cacheable.
-    """
+def _has_clock() -> bool:
+    """Whether the C library has ``clock_gettime`` (every POSIX system; not Windows)."""
     try:
-        fn = ctypes.CDLL(None).clock_gettime
-        clock_id = time.CLOCK_MONOTONIC
+        ctypes.CDLL(None).clock_gettime
     except (AttributeError, OSError, TypeError):  # pragma: no cover - e.g. Windows
-        return None, 0
-    fn.argtypes = [ctypes.c_int, ctypes.c_void_p]
-    fn.restype = ctypes.c_int
-    return fn, clock_id
+        return False
+    return True
 
 
-CLOCK, CLOCK_ID = _c_clock()
+#: Whether the kernel's clock for ``time_limit`` exists here (else the compiled engine is unavailable).
+HAS_CLOCK = _has_clock()
+#: The clock the kernel reads (``CLOCK_MONOTONIC``), an argument of :func:`search`.
+CLOCK_ID = getattr(time, "CLOCK_MONOTONIC", 1)
+# ``clock_gettime`` of the C library, called by name from compiled code (about 50 ns; numba's
+# object mode costs about 0.5 ms a call). An external function, not a ctypes pointer passed in:
+# it keeps the kernel cacheable and a ctypes argument costs 1.5 us of dispatch per call.
+_clock_gettime = nbt.ExternalFunction("clock_gettime", nbt.intc(nbt.intc, nbt.voidptr))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -249,9 +248,9 @@ def _node_qp(prefix, k, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, commo
 
 
 @njit(cache=True, inline="always")
-def _seconds(clock, clock_id, stamp):
+def _seconds(clock_id, stamp):
     """``clock_gettime(clock_id)`` in seconds (``stamp``: an int64[2] timespec)."""
-    clock(clock_id, stamp.ctypes.data)
+    _clock_gettime(clock_id, stamp.ctypes.data)
     return stamp[0] + 1e-9 * stamp[1]
 
 
@@ -273,14 +272,14 @@ def _code(prefix, N, nm):
 
 
 @njit(cache=True)
-def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock, clock_id,
+def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id,
            N, nm, H, J0, Kf, Yhat, C, Rt, tol, Fx, ftol, blocks, ginv, common, term, relax, region, gap,
            Xw, Xt, allowed, A, B, c, reg_ptr, Ex, Eu, e):
     """The best-first search at ``theta`` (see :func:`hybridmpc.methods.bnb.solve_bnb`).
 
     ``seeds`` (s, N) int64: incumbent sequences (0-based) solved first; ``max_nodes`` <= 0
-    means no node limit; ``time_limit`` seconds (<= 0: none), read from ``clock(clock_id, .)``
-    (:data:`CLOCK`) at every node; ``guess_after``: from this many nodes on, while no incumbent
+    means no node limit; ``time_limit`` seconds (<= 0: none), read from ``clock_gettime(clock_id)``
+    (:data:`CLOCK_ID`) at every node; ``guess_after``: from this many nodes on, while no incumbent
     is known, solve the leaf that best matches each relaxed optimum (an early feasible answer
     for a search that may be stopped).
 
@@ -310,7 +309,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock, c
         for i in range(xt.shape[1]):
             xt[j, i] = xj[i]
     stamp = np.zeros(2, dtype=np.int64)
-    t_start = _seconds(clock, clock_id, stamp) if time_limit > 0.0 else 0.0
+    t_start = _seconds(clock_id, stamp) if time_limit > 0.0 else 0.0
     blk = np.empty(2 * N + 2, dtype=np.int64)
     rows = np.empty(C.shape[0], dtype=np.int64)
     w = np.empty(n)
@@ -366,7 +365,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock, c
         if max_nodes > 0 and nodes >= max_nodes:
             code_out = USER_LIMIT
             break
-        if time_limit > 0.0 and _seconds(clock, clock_id, stamp) - t_start > time_limit:
+        if time_limit > 0.0 and _seconds(clock_id, stamp) - t_start > time_limit:
             code_out = USER_LIMIT
             break
         nodes += 1
@@ -522,7 +521,7 @@ def _compile_search(args) -> None:
     if sig in _SEARCH.overloads:
         return
     T = dict(zip(("N", "nm", "H", "J0", "Kf", "Yhat", "C", "Rt", "tol", "Fx", "ftol", "blocks", "ginv", "common",
-                  "term", "relax", "region", "gap"), sig[8:]))
+                  "term", "relax", "region", "gap"), sig[7:]))
     i, f = nbt.int64, nbt.float64
     I1, F1, F2 = nbt.int64[::1], nbt.float64[::1], nbt.float64[:, ::1]
     _pin(activeset._project, (F2, F1, i, F2, F1, F1, F1))

@@ -97,7 +97,7 @@ class _Tree:
     @functools.cached_property
     def kernel_unavailable(self) -> str:
         """Why the compiled engine does not apply here ('' when it does)."""
-        if _kernel().CLOCK is None:  # pragma: no cover - platform without clock_gettime
+        if not _kernel().HAS_CLOCK:  # pragma: no cover - platform without clock_gettime
             return "the C library has no clock_gettime (the kernel's clock for time_limit)"
         if self.problem.system.n_modes ** self.N >= 2 ** 62:
             return f"n_modes**N = {self.problem.system.n_modes}**{self.N} does not fit the kernel's int64 codes"
@@ -347,7 +347,7 @@ def _search_compiled(tree: _Tree, theta: np.ndarray, seeds: list, max_nodes: int
     # guessed leaves only where the search may stop early: from the root under max_nodes, from
     # node GUESS_AFTER on under a time limit (a short search does not pay for them)
     guess_after = 0 if max_nodes is not None else kernel.GUESS_AFTER if time_limit is not None else 1 << 62
-    head = (theta, seed_arr, max_nodes or 0, float(time_limit or 0.0), guess_after, PRUNE_TOL, kernel.CLOCK,
+    head = (theta, seed_arr, max_nodes or 0, float(time_limit or 0.0), guess_after, PRUNE_TOL,
             kernel.CLOCK_ID)
     if not tree.compiled:  # once per problem: compiled (or loaded) for its tables' types
         kernel.compile_search(lambda: head + tree.kernel_args, _announce_compilation)

@@ -40,7 +40,8 @@ from .._compile import watch_compilation
 from .kernel import _SEARCH  # the compiled search itself (tests may wrap the module attribute)
 from .method import shift_modes
 
-__all__ = ["CompiledStep", "control_step", "check_plan", "plan_data", "compile_check", "FULL_PATH", "COST_TOL"]
+__all__ = ["CompiledStep", "control_step", "check_plan", "plan_data", "compile_check", "pack", "STEP_LAYOUT",
+           "FULL_PATH", "COST_TOL"]
 
 #: Relative agreement required between the re-simulated cost and the search's QP value (backlash).
 COST_TOL = 1e-7
@@ -122,27 +123,106 @@ def check_plan(x0, U, u_prev, backlash, Ap, Bp, A, B, c, reg_ptr, Ex, Eu, e, W, 
     return True, cost, viol
 
 
+# ----------------------------------------------------------------------------------------------
+# the step's data, packed: three arrays instead of 60 arguments
+# ----------------------------------------------------------------------------------------------
+#: The step's constants, in the order of :func:`pack` (scalars, then :meth:`.tables.Tables.kernel_args`,
+#: then :func:`plan_data`), with their number of dimensions. :func:`control_step` reads them by position.
+STEP_LAYOUT = (
+    ("last", 1), ("auto", 0), ("unit", 0), ("data_scale", 0), ("rate_matters", 0), ("check_value", 0),
+    ("max_nodes", 0), ("time_limit", 0), ("guess_after", 0), ("prune_tol", 0), ("clock_id", 0),
+    # the search's tables (working unit)
+    ("N", 0), ("nm", 0), ("H", 2), ("J0", 2), ("Kf", 2), ("Yhat", 2), ("C", 2), ("Rt", 2), ("tol", 1), ("Fx", 2),
+    ("ftol", 1), ("blocks", 2), ("ginv", 1), ("common", 0), ("term", 0), ("relax", 1), ("region", 2), ("gap", 2),
+    ("Xw", 3), ("Xt", 3), ("allowed", 2), ("sA", 3), ("sB", 3), ("sc", 2), ("sreg_ptr", 1), ("sEx", 2), ("sEu", 2),
+    ("se", 1),
+    # the re-simulation (the caller's units)
+    ("backlash", 1), ("Ap", 2), ("Bp", 1), ("A", 3), ("B", 3), ("c", 2), ("reg_ptr", 1), ("Ex", 2), ("Eu", 2),
+    ("e", 1), ("W", 2), ("Rm", 2), ("rate", 1), ("u_lo", 1), ("u_hi", 1), ("x_lo", 1), ("x_hi", 1), ("T", 2))
+
+
+def pack(values: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The step's constants ``values`` (name -> scalar or array, the names of :data:`STEP_LAYOUT`)
+    as ``(F, I, L)``: the floats in ``F``, the integers and booleans in ``I`` (int64), and row ``k``
+    of ``L`` = ``[kind (0 float, 1 int, 2 bool), offset, shape (up to 3, padded with 1)]`` for entry
+    ``k`` of :data:`STEP_LAYOUT`.
+
+    Numba unboxes each array argument into a fresh reference (about 60 ns each) and a ctypes one
+    costs 1.5 us; three arrays instead of 60 arguments save about 4 us per call. The views
+    :func:`control_step` cuts from them are C-contiguous, the types the search is compiled for.
+    """
+    floats, ints, layout = [], [], []
+    n_f = n_i = 0
+    for name, ndim in STEP_LAYOUT:
+        a = np.asarray(values[name])
+        if a.ndim != ndim:
+            raise ValueError(f"pack: {name} has {a.ndim} dimensions, the layout says {ndim}")
+        kind = 0 if a.dtype.kind == "f" else 2 if a.dtype.kind == "b" else 1
+        if kind == 0:
+            floats.append(a.astype(float).ravel())
+            offset, n_f = n_f, n_f + a.size
+        else:
+            ints.append(a.astype(np.int64).ravel())
+            offset, n_i = n_i, n_i + a.size
+        layout.append([kind, offset, *a.shape, *(1,) * (3 - ndim)])
+    return (np.concatenate(floats), np.concatenate(ints) if ints else np.zeros(0, dtype=np.int64),
+            np.array(layout, dtype=np.int64))
+
+
+@njit(cache=True, inline="always")
+def _v1(buf, L, k):
+    o = L[k, 1]
+    return buf[o:o + L[k, 2]]
+
+
+@njit(cache=True, inline="always")
+def _v2(buf, L, k):
+    o = L[k, 1]
+    return buf[o:o + L[k, 2] * L[k, 3]].reshape((L[k, 2], L[k, 3]))
+
+
+@njit(cache=True, inline="always")
+def _v3(buf, L, k):
+    o = L[k, 1]
+    return buf[o:o + L[k, 2] * L[k, 3] * L[k, 4]].reshape((L[k, 2], L[k, 3], L[k, 4]))
+
+
 @njit(cache=True)
-def control_step(x, u_prev, previous, last, auto, unit, data_scale, rate_matters, check_value, max_nodes, time_limit,
-                 guess_after, prune_tol, clock, clock_id,
-                 N, nm, H, J0, Kf, Yhat, C, Rt, tol, Fx, ftol, blocks, ginv, common, term, relax, region, gap,
-                 Xw, Xt, allowed, sA, sB, sc, sreg_ptr, sEx, sEu, se,
-                 backlash, Ap, Bp, A, B, c, reg_ptr, Ex, Eu, e, W, Rm, rate, u_lo, u_hi, x_lo, x_hi, T):
+def control_step(x, u_prev, previous, F, I, L):
     """One step: ``theta``, the shifted incumbents, :func:`.kernel.search`, :func:`check_plan`.
 
-    ``previous`` (N,) is the previous plan's modes (0-based; ``previous[0] < 0``: none), ``last``
-    the modes tried at the last stage of the shifted plan; ``max_nodes``, ``time_limit``,
-    ``guess_after`` are passed to the search (arguments, not literals, so that the search compiled
-    by :func:`.kernel.compile_search` is the one called). The search's tables are those of the
-    problem in the working ``unit``; the re-simulation's data (``backlash`` ... ``T``) the
-    caller's. With ``auto``, a state whose working unit (:meth:`HorizonProblem.unit_for`) is not
-    ``unit`` takes the full path.
+    ``previous`` (N,) is the previous plan's modes (0-based; ``previous[0] < 0``: none); ``F``,
+    ``I``, ``L`` the step's constants (:func:`pack`, :data:`STEP_LAYOUT`): ``last`` the modes tried
+    at the last stage of the shifted plan; ``max_nodes``, ``time_limit``, ``guess_after`` are
+    passed to the search. The search's tables are those of the problem in the working ``unit``;
+    the re-simulation's data (``backlash`` ... ``T``) the caller's. With ``auto``, a state whose
+    working unit (:meth:`HorizonProblem.unit_for`) is not ``unit`` takes the full path.
 
     Returns ``(code, sequence, U, states, cost, violation, stats)``: ``code`` OPTIMAL when the
     answer passed every check, USER_LIMIT when the search stopped at ``time_limit`` (with the best
     leaf, checked, when ``cost`` is finite; none found otherwise), else :data:`FULL_PATH` (the
     caller decides with the full path).
     """
+    # the scalars and arrays of STEP_LAYOUT, by position
+    last = _v1(I, L, 0)
+    auto, unit, data_scale, rate_matters = I[L[1, 1]] != 0, F[L[2, 1]], F[L[3, 1]], I[L[4, 1]] != 0
+    check_value, max_nodes, time_limit, guess_after = I[L[5, 1]] != 0, I[L[6, 1]], F[L[7, 1]], I[L[8, 1]]
+    prune_tol, clock_id = F[L[9, 1]], I[L[10, 1]]
+    N, nm, H, J0, Kf, Yhat = I[L[11, 1]], I[L[12, 1]], _v2(F, L, 13), _v2(F, L, 14), _v2(F, L, 15), _v2(F, L, 16)
+    C, Rt, tol, Fx, ftol, blocks = _v2(F, L, 17), _v2(F, L, 18), _v1(F, L, 19), _v2(F, L, 20), _v1(F, L, 21), \
+        _v2(I, L, 22)
+    ginv, common, term, relax, region, gap = _v1(F, L, 23), I[L[24, 1]], I[L[25, 1]], _v1(I, L, 26), \
+        _v2(I, L, 27), _v2(I, L, 28)
+    Xw, Xt, allowed, sA, sB, sc = _v3(F, L, 29), _v3(F, L, 30), _v2(I, L, 31) != 0, _v3(F, L, 32), \
+        _v3(F, L, 33), _v2(F, L, 34)
+    sreg_ptr, sEx, sEu, se = _v1(I, L, 35), _v2(F, L, 36), _v2(F, L, 37), _v1(F, L, 38)
+    backlash, Ap, Bp, A, B, c = _v1(F, L, 39), _v2(F, L, 40), _v1(F, L, 41), _v3(F, L, 42), _v3(F, L, 43), \
+        _v2(F, L, 44)
+    reg_ptr, Ex, Eu, e, W, Rm = _v1(I, L, 45), _v2(F, L, 46), _v2(F, L, 47), _v1(F, L, 48), _v2(F, L, 49), \
+        _v2(F, L, 50)
+    rate, u_lo, u_hi, x_lo, x_hi, T = _v1(F, L, 51), _v1(F, L, 52), _v1(F, L, 53), _v1(F, L, 54), _v1(F, L, 55), \
+        _v2(F, L, 56)
+
     nx, nu = x.shape[0], u_prev.shape[0]
     states = np.empty((N + 1, nx))
     U = np.empty((N, nu))
@@ -177,7 +257,7 @@ def control_step(x, u_prev, previous, last, auto, unit, data_scale, rate_matters
         for j in range(N - 1):
             seeds[s, j] = previous[j + 1]
         seeds[s, N - 1] = last[s]
-    code, seq, w, value, stats = _SEARCH(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock, clock_id,
+    code, seq, w, value, stats = _SEARCH(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id,
                                          N, nm, H, J0, Kf, Yhat, C, Rt, tol, Fx, ftol, blocks, ginv, common, term,
                                          relax, region, gap, Xw, Xt, allowed, sA, sB, sc, sreg_ptr, sEx, sEu, se)
     if code == USER_LIMIT and not value < np.inf:
@@ -290,11 +370,16 @@ class CompiledStep:
         check = plan_data(p)
         self._cold = np.full(N, -1, dtype=np.int64)
         self._zero_input = np.zeros(nu)
-        self._step_args = (np.array(last, dtype=np.int64), bool(p.auto_unit), float(unit), float(p.data_scale),
-                           bool(p.has_rate_limit), backlash, 0, float(time_limit or 0.0),
-                           kernel.GUESS_AFTER if time_limit else 1 << 62, method.PRUNE_TOL,
-                           kernel.CLOCK, kernel.CLOCK_ID, *tree.kernel_args, *check)
-        args = (np.zeros(nx), np.zeros(nu), self._cold) + self._step_args
+        values = dict(zip([name for name, _ in STEP_LAYOUT[11:]], (*tree.kernel_args, *check)))
+        values.update(last=np.array(last, dtype=np.int64), auto=bool(p.auto_unit), unit=float(unit),
+                      data_scale=float(p.data_scale), rate_matters=bool(p.has_rate_limit), check_value=backlash,
+                      max_nodes=0, time_limit=float(time_limit or 0.0),
+                      guess_after=kernel.GUESS_AFTER if time_limit else 1 << 62, prune_tol=float(method.PRUNE_TOL),
+                      clock_id=int(kernel.CLOCK_ID))
+        self._packed = pack(values)
+        # the previous plan this step returned (1-based, as the caller passes it back) and its 0-based modes
+        self._last_modes: tuple[np.ndarray | None, np.ndarray] = (None, self._cold)
+        args = (np.zeros(nx), np.zeros(nu), self._cold) + self._packed
         sig = tuple(typeof(a) for a in args)
         if sig not in control_step.overloads:
             with watch_compilation(method._announce_compilation):
@@ -327,23 +412,29 @@ class CompiledStep:
                 return None
         if previous is None:
             prev = self._cold
+        elif previous is self._last_modes[0]:
+            prev = self._last_modes[1]  # the plan this step returned last (a receding-horizon loop)
         else:
             prev = np.array(previous, dtype=np.int64).reshape(-1) - 1
             if prev.shape != (self.N,) or prev.min() < 0 or prev.max() >= self._n_modes:
                 return None  # the full path validates (and reports) the incumbent
-        code, seq, U, states, cost, viol, stats = control_step(x, u, prev, *self._step_args)
+        code, seq, U, states, cost, viol, stats = control_step(x, u, prev, *self._packed)
         if code == USER_LIMIT and not cost < np.inf:
             raise SolverError(f"bnb: no feasible mode sequence found within time_limit = {self.time_limit:g} s")
         if code != OPTIMAL and code != USER_LIMIT:
             return None
         nodes, n_qp, child_pruned, root, first_ub = stats.tolist()
-        return Solution(inputs=U[:, 0] if self.nu == 1 else U, states=states, modes=seq + 1, cost=cost,
-                        status=NAMES[code], method="bnb", solver=self._solver, solve_time=time.perf_counter() - t0,
-                        n_sequences=self._n_sequences, n_qp=int(n_qp), violation=max(0.0, viol),
-                        extra={"nodes": int(nodes), "child_pruned": int(child_pruned),
-                               "lower_bound": None if root != root else root, "qp_value": None,
-                               "incumbent_value": first_ub, "regularization": 0.0, "leaves": "lifted",
-                               "engine": "compiled step"})
+        modes = seq + 1
+        # a controller passes `modes` back as `previous` (were they changed in place since, the
+        # seeds would be the plan returned: they change the work, never the answer)
+        self._last_modes = (modes, seq)
+        return Solution.trusted(
+            inputs=U[:, 0] if self.nu == 1 else U, states=states, modes=modes, cost=cost, status=NAMES[code],
+            method="bnb", solver=self._solver, solve_time=time.perf_counter() - t0, n_sequences=self._n_sequences,
+            n_pruned=0, n_qp=int(n_qp), violation=max(0.0, viol), slack=None,
+            extra={"nodes": int(nodes), "child_pruned": int(child_pruned),
+                   "lower_bound": None if root != root else root, "qp_value": None, "incumbent_value": first_ub,
+                   "regularization": 0.0, "leaves": "lifted", "engine": "compiled step"})
 
 
 def _unavailable(problem: HorizonProblem) -> str:
