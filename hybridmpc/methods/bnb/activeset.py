@@ -58,7 +58,7 @@ from numba import njit
 
 from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR
 
-__all__ = ["DEP_TOL", "factor", "solve_qp", "solve_qp_warm"]
+__all__ = ["DEP_TOL", "factor", "solve_qp", "solve_qp_warm", "workspace", "resume"]
 
 #: A new constraint is linearly dependent on the active ones when the part of ``J' a`` outside the
 #: active range is at most this fraction of ``|J' a|`` (``|a|`` in the ``H^{-1}`` norm).
@@ -312,37 +312,69 @@ def solve_qp_warm(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out)
 
 
 @njit(cache=True)
+def workspace(n, m):
+    """The work arrays of one solve with ``n`` variables and up to ``m`` rows:
+    ``(JT, R, dv, z, r, a, u, act, active, eqrow, norm)`` (see :func:`_solve_in`)."""
+    return (np.empty((n, n)), np.zeros((n, n)), np.empty(n), np.empty(n), np.empty(n + 1), np.empty(n),
+            np.zeros(n + 1), np.full(n + 1, -1), np.zeros(m, dtype=np.bool_), np.zeros(m, dtype=np.bool_),
+            np.empty(m))
+
+
+@njit(cache=True)
 def _solve(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out):
     """The solver behind :func:`solve_qp` and :func:`solve_qp_warm` (see there);
     returns ``(status, value, iterations, n_active)``."""
     n = H.shape[0]
     k = rows.shape[0]
-    inf = np.inf
-    max_iter = 5 * (n + k) + 20
+    JT, R, dv, z, r, a, u, act, active, eqrow, norm = workspace(n, k)
+    for i in range(neq):
+        eqrow[i] = True
+    status, value, it, n_active, _, _ = _solve_in(H, J0, f, C, d, tol, rows, k, eqrow, w, guess, n_guess,
+                                                  active_out, JT, R, dv, z, r, a, u, act, active, norm)
+    return status, value, it, n_active
 
-    # row norms; rows without coefficients are decided here
-    norm = np.empty(k)
-    for i in range(k):
+
+@njit(cache=True)
+def _norms(C, rows, lo, hi, norm, d, tol, eqrow):
+    """``norm[i] = |C[rows[i]]|`` for the positions ``lo <= i < hi``; False when a row without
+    coefficients is violated (``d_r < -tol_r``, or ``|d_r| > tol_r`` for an equality)."""
+    n = C.shape[1]
+    for i in range(lo, hi):
         r_ = rows[i]
         s = 0.0
         for j in range(n):
             s += C[r_, j] * C[r_, j]
         norm[i] = np.sqrt(s)
-        if s == 0.0 and (d[r_] < -tol[r_] or (i < neq and d[r_] > tol[r_])):
-            return INFEASIBLE, inf, 0, 0
+        if s == 0.0 and (d[r_] < -tol[r_] or (eqrow[i] and d[r_] > tol[r_])):
+            return False
+    return True
 
-    JT = np.empty((n, n))
+
+@njit(cache=True)
+def _solve_in(H, J0, f, C, d, tol, rows, k, eqrow, w, guess, n_guess, active_out, JT, R, dv, z, r, a, u, act,
+              active, norm):
+    """The cold solve in the caller's work arrays (:func:`workspace`): the QP of the positions
+    ``rows[:k]``, equalities where ``eqrow[:k]``; returns ``(status, value, iterations, n_active,
+    iq, nea)`` -- ``iq`` active positions ``act[:iq]`` (the first ``nea`` the equalities added
+    first), which with ``JT``, ``R``, ``u`` and ``w`` are the final state, a start for
+    :func:`resume` on a QP with more rows."""
+    n = H.shape[0]
+    inf = np.inf
+    max_iter = 5 * (n + k) + 20
+
+    # row norms; rows without coefficients are decided here
+    if not _norms(C, rows, 0, k, norm, d, tol, eqrow):
+        return INFEASIBLE, inf, 0, 0, 0, 0
+
     for i in range(n):
         for j in range(n):
             JT[i, j] = J0[j, i]
-    R = np.zeros((n, n))
-    dv = np.empty(n)
-    z = np.empty(n)
-    r = np.empty(n + 1)
-    a = np.empty(n)
-    u = np.zeros(n + 1)           # multipliers of the active positions (and of the row being added)
-    act = np.full(n + 1, -1)      # active positions -> index into `rows`
-    active = np.zeros(k, dtype=np.bool_)
+            R[i, j] = 0.0
+    for i in range(n + 1):
+        u[i] = 0.0
+        act[i] = -1
+    for i in range(k):
+        active[i] = False
 
     # unconstrained minimiser w = -J J' f
     for j in range(n):
@@ -358,8 +390,8 @@ def _solve(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out):
     iq = 0
     it = 0
     # ---- equalities: a = -C_r (the constraint a'w + d_r = 0), full steps of either sign
-    for i in range(neq):
-        if norm[i] == 0.0:
+    for i in range(k):
+        if not eqrow[i] or norm[i] == 0.0:
             continue
         r_ = rows[i]
         s = d[r_]
@@ -371,7 +403,7 @@ def _solve(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out):
             # dependent on the equalities already added: a consistent one is redundant
             if abs(s) <= tol[r_]:
                 continue
-            return INFEASIBLE, inf, it, 0
+            return INFEASIBLE, inf, it, 0, iq, iq
         active[i] = True
         iq = _full_step(JT, R, dv, z, r, u, w, act, -s / free, iq, i)
         it += 1
@@ -384,8 +416,8 @@ def _solve(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out):
                 break
             g = guess[gi]
             pos = -1
-            for i in range(neq, k):
-                if rows[i] == g and not active[i] and norm[i] != 0.0:
+            for i in range(k):
+                if rows[i] == g and not eqrow[i] and not active[i] and norm[i] != 0.0:
                     pos = i
                     break
             if pos < 0:
@@ -441,98 +473,190 @@ def _solve(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out):
         for j in range(nea, iq):
             u[j] = max(u[j], 0.0)
 
-    # ---- inequalities: the Goldfarb-Idnani main loop
+    status, iq, it = _main_loop(C, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, a, u, act, active, iq, nea,
+                                it, max_iter)
+    return _finish(H, f, rows, w, act, active_out, status, iq, nea, it)
+
+
+@njit(cache=True)
+def resume(H, f, C, d, tol, rows, k_old, k, eqrow, w, active_out, JT, R, dv, z, r, a, u, act, active, norm, iq,
+           nea):
+    """Solve the QP of ``rows[:k]`` from the final state of the QP of ``rows[:k_old]`` (its
+    ``JT``, ``R``, ``u``, ``act[:iq]``, ``w``, as :func:`_solve_in` or this function leave them):
+    a dual warm start. That state minimises the objective over its active set with non-negative
+    inequality multipliers -- a valid start for the Goldfarb-Idnani method on any QP with more
+    rows. The new equalities (``eqrow``) are made active first (steps of the main loop, which may
+    drop active inequalities on the way; once active an equality is never dropped, its
+    multiplier free), then the main loop runs over all rows. Returns as :func:`_solve_in`.
+
+    In the branch and bound a child's rows are its parent's and those of its new exact stage
+    (:func:`.kernel.nested_blocks`), so a child costs the few steps its stage needs instead of
+    a solve from the unconstrained minimiser.
+    """
+    n = H.shape[0]
+    inf = np.inf
+    max_iter = 5 * (n + k) + 20
+    if not _norms(C, rows, k_old, k, norm, d, tol, eqrow):
+        return INFEASIBLE, inf, 0, 0, iq, nea
+    for i in range(k):
+        active[i] = False
+    for j in range(iq):
+        active[act[j]] = True
+    it = 0
+    for i in range(k_old, k):
+        if not eqrow[i] or norm[i] == 0.0:
+            continue
+        r_ = rows[i]
+        v = -d[r_]
+        for j in range(n):
+            v += C[r_, j] * w[j]
+        status, iq, it = _add_row(C, d, tol, w, JT, R, dv, z, r, a, u, act, active, eqrow, iq, nea, i, r_,
+                                  -1.0 if v < 0.0 else 1.0, it, max_iter)
+        if status != OPTIMAL:
+            return status, inf, it, 0, iq, nea
+    status, iq, it = _main_loop(C, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, a, u, act, active, iq, nea,
+                                it, max_iter)
+    return _finish(H, f, rows, w, act, active_out, status, iq, nea, it)
+
+
+@njit(cache=True)
+def _finish(H, f, rows, w, act, active_out, status, iq, nea, it):
+    """The result of a solve: ``(status, value, it, n_active, iq, nea)``; ``active_out`` the
+    global ids of the active inequalities (after the leading equalities)."""
+    if status != OPTIMAL:
+        return status, np.inf, it, 0, iq, nea
+    for j in range(w.shape[0]):
+        if not np.isfinite(w[j]):
+            return SOLVER_ERROR, np.inf, it, 0, iq, nea
+    m_out = active_out.shape[0]
+    for j in range(nea, iq):
+        if j - nea < m_out:
+            active_out[j - nea] = rows[act[j]]
+    return OPTIMAL, _objective(H, f, w), it, iq - nea, iq, nea
+
+
+@njit(cache=True)
+def _main_loop(C, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, a, u, act, active, iq, nea, it, max_iter):
+    """The Goldfarb-Idnani main loop: add the most violated row until none is; ``(status, iq, it)``.
+
+    The violation of an inactive equality is ``|C_r w - d_r|`` (made active with the sign of its
+    residual); of an inequality ``C_r w - d_r``; scored per unit ``|C_r|`` above ``tol_r``.
+    """
+    n = w.shape[0]
     while True:
-        # step 1: the most violated inactive row
         ip = -1
         best = 0.0
-        sp = 0.0
-        for i in range(neq, k):
+        sign = 1.0
+        for i in range(k):
             if active[i] or norm[i] == 0.0:
                 continue
             r_ = rows[i]
             v = -d[r_]
             for j in range(n):
                 v += C[r_, j] * w[j]
+            sg = 1.0
+            if eqrow[i] and v < 0.0:
+                v = -v
+                sg = -1.0
             if v > tol[r_]:
                 score = v / norm[i]
                 if score > best:
                     best = score
                     ip = i
-                    sp = -v
+                    sign = sg
         if ip < 0:
-            for j in range(n):
-                if not np.isfinite(w[j]):
-                    return SOLVER_ERROR, inf, it, 0
-            m_out = active_out.shape[0]
-            for j in range(nea, iq):
-                if j - nea < m_out:
-                    active_out[j - nea] = rows[act[j]]
-            return OPTIMAL, _objective(H, f, w), it, iq - nea
-        rp = rows[ip]
-        for j in range(n):
-            a[j] = -C[rp, j]
-        u[iq] = 0.0
-        act[iq] = ip
-        # step 2: move along z (primal) and / or the multipliers until row ip is active
-        while True:
-            it += 1
-            if it > max_iter:
-                return SOLVER_ERROR, inf, it, 0
-            free, tot = _project(JT, a, iq, R, dv, z, r)
-            dependent = iq >= n or free <= DEP_TOL * DEP_TOL * tot
-            # dual step length: the first active inequality whose multiplier reaches zero
-            rmax = 0.0
+            return OPTIMAL, iq, it
+        status, iq, it = _add_row(C, d, tol, w, JT, R, dv, z, r, a, u, act, active, eqrow, iq, nea, ip, rows[ip],
+                                  sign, it, max_iter)
+        if status != OPTIMAL:
+            return status, iq, it
+
+
+@njit(cache=True)
+def _add_row(C, d, tol, w, JT, R, dv, z, r, a, u, act, active, eqrow, iq, nea, ip, rp, sign, it, max_iter):
+    """Step 2 of Goldfarb-Idnani: make position ``ip`` (row ``rp`` as ``sign (C_rp w - d_rp) <= 0``)
+    active, moving along ``z`` (primal) and / or the multipliers, dropping the active
+    inequalities whose multipliers reach zero on the way; ``(status, iq, it)``.
+
+    Active equalities (``eqrow``) never block or drop (their multipliers are free). An
+    equality that cannot be added (dependent on the active rows, none of which may drop) is
+    skipped when it holds to ``tol_rp`` (it is implied) and infeasible otherwise.
+    """
+    n = w.shape[0]
+    inf = np.inf
+    for j in range(n):
+        a[j] = -sign * C[rp, j]
+    sp = sign * d[rp]
+    for j in range(n):
+        sp += a[j] * w[j]
+    u[iq] = 0.0
+    act[iq] = ip
+    while True:
+        it += 1
+        if it > max_iter:
+            return SOLVER_ERROR, iq, it
+        free, tot = _project(JT, a, iq, R, dv, z, r)
+        dependent = iq >= n or free <= DEP_TOL * DEP_TOL * tot
+        # dual step length: the first active inequality whose multiplier reaches zero
+        rmax = 0.0
+        for j in range(iq):
+            if abs(r[j]) > rmax:
+                rmax = abs(r[j])
+        rcut = R_TOL * rmax
+        t1 = inf
+        l = -1
+        for j in range(nea, iq):
+            if r[j] > rcut and not eqrow[act[j]]:
+                tj = u[j] / r[j]
+                if tj < t1:
+                    t1 = tj
+                    l = j
+        if t1 < 0.0:
+            t1 = 0.0
+        # primal step length: the full step to row ip
+        t2 = inf
+        if not dependent:
+            t2 = -sp / free
+            if t2 < 0.0:
+                t2 = 0.0
+        if t1 == inf and t2 == inf:
+            if eqrow[ip] and abs(sp) <= tol[rp]:
+                u[iq] = 0.0
+                act[iq] = -1
+                return OPTIMAL, iq, it  # an implied equality
+            return INFEASIBLE, iq, it
+        if t2 == inf:
+            # step in the dual space only, then drop the blocking row
             for j in range(iq):
-                if abs(r[j]) > rmax:
-                    rmax = abs(r[j])
-            rcut = R_TOL * rmax
-            t1 = inf
-            l = -1
-            for j in range(nea, iq):
-                if r[j] > rcut:
-                    tj = u[j] / r[j]
-                    if tj < t1:
-                        t1 = tj
-                        l = j
-            if t1 < 0.0:
-                t1 = 0.0
-            # primal step length: the full step to row ip
-            t2 = inf
-            if not dependent:
-                t2 = -sp / free
-                if t2 < 0.0:
-                    t2 = 0.0
-            if t1 == inf and t2 == inf:
-                return INFEASIBLE, inf, it, 0
-            if t2 == inf:
-                # step in the dual space only, then drop the blocking row
-                for j in range(iq):
-                    u[j] -= t1 * r[j]
-                u[iq] += t1
-                for j in range(nea, iq):
-                    if u[j] < 0.0:
-                        u[j] = 0.0
-                active[act[l]] = False
-                iq = _drop_constraint(JT, R, act, u, iq, l)
-                continue
-            t = t1 if t1 < t2 else t2
-            for j in range(n):
-                w[j] += t * z[j]
-            for j in range(iq):
-                u[j] -= t * r[j]
-            u[iq] += t
-            for j in range(nea, iq):
-                if u[j] < 0.0:
-                    u[j] = 0.0
-            if t2 <= t1:
-                # full step: row ip becomes active
-                active[ip] = True
-                iq = _add_constraint(JT, R, dv, iq)
-                break
-            # partial step: drop the blocking row and go on towards row ip
+                u[j] -= t1 * r[j]
+            u[iq] += t1
+            _clip(u, act, eqrow, nea, iq)
             active[act[l]] = False
             iq = _drop_constraint(JT, R, act, u, iq, l)
-            sp = d[rp]
-            for j in range(n):
-                sp += a[j] * w[j]
+            continue
+        t = t1 if t1 < t2 else t2
+        for j in range(n):
+            w[j] += t * z[j]
+        for j in range(iq):
+            u[j] -= t * r[j]
+        u[iq] += t
+        _clip(u, act, eqrow, nea, iq)
+        if t2 <= t1:
+            # full step: row ip becomes active
+            active[ip] = True
+            iq = _add_constraint(JT, R, dv, iq)
+            return OPTIMAL, iq, it
+        # partial step: drop the blocking row and go on towards row ip
+        active[act[l]] = False
+        iq = _drop_constraint(JT, R, act, u, iq, l)
+        sp = sign * d[rp]
+        for j in range(n):
+            sp += a[j] * w[j]
+
+
+@njit(cache=True, inline="always")
+def _clip(u, act, eqrow, nea, iq):
+    """Round-off: the active inequalities' multipliers stay non-negative."""
+    for j in range(nea, iq):
+        if u[j] < 0.0 and not eqrow[act[j]]:
+            u[j] = 0.0

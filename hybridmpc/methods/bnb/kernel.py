@@ -39,6 +39,9 @@ __all__ = ["search", "node_blocks", "blocks_ok", "child_bounds", "match", "HAS_C
 _REALIZE_TOL = 1e-7
 #: Under a time limit, guessed leaves (an early feasible answer) start at this node.
 GUESS_AFTER = 8
+#: Memory the search may keep for the final states of node QPs (children resume from their
+#: parent's; beyond it a child is solved cold from its parent's active set).
+SLOT_BYTES = 1 << 25
 
 
 def _has_clock() -> bool:
@@ -87,6 +90,30 @@ def node_blocks(prefix, k, N, common, term, relax, region, gap, out):
         out[cnt] = relax[j]
         cnt += 1
     return cnt, neq
+
+
+@njit(cache=True, inline="always")
+def nested_blocks(prefix, k, N, common, term, relax, region, gap, out):
+    """The row blocks of the node ``prefix[:k]`` in the compiled search's order, written to ``out``
+    (at least ``N + 2 k + 2`` entries); returns their number.
+
+    ``term``, ``common``, ``relax[j]`` for every stage, then ``gap[j, prefix[j]]`` and
+    ``region[j, prefix[j]]`` for ``j < k``: the rows of a node are its parent's and those of its
+    new exact stage, so its QP resumes from its parent's optimum (:func:`.activeset.resume`).
+    The relaxation rows of exact stages are implied by their stage's rows (the relaxation holds
+    every mode), so the optimum is that of the rows of :func:`node_blocks`.
+    """
+    out[0] = term
+    out[1] = common
+    cnt = 2
+    for j in range(N):
+        out[cnt] = relax[j]
+        cnt += 1
+    for j in range(k):
+        out[cnt] = gap[j, prefix[j]]
+        out[cnt + 1] = region[j, prefix[j]]
+        cnt += 2
+    return cnt
 
 
 @njit(cache=True, inline="always")
@@ -223,28 +250,98 @@ def match(w, xt, Xw, k, N, allowed, A, B, c, reg_ptr, Ex, Eu, e, modes):
 # the compiled search
 # ----------------------------------------------------------------------------------------------
 @njit(cache=True)
-def _node_qp(prefix, k, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, common, term, relax, region, gap,
-             blk, rows, w, guess, n_guess, active):
-    """Solve the QP of the node ``prefix[:k]`` (a leaf when ``k == N``): ``(status, value, n_active)``.
+def _node_qp(prefix, k, slot, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, common, term, relax, region, gap,
+             blk, rows, eqrow, w, guess, n_guess, active, ws, slots):
+    """Solve the QP of the node ``prefix[:k]`` (a leaf when ``k == N``) over the rows of
+    :func:`nested_blocks`: ``(status, value, n_active, n_rows, iq, nea)``.
 
-    ``guess[:n_guess]``: rows (global ids) thought active, e.g. the parent's active set; the
-    active inequalities of the optimum are written to ``active[:n_active]``.
+    ``slot >= 0``: resume from the final state of an ancestor's QP kept in ``slots`` (its rows
+    are the first of this node's; :func:`.activeset.resume`); else a cold solve from the
+    unconstrained minimiser, ``guess[:n_guess]`` (global row ids, e.g. the parent's active set)
+    taken as active first. The active inequalities of the optimum are written to ``active``;
+    ``iq``, ``nea`` describe the final state left in ``ws`` (:func:`_save`).
     """
-    nb, nqb = node_blocks(prefix, k, N, common, term, relax, region, gap, blk)
+    JT, R, dv, z, r, a, u, act, act_flag, norm = ws
+    nb = nested_blocks(prefix, k, N, common, term, relax, region, gap, blk)
     if not blocks_ok(blk, nb, blocks, fixv, ftol, scale):
-        return INFEASIBLE, np.inf, 0
+        return INFEASIBLE, np.inf, 0, 0, 0, 0
     cnt = 0
-    neq = np.int64(0)  # (not the literal 0: numba would compile _solve for it too)
     for i in range(nb):
         b = blk[i]
-        for r in range(blocks[b, 0], blocks[b, 1]):
-            rows[cnt] = r
+        for r_ in range(blocks[b, 0], blocks[b, 1]):
+            rows[cnt] = r_
+            eqrow[cnt] = blocks[b, 4] == 1
             cnt += 1
-        if i == nqb - 1:
-            neq = cnt
-    # activeset.solve_qp_warm is this call; calling _solve directly saves compiling the wrapper
-    status, value, _, n_active = _solve(H, J0, f, C, d, tol, rows[:cnt], neq, w, guess, n_guess, active)
-    return status, value, n_active
+    if slot < 0:
+        st, value, _, n_act, iq, nea = activeset._solve_in(H, J0, f, C, d, tol, rows, cnt, eqrow, w, guess, n_guess,
+                                                           active, JT, R, dv, z, r, a, u, act, act_flag, norm)
+        return st, value, n_act, cnt, iq, nea
+    sJT, sR, sw, su, sact, sinfo = slots
+    iq, nea, k_old = sinfo[slot, 0], sinfo[slot, 1], sinfo[slot, 2]
+    n = w.shape[0]
+    for i in range(n):
+        w[i] = sw[slot, i]
+        for j in range(n):
+            JT[i, j] = sJT[slot, i, j]
+    for i in range(iq):
+        u[i] = su[slot, i]
+        act[i] = sact[slot, i]
+        for j in range(iq):
+            R[i, j] = sR[slot, i, j]
+    for i in range(iq, n + 1):
+        u[i] = 0.0
+        act[i] = -1
+    st, value, _, n_act, iq, nea = activeset.resume(H, f, C, d, tol, rows, k_old, cnt, eqrow, w, active, JT, R, dv,
+                                                    z, r, a, u, act, act_flag, norm, iq, nea)
+    return st, value, n_act, cnt, iq, nea
+
+
+@njit(cache=True)
+def _save(slots, slot, ws, w, iq, nea, cnt):
+    """Keep the final state of the last QP (``ws``, ``w``) in ``slots[slot]``."""
+    JT, R, dv, z, r, a, u, act, act_flag, norm = ws
+    sJT, sR, sw, su, sact, sinfo = slots
+    n = w.shape[0]
+    for i in range(n):
+        sw[slot, i] = w[i]
+        for j in range(n):
+            sJT[slot, i, j] = JT[i, j]
+    for i in range(iq):
+        su[slot, i] = u[i]
+        sact[slot, i] = act[i]
+        for j in range(iq):
+            sR[slot, i, j] = R[i, j]
+    sinfo[slot, 0] = iq
+    sinfo[slot, 1] = nea
+    sinfo[slot, 2] = cnt
+    sinfo[slot, 3] = 0  # children that will resume from it
+
+
+@njit(cache=True)
+def _slot_arrays(cap, n):
+    """``cap`` slots for the final states of node QPs with ``n`` variables."""
+    return (np.empty((cap, n, n)), np.empty((cap, n, n)), np.empty((cap, n)), np.empty((cap, n + 1)),
+            np.empty((cap, n + 1), dtype=np.int64), np.zeros((cap, 4), dtype=np.int64))
+
+
+@njit(cache=True)
+def _grow_slots(slots, cap, n):
+    """The slots with twice the capacity, the first ``cap`` copied."""
+    new = _slot_arrays(2 * cap, n)
+    sJT, sR, sw, su, sact, sinfo = slots
+    nJT, nR, nw, nu_, nact, ninfo = new
+    for q in range(cap):
+        for i in range(n):
+            nw[q, i] = sw[q, i]
+            for j in range(n):
+                nJT[q, i, j] = sJT[q, i, j]
+                nR[q, i, j] = sR[q, i, j]
+        for i in range(n + 1):
+            nu_[q, i] = su[q, i]
+            nact[q, i] = sact[q, i]
+        for i in range(4):
+            ninfo[q, i] = sinfo[q, i]
+    return new
 
 
 @njit(cache=True, inline="always")
@@ -260,6 +357,18 @@ def _copy(src, dst, count):
     with a formatted error message at every use)."""
     for i in range(count):
         dst[i] = src[i]
+
+
+@njit(cache=True, inline="always")
+def _matvec(A, x):
+    """``A @ x`` by a loop."""
+    out = np.empty(A.shape[0])
+    for i in range(A.shape[0]):
+        acc = 0.0
+        for j in range(A.shape[1]):
+            acc += A[i, j] * x[j]
+        out[i] = acc
+    return out
 
 
 @njit(cache=True, inline="always")
@@ -287,6 +396,10 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
     INFEASIBLE (no feasible sequence) or SOLVER_ERROR (:mod:`hybridmpc.status`); ``best_w`` the
     lifted minimizer of the best leaf (its first N nu entries are the inputs, stage by stage); ``stats`` =
     [nodes, n_qp, child_pruned, root_bound, first_ub].
+
+    Every node QP runs over the rows of :func:`nested_blocks`, so a node's QP resumes from the
+    final state of its parent's (kept in a slot until its last child has resumed, within
+    :data:`SLOT_BYTES`; past it a node is solved cold from its parent's active set).
     """
     n = H.shape[0]
     nt1 = theta.shape[0] + 1
@@ -298,21 +411,32 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
     for i in range(theta.shape[0]):
         if abs(theta[i]) > scale:
             scale = abs(theta[i])
-    f = Kf @ t
-    offset = t @ (Yhat @ t)
-    d = Rt @ t
+    # the data at this theta (loops: numba's matrix products call BLAS, about 0.2 us each)
+    f = _matvec(Kf, t)
+    yt = _matvec(Yhat, t)
+    offset = 0.0
+    for i in range(nt1):
+        offset += t[i] * yt[i]
+    d = _matvec(Rt, t)
     tol = tol * scale
-    fixv = Fx @ t
+    fixv = _matvec(Fx, t)
     xt = np.empty((N + 1, Xt.shape[1]))
     for j in range(N + 1):
-        xj = Xt[j] @ t
         for i in range(xt.shape[1]):
-            xt[j, i] = xj[i]
+            acc = 0.0
+            for q in range(nt1):
+                acc += Xt[j, i, q] * t[q]
+            xt[j, i] = acc
     stamp = np.zeros(2, dtype=np.int64)
     t_start = _seconds(clock_id, stamp) if time_limit > 0.0 else 0.0
-    blk = np.empty(2 * N + 2, dtype=np.int64)
-    rows = np.empty(C.shape[0], dtype=np.int64)
+    M = C.shape[0]
+    blk = np.empty(N + 2 * N + 2, dtype=np.int64)
+    rows = np.empty(M, dtype=np.int64)
+    eqrow = np.zeros(M, dtype=np.bool_)
+    JT, R, dv, z, r, a, u, act, act_flag, _, norm = activeset.workspace(n, M)
+    ws = (JT, R, dv, z, r, a, u, act, act_flag, norm)
     w = np.empty(n)
+    wk = np.empty(n)
     active = np.empty(n + 1, dtype=np.int64)       # the active rows of the last QP
     node_active = np.empty(n + 1, dtype=np.int64)  # ... of the node being expanded
     modes = np.zeros(N, dtype=np.int64)
@@ -326,15 +450,22 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
     n_qp = 0
     child_pruned = 0
     root_bound = np.nan
+    # the final states of expanded nodes' QPs, for their children to resume from (within SLOT_BYTES)
+    slot_cap = 16
+    max_slots = max(1, SLOT_BYTES // (8 * (2 * n * n + 4 * n + 6)))
+    slots = _slot_arrays(slot_cap, n)
+    free = np.empty(slot_cap, dtype=np.int64)
+    n_free = 0
+    n_slots = 0
 
-    # the incumbents' leaves first (cold QPs)
+    # the incumbents' leaves first (cold QPs: measured as fast as resuming them from the root)
     for s in range(seeds.shape[0]):
         code = _code(seeds[s], N, nm)
         if code in solved:
             continue
         solved.add(code)
-        st, value, _ = _node_qp(seeds[s], N, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, common, term,
-                                relax, region, gap, blk, rows, w, active, 0, active)
+        st, value, _, _, _, _ = _node_qp(seeds[s], N, -1, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, common,
+                                         term, relax, region, gap, blk, rows, eqrow, w, active, 0, active, ws, slots)
         n_qp += 1
         if st == SOLVER_ERROR:
             return SOLVER_ERROR, best_seq, best_w, best_value, np.array([nodes, n_qp, child_pruned, root_bound,
@@ -346,11 +477,12 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
             cut = best_value - prune_tol * max(1.0, abs(best_value))
     first_ub = best_value
 
-    # the arena of prefixes: node id -> (prefix row, depth)
+    # the arena of prefixes: node id -> (prefix row, depth, the slot its QP resumes from)
     cap = 64
     arena = np.zeros((cap, N), dtype=np.int64)
     depth = np.zeros(cap, dtype=np.int64)
-    # each node's warm start: its parent's active rows
+    pslot = np.full(cap, -1, dtype=np.int64)
+    # each node's warm start when no slot is kept for it: its parent's active rows
     guesses = np.zeros((cap, n + 1), dtype=np.int64)
     n_guesses = np.zeros(cap, dtype=np.int64)
     used = 1
@@ -371,29 +503,28 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
         nodes += 1
         k = depth[node]
         prefix = arena[node]
+        ps = pslot[node]
         if k == N:
             code = _code(prefix, N, nm)
             if code in solved:
+                n_free = _release(slots, ps, free, n_free)
                 continue
             solved.add(code)
-            st, value, _ = _node_qp(prefix, N, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, common, term,
-                                    relax, region, gap, blk, rows, w, guesses[node], n_guesses[node], active)
-            n_qp += 1
-            if st == SOLVER_ERROR:
-                code_out = SOLVER_ERROR
-                break
+        st, value, n_act, cnt, iq, nea = _node_qp(prefix, k, ps, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale,
+                                                  common, term, relax, region, gap, blk, rows, eqrow, w,
+                                                  guesses[node], n_guesses[node], active, ws, slots)
+        n_qp += 1
+        n_free = _release(slots, ps, free, n_free)
+        if st == SOLVER_ERROR:
+            code_out = SOLVER_ERROR
+            break
+        if k == N:
             if st == OPTIMAL and value + offset < best_value:
                 best_value = value + offset
                 _copy(prefix, best_seq, N)
                 _copy(w, best_w, n)
                 cut = best_value - prune_tol * max(1.0, abs(best_value))
             continue
-        st, value, n_act = _node_qp(prefix, k, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, common, term,
-                                    relax, region, gap, blk, rows, w, guesses[node], n_guesses[node], active)
-        n_qp += 1
-        if st == SOLVER_ERROR:
-            code_out = SOLVER_ERROR
-            break
         if st != OPTIMAL:
             continue
         value += offset
@@ -402,6 +533,22 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
             root_bound = value
         if value >= cut:
             continue
+        # keep the node's final state for its children (and its matched leaf)
+        ms = -1
+        if n_free > 0:
+            n_free -= 1
+            ms = free[n_free]
+        elif n_slots < max_slots:
+            if n_slots == slot_cap:
+                slots = _grow_slots(slots, slot_cap, n)
+                grown_f = np.empty(2 * slot_cap, dtype=np.int64)
+                _copy(free, grown_f, n_free)
+                free = grown_f
+                slot_cap *= 2
+            ms = n_slots
+            n_slots += 1
+        if ms >= 0:
+            _save(slots, ms, ws, w, iq, nea, cnt)
         guess = nodes >= guess_after and best_value == np.inf
         realizable = match(w, xt, Xw, k, N, allowed, A, B, c, reg_ptr, Ex, Eu, e, modes)
         guess_mode = modes[k]
@@ -411,10 +558,11 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
             code = _code(seq, N, nm)
             if code not in solved:
                 solved.add(code)
-                # the leaf's QP overwrites w: take the children's data first
-                wk = w.copy()
-                st, leaf_value, _ = _node_qp(seq, N, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, common,
-                                             term, relax, region, gap, blk, rows, w, node_active, n_act, active)
+                # the leaf's QP overwrites w: keep the node's for its children's bounds
+                _copy(w, wk, n)
+                st, leaf_value, _, _, _, _ = _node_qp(seq, N, ms, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale,
+                                                      common, term, relax, region, gap, blk, rows, eqrow, w,
+                                                      node_active, n_act, active, ws, slots)
                 n_qp += 1
                 if st == SOLVER_ERROR:
                     code_out = SOLVER_ERROR
@@ -427,6 +575,9 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                         _copy(w, best_w, n)
                         cut = best_value - prune_tol * max(1.0, abs(best_value))
                     if realizable and leaf_value <= value + prune_tol * max(1.0, abs(value)):
+                        if ms >= 0:
+                            free[n_free] = ms
+                            n_free += 1
                         continue  # the relaxed optimum is a true trajectory: the node is closed
                 _copy(wk, w, n)  # the node's optimum again, for its children's bounds
         child_bounds(k, value, w, C, d, tol, fixv, ftol, scale, blocks, ginv, region, gap, allowed, bounds_buf)
@@ -448,6 +599,9 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                     grown_d = np.zeros(cap, dtype=np.int64)
                     _copy(depth, grown_d, used)
                     depth = grown_d
+                    grown_p = np.full(cap, -1, dtype=np.int64)
+                    _copy(pslot, grown_p, used)
+                    pslot = grown_p
                     grown_g = np.zeros((cap, n + 1), dtype=np.int64)
                     for q in range(used):
                         _copy(guesses[q], grown_g[q], n + 1)
@@ -459,14 +613,31 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                 _copy(prefix, arena[used], k)
                 arena[used, k] = m
                 depth[used] = k + 1
+                pslot[used] = ms
+                if ms >= 0:
+                    slots[5][ms, 3] += 1
                 _copy(node_active, guesses[used], n_act)
                 n_guesses[used] = n_act
                 order += 1
                 heapq.heappush(heap, (cb, -order, used))
                 used += 1
+        if ms >= 0 and slots[5][ms, 3] == 0:  # no child resumes from it
+            free[n_free] = ms
+            n_free += 1
     if code_out == OPTIMAL and best_value == np.inf:
         code_out = INFEASIBLE
     return code_out, best_seq, best_w, best_value, np.array([nodes, n_qp, child_pruned, root_bound, first_ub])
+
+
+@njit(cache=True, inline="always")
+def _release(slots, slot, free, n_free):
+    """One child of ``slot`` has resumed from it; the slot is free once all have. Returns ``n_free``."""
+    if slot >= 0:
+        slots[5][slot, 3] -= 1
+        if slots[5][slot, 3] == 0:
+            free[n_free] = slot
+            n_free += 1
+    return n_free
 
 
 # ----------------------------------------------------------------------------------------------
@@ -527,6 +698,9 @@ def _compile_search(args) -> None:
     _pin(activeset._project, (F2, F1, i, F2, F1, F1, F1))
     _pin(activeset._add_constraint, (F2, F2, F1, i))
     _pin(activeset._drop_constraint, (F2, F2, I1, F1, i, i))
-    _pin(_node_qp, (I1, i, i, T["H"], T["J0"], F1, T["C"], F1, F1, T["blocks"], F1, T["ftol"], f, T["common"],
-                    T["term"], T["relax"], T["region"], T["gap"], I1, I1, F1, I1, i, I1))
+    B1, I2, F3 = nbt.boolean[::1], nbt.int64[:, ::1], nbt.float64[:, :, ::1]
+    ws = nbt.Tuple((F2, F2, F1, F1, F1, F1, F1, I1, B1, F1))
+    slots = nbt.Tuple((F3, F3, F2, F2, I2, I2))
+    _pin(_node_qp, (I1, i, i, i, T["H"], T["J0"], F1, T["C"], F1, F1, T["blocks"], F1, T["ftol"], f, T["common"],
+                    T["term"], T["relax"], T["region"], T["gap"], I1, I1, B1, F1, I1, i, I1, ws, slots))
     _SEARCH.compile(sig)
