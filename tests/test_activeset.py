@@ -11,7 +11,7 @@ daqp = pytest.importorskip("daqp")
 
 from hybridmpc.bench.suites import make_problem, sample_instances
 from hybridmpc.methods.bnb.activeset import factor, solve_qp, solve_qp_warm
-from hybridmpc.methods.bnb.kernel import blocks_ok, node_blocks
+from hybridmpc.methods.bnb.tree import blocks_ok, node_blocks
 from hybridmpc.methods.bnb.method import _tree
 from hybridmpc.qp import solve_qp as reference_qp
 from hybridmpc.status import INFEASIBLE, OPTIMAL, SOLVER_ERROR
@@ -600,3 +600,130 @@ def test_warm_infeasible_stays_infeasible():
         assert _ours(H, f, C, d, 0, J0=J0)[0] == INFEASIBLE
         for g in (rows[-2:], rows, rng.permutation(rows)[:n], rows[::-1]):
             assert _warm(H, J0, f, C, d, tol, rows, 0, g)[0] == INFEASIBLE
+
+
+# ----------------------------------------------------------------------------------------------
+# node QPs resumed from the parent's final state (the compiled search's nested rows)
+# ----------------------------------------------------------------------------------------------
+def _node_qp_args(tree, ctx):
+    """The arguments of :func:`.nodes.node_qp` after ``(prefix, k, slot)``, and fresh work arrays."""
+    from hybridmpc.methods.bnb import activeset, nodes
+
+    T = tree.tables
+    N, nm, H, J0, Kf, Yhat, C, Rt, tol, Fx, ftol, blocks, ginv, common, term, relax, region, gap = \
+        T.kernel_args()[:18]
+    n, M = H.shape[0], C.shape[0]
+    JT, R, dv, z, r, a, u, act, act_flag, _, norm = activeset.workspace(n, M)
+    work = (np.empty(3 * N + 2, dtype=np.int64), np.empty(M, dtype=np.int64), np.zeros(M, dtype=np.bool_),
+            np.empty(n), np.zeros(n + 1, dtype=np.int64), 0, np.empty(n + 1, dtype=np.int64),
+            (JT, R, dv, z, r, a, u, act, act_flag, norm), nodes.slot_arrays(N + 1, n))
+    return (N, H, J0, ctx.f, C, ctx.d, ctx.tol, blocks, ctx.fixv, ftol, ctx.scale, common, term, relax, region,
+            gap) + work
+
+
+@pytest.mark.parametrize("variant,N,sample", [("exact", 5, None), ("restricted", 6, None), ("exact", 8, 300)])
+def test_resumed_node_qps_match_bnb(instances, variant, N, sample):
+    """Every node QP (and lifted leaf), resumed from its parent's final state
+    (:func:`.activeset.resume`, rows of :func:`.tree.nested_blocks`): the value and feasibility of
+    the library's own DAQP solve (:meth:`NodeQP.solve`) and of a cold solve of the same rows."""
+    from hybridmpc.methods.bnb import nodes
+
+    p = make_problem(variant, N)
+    tree = _tree(p)
+    prefixes = _prefixes(tree, N, leaves=True)[1:]
+    if sample is not None:
+        rng = np.random.default_rng(N)
+        prefixes = [prefixes[i] for i in rng.choice(len(prefixes), sample, replace=False)]
+    counts = {"optimal": 0, "infeasible": 0, "resumed": 0}
+    for inst in instances[:8]:
+        ctx = tree.step(p.theta(np.asarray(inst.x0), inst.u_prev))
+        args = _node_qp_args(tree, ctx)
+        w, slots = args[19], args[-1]
+        for prefix in prefixes:
+            full = np.zeros(N, dtype=np.int64)
+            full[:len(prefix)] = prefix
+            # the chain of ancestors, each resumed from its parent's slot (slot j = depth j)
+            slot = -1
+            for k in range(len(prefix)):
+                st, _, _, cnt, iq, nea = nodes.node_qp(full, k, slot, *args)
+                if st != OPTIMAL:
+                    break
+                nodes.save(slots, k, args[-2], w, iq, nea, cnt)
+                slot = k
+            else:
+                st, v, _, _, _, _ = nodes.node_qp(full, len(prefix), slot, *args)
+                cold, v_cold, _, _, _, _ = nodes.node_qp(full, len(prefix), -1, *args)
+                assert st in (OPTIMAL, INFEASIBLE) and st == cold, prefix
+                counts["resumed"] += 1
+            qp = tree.node(prefix) if len(prefix) < N else tree.leaf(prefix, "lifted")
+            ref = qp.solve(ctx)
+            assert (st == OPTIMAL) == (ref is not None), prefix  # an infeasible ancestor: infeasible
+            if ref is not None:
+                counts["optimal"] += 1
+                assert v + ctx.offset == pytest.approx(ref[0], rel=1e-9, abs=1e-9), prefix
+                assert v == pytest.approx(v_cold, rel=1e-9, abs=1e-9), prefix  # (both within the rows' tol)
+            else:
+                counts["infeasible"] += 1
+    assert min(counts.values()) > 0
+
+
+def test_a_search_without_slots_finds_the_same_optimum(instances):
+    """``slot_bytes = 0``: every node cold from its parent's active set, the same answer."""
+    from hybridmpc.methods.bnb import kernel
+
+    for variant, N in (("exact", 6), ("restricted", 6)):
+        p = make_problem(variant, N)
+        tree = _tree(p)
+        for inst in instances[:6]:
+            theta = p.theta(np.asarray(inst.x0), inst.u_prev)
+            out = [kernel.search(theta, np.zeros((0, N), dtype=np.int64), 0, 0.0, 1 << 62, 1e-9, kernel.CLOCK_ID,
+                                 slot_bytes, *tree.kernel_args) for slot_bytes in (kernel.SLOT_BYTES, 0)]
+            (code_a, seq_a, _, value_a, _), (code_b, seq_b, _, value_b, _) = out
+            assert code_a == code_b == OPTIMAL
+            assert value_a == pytest.approx(value_b, rel=1e-10) and np.array_equal(seq_a, seq_b)
+
+
+def test_resume_adds_rows_and_equalities_to_a_solved_qp():
+    """Random QPs: solve the first rows, then resume with more -- inequalities, equalities, an
+    equality that repeats an earlier row (dependent) -- and compare with a cold solve and Clarabel."""
+    from hybridmpc.methods.bnb import activeset
+
+    rng = np.random.default_rng(11)
+    seen = {"optimal": 0, "infeasible": 0}
+    for _ in range(300):
+        n = int(rng.integers(2, 12))
+        H = _random_spd(rng, n)
+        J0 = factor(H)
+        f = 3.0 * rng.standard_normal(n)
+        m_old, m_new = int(rng.integers(0, 2 * n)), int(rng.integers(1, n + 1))
+        C = rng.standard_normal((m_old + m_new + 1, n))
+        d = rng.standard_normal(m_old + m_new + 1)
+        eq = rng.random(m_old + m_new + 1) < 0.25
+        if m_old:  # the last row repeats an earlier one as an equality (consistent with it)
+            j = int(rng.integers(0, m_old))
+            C[-1], d[-1], eq[-1] = C[j], d[j], True
+        k = C.shape[0]
+        tol = _tol(C)
+        rows = np.arange(k, dtype=np.int64)
+        ws = activeset.workspace(n, k)
+        JT, R, dv, z, r, a, u, act, act_flag, _, norm = ws
+        w = np.empty(n)
+        out = np.empty(n + 1, dtype=np.int64)
+        none = np.empty(0, dtype=np.int64)
+        st0, _, _, _, iq, nea = activeset._solve_in(H, J0, f, C, d, tol, rows, m_old, eq, w, none, 0, out, JT, R, dv,
+                                                    z, r, a, u, act, act_flag, norm)
+        if st0 != OPTIMAL:
+            continue
+        st, v, _, _, _, _ = activeset.resume(H, f, C, d, tol, rows, m_old, k, eq, w, out, JT, R, dv, z, r, a, u, act,
+                                             act_flag, norm, iq, nea)
+        order = np.concatenate([np.flatnonzero(eq), np.flatnonzero(~eq)])
+        st_cold, v_cold, w_cold, _ = _ours(H, f, C[order], d[order], int(eq.sum()))
+        ok, ref = _clarabel(H, f, C[order], d[order], int(eq.sum()))
+        assert st in (OPTIMAL, INFEASIBLE) and (st == OPTIMAL) == ok == (st_cold == OPTIMAL)
+        if ok:
+            seen["optimal"] += 1
+            assert v == pytest.approx(ref, rel=1e-7, abs=1e-7) and v == pytest.approx(v_cold, rel=1e-8, abs=1e-8)
+            _assert_feasible(C[order], d[order], tol[order], int(eq.sum()), w)
+        else:
+            seen["infeasible"] += 1
+    assert min(seen.values()) > 10

@@ -153,9 +153,9 @@ def test_the_packed_constants_are_the_step_data():
     step = CompiledStep(problem)
     F, I, L = step._packed
     assert L.shape == (len(STEP_LAYOUT), 5) and F.dtype == float and I.dtype == np.int64
-    data = dict(zip([name for name, _ in STEP_LAYOUT[11:]], (*method._tree(problem.working_at(problem.unit)).kernel_args,
+    data = dict(zip([name for name, _ in STEP_LAYOUT[12:]], (*method._tree(problem.working_at(problem.unit)).kernel_args,
                                                            *plan_data(problem))))
-    for k, (name, ndim) in enumerate(STEP_LAYOUT[11:], start=11):
+    for k, (name, ndim) in enumerate(STEP_LAYOUT[12:], start=12):
         kind, offset, *shape = L[k].tolist()
         value = np.asarray(data[name])
         buf = F if kind == 0 else I
@@ -163,7 +163,8 @@ def test_the_packed_constants_are_the_step_data():
         assert kind == (0 if value.dtype.kind == "f" else 2 if value.dtype.kind == "b" else 1), name
         assert tuple(shape[:ndim]) == value.shape and np.array_equal(view, value), name
     scalars = dict(last=np.zeros(2, dtype=np.int64), auto=True, unit=1.0, data_scale=1.0, rate_matters=True,
-                   check_value=True, max_nodes=0, time_limit=0.0, guess_after=1, prune_tol=1e-9, clock_id=1)
+                   check_value=True, max_nodes=0, time_limit=0.0, guess_after=1, prune_tol=1e-9, clock_id=1,
+                   slot_bytes=0)
     bad = dict(data, **scalars, N=np.zeros(2))  # N is a scalar
     with pytest.raises(ValueError, match="pack: N has 1 dimensions, the layout says 0"):
         pack(bad)

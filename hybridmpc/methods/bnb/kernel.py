@@ -1,21 +1,16 @@
-"""Methods layer ('bnb'): the tree logic in numba, and the compiled best-first search (``engine='compiled'``).
+"""Methods layer ('bnb'): the compiled best-first search (``engine='compiled'``) and its compilation.
 
-The pieces of the branch and bound that both engines share are written here once, as numba
-functions over the packed tables of :class:`.tables.Tables` (``docs/bnb.md``):
+:func:`search` is the whole best-first search at one state in one compiled call: the tree
+logic of :mod:`.tree`, its node QPs (the lifted QPs of (13) over the node's rows) solved by
+the Goldfarb-Idnani method of :mod:`.activeset` on the shared Hessian, factored once per
+problem, each resumed from its parent's final state (:mod:`.nodes`). The Python engine
+(:mod:`.search`) runs the same tree with its node QPs by DAQP. Status codes are those of
+:mod:`hybridmpc.status`.
 
-* :func:`node_blocks` -- which row blocks a node has: the equalities (4)-(5) of its exact
-  stages and (12), the rate limit (10)-(11), the regions (6) of its exact stages, the
-  relaxations of the others;
-* :func:`blocks_ok` -- whether a node's rows without variables hold at the state;
-* :func:`child_bounds` -- the children's dual bounds from a node's optimum (no QP);
-* :func:`match` -- the realizability test: whether a relaxed optimum is a true trajectory of
-  (4)-(6), and the modes that best explain it.
-
-:func:`search` is the whole best-first search at one state in one compiled call, its node QPs
-(the lifted QPs of (13) over the node's rows) solved by the Goldfarb–Idnani method of
-:mod:`.activeset` on the shared Hessian, factored once per problem, each warm-started from its
-parent's active set. The Python engine (:mod:`.search`) calls the four functions above and
-solves its node QPs with DAQP. Status codes are those of :mod:`hybridmpc.status`.
+numba caches each function with the source file it is in, and a caller's cache holds the code
+of the callees it compiled in: after editing :mod:`.activeset`, :mod:`.gisteps`, :mod:`.tree`
+or :mod:`.nodes`, touch this file and :mod:`.step` or use a fresh ``NUMBA_CACHE_DIR``, or the
+cached search keeps the old code.
 """
 
 from __future__ import annotations
@@ -30,13 +25,13 @@ from numba import types as nbt
 from .._compile import watch_compilation
 
 from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
-from . import activeset
-from .activeset import _solve
+from . import activeset, gisteps, nodes
+from .nodes import grow_slots, node_qp, release, save, slot_arrays
+from .tree import child_bounds, match
 
-__all__ = ["search", "node_blocks", "blocks_ok", "child_bounds", "match", "HAS_CLOCK", "CLOCK_ID", "GUESS_AFTER",
-           "compile_search", "cache_dir", "COMPILE_SECONDS"]
+__all__ = ["search", "HAS_CLOCK", "CLOCK_ID", "GUESS_AFTER", "SLOT_BYTES", "compile_search", "cache_dir",
+           "COMPILE_SECONDS"]
 
-_REALIZE_TOL = 1e-7
 #: Under a time limit, guessed leaves (an early feasible answer) start at this node.
 GUESS_AFTER = 8
 #: Memory the search may keep for the final states of node QPs (children resume from their
@@ -64,286 +59,8 @@ _clock_gettime = nbt.ExternalFunction("clock_gettime", nbt.intc(nbt.intc, nbt.vo
 
 
 # ----------------------------------------------------------------------------------------------
-# the tree logic of both engines
-# ----------------------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
-def node_blocks(prefix, k, N, common, term, relax, region, gap, out):
-    """The row blocks of the node ``prefix[:k]`` (a leaf when ``k == N``), written to ``out``
-    (at least ``N + k + 2`` entries): equalities first. Returns ``(n_blocks, n_equality_blocks)``.
-
-    Equalities: ``gap[j, prefix[j]]`` for the exact stages ``j < k`` and ``term``; inequalities:
-    ``common``, ``region[j, prefix[j]]`` for ``j < k`` and ``relax[j]`` for ``j >= k``.
-    """
-    cnt = 0
-    for j in range(k):
-        out[cnt] = gap[j, prefix[j]]
-        cnt += 1
-    out[cnt] = term
-    cnt += 1
-    neq = cnt
-    out[cnt] = common
-    cnt += 1
-    for j in range(k):
-        out[cnt] = region[j, prefix[j]]
-        cnt += 1
-    for j in range(k, N):
-        out[cnt] = relax[j]
-        cnt += 1
-    return cnt, neq
-
-
-@njit(cache=True, inline="always")
-def nested_blocks(prefix, k, N, common, term, relax, region, gap, out):
-    """The row blocks of the node ``prefix[:k]`` in the compiled search's order, written to ``out``
-    (at least ``N + 2 k + 2`` entries); returns their number.
-
-    ``term``, ``common``, ``relax[j]`` for every stage, then ``gap[j, prefix[j]]`` and
-    ``region[j, prefix[j]]`` for ``j < k``: the rows of a node are its parent's and those of its
-    new exact stage, so its QP resumes from its parent's optimum (:func:`.activeset.resume`).
-    The relaxation rows of exact stages are implied by their stage's rows (the relaxation holds
-    every mode), so the optimum is that of the rows of :func:`node_blocks`.
-    """
-    out[0] = term
-    out[1] = common
-    cnt = 2
-    for j in range(N):
-        out[cnt] = relax[j]
-        cnt += 1
-    for j in range(k):
-        out[cnt] = gap[j, prefix[j]]
-        out[cnt + 1] = region[j, prefix[j]]
-        cnt += 2
-    return cnt
-
-
-@njit(cache=True, inline="always")
-def _fix_ok(b, blocks, fixv, ftol, scale):
-    """Whether the rows without variables of block ``b`` hold at this theta (``fixv = Fx t``)."""
-    for r in range(blocks[b, 2], blocks[b, 3]):
-        tol = ftol[r] * scale
-        if fixv[r] < -tol or (blocks[b, 4] == 1 and fixv[r] > tol):
-            return False
-    return True
-
-
-@njit(cache=True, inline="always")
-def blocks_ok(ids, n_blocks, blocks, fixv, ftol, scale):
-    """Whether the rows without variables of the blocks ``ids[:n_blocks]`` hold at this theta."""
-    for i in range(n_blocks):
-        if not _fix_ok(ids[i], blocks, fixv, ftol, scale):
-            return False
-    return True
-
-
-@njit(cache=True, inline="always")
-def child_bounds(k, value, w, C, d, tol, fixv, ftol, scale, blocks, ginv, region, gap, allowed, out):
-    """Lower bounds on the children of a node at depth ``k`` from the node's optimum ``w`` (value
-    ``value``), written to ``out[m]`` for every mode ``m`` (inf where not allowed or infeasible).
-
-    With the node's multipliers ``lambda*`` the Lagrangian equals ``value + 1/2 (w - w*)'H(w -
-    w*)``. A child adds rows ``c'w <= d`` (its mode's region and dynamics at stage ``k``); the
-    dual function at ``(lambda*, mu)`` for one row is ``value + mu (c'w* - d) - mu^2 c'H^-1 c /
-    2``, largest at ``value + (c'w* - d)_+^2 / (2 c'H^-1 c)`` (``ginv``): a lower bound by weak
-    duality. Each child takes its best row, the violation reduced by the row's round-off margin
-    ``tol`` (already times the state's scale). A child whose rows without variables fail is
-    infeasible. (Combining the rows with the exact small NNQP was measured: no gain on the
-    backlash.)
-    """
-    n = w.shape[0]
-    for m in range(out.shape[0]):
-        out[m] = np.inf
-        if not allowed[k, m]:
-            continue
-        gain = 0.0
-        feasible = True
-        for b, two_sided in ((region[k, m], False), (gap[k, m], True)):
-            if not _fix_ok(b, blocks, fixv, ftol, scale):
-                feasible = False
-                break
-            for r in range(blocks[b, 0], blocks[b, 1]):
-                acc = -d[r]
-                for q in range(n):
-                    acc += C[r, q] * w[q]
-                if two_sided:
-                    acc = abs(acc)
-                v = acc - tol[r]
-                if v > 0.0:
-                    g = v * v * ginv[r]
-                    if g > gain:
-                        gain = g
-        if feasible:
-            out[m] = value + gain
-
-
-@njit(cache=True, inline="always")
-def match(w, xt, Xw, k, N, allowed, A, B, c, reg_ptr, Ex, Eu, e, modes):
-    """Whether the relaxed trajectory of ``w`` from stage ``k`` on is a true one; its modes.
-
-    ``x_j = Xw[j] w + xt[j]``, ``u_j = w[j nu:(j + 1) nu]`` (``B`` is (nm, nx, nu), ``Eu`` (rows,
-    nu); one input is the case nu = 1). Writes into ``modes[k:]`` the allowed mode of each stage
-    whose region (6) holds ``(x_j, u_j)`` with the smallest dynamics error (the allowed mode with
-    the smallest error if no region holds); the trajectory is realizable when each reproduces
-    ``x_{j+1} = A_i x_j + B_i u_j + c_i`` up to 1e-7 relative.
-    """
-    nx = xt.shape[1]
-    nm = A.shape[0]
-    nu = B.shape[2]
-    n = w.shape[0]
-    x = np.empty(nx)
-    xn = np.empty(nx)
-    for i in range(nx):
-        acc = xt[k, i]
-        for q in range(n):
-            acc += Xw[k, i, q] * w[q]
-        x[i] = acc
-    realizable = True
-    for j in range(k, N):
-        u0 = j * nu
-        big = 0.0
-        for i in range(nx):
-            acc = xt[j + 1, i]
-            for q in range(n):
-                acc += Xw[j + 1, i, q] * w[q]
-            xn[i] = acc
-            if abs(acc) > big:
-                big = abs(acc)
-        best_in, err_in, best_any, err_any = -1, np.inf, -1, np.inf
-        for m in range(nm):
-            if not allowed[j, m]:
-                continue
-            err = 0.0
-            for i in range(nx):
-                acc = c[m, i] - xn[i]
-                for p in range(nu):
-                    acc += B[m, i, p] * w[u0 + p]
-                for q in range(nx):
-                    acc += A[m, i, q] * x[q]
-                if abs(acc) > err:
-                    err = abs(acc)
-            if err < err_any:
-                best_any, err_any = m, err
-            inside = True
-            for r in range(reg_ptr[m], reg_ptr[m + 1]):
-                acc = 0.0
-                for p in range(nu):
-                    acc += Eu[r, p] * w[u0 + p]
-                for q in range(nx):
-                    acc += Ex[r, q] * x[q]
-                if acc > e[r] + _REALIZE_TOL * (1.0 + abs(e[r])):
-                    inside = False
-                    break
-            if inside and err < err_in:
-                best_in, err_in = m, err
-        if best_in >= 0:
-            modes[j] = best_in
-            if err_in > _REALIZE_TOL * (1.0 + big):
-                realizable = False
-        else:
-            modes[j] = best_any
-            realizable = False
-        for i in range(nx):
-            x[i] = xn[i]
-    return realizable
-
-
-# ----------------------------------------------------------------------------------------------
 # the compiled search
 # ----------------------------------------------------------------------------------------------
-@njit(cache=True)
-def _node_qp(prefix, k, slot, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, common, term, relax, region, gap,
-             blk, rows, eqrow, w, guess, n_guess, active, ws, slots):
-    """Solve the QP of the node ``prefix[:k]`` (a leaf when ``k == N``) over the rows of
-    :func:`nested_blocks`: ``(status, value, n_active, n_rows, iq, nea)``.
-
-    ``slot >= 0``: resume from the final state of an ancestor's QP kept in ``slots`` (its rows
-    are the first of this node's; :func:`.activeset.resume`); else a cold solve from the
-    unconstrained minimiser, ``guess[:n_guess]`` (global row ids, e.g. the parent's active set)
-    taken as active first. The active inequalities of the optimum are written to ``active``;
-    ``iq``, ``nea`` describe the final state left in ``ws`` (:func:`_save`).
-    """
-    JT, R, dv, z, r, a, u, act, act_flag, norm = ws
-    nb = nested_blocks(prefix, k, N, common, term, relax, region, gap, blk)
-    if not blocks_ok(blk, nb, blocks, fixv, ftol, scale):
-        return INFEASIBLE, np.inf, 0, 0, 0, 0
-    cnt = 0
-    for i in range(nb):
-        b = blk[i]
-        for r_ in range(blocks[b, 0], blocks[b, 1]):
-            rows[cnt] = r_
-            eqrow[cnt] = blocks[b, 4] == 1
-            cnt += 1
-    if slot < 0:
-        st, value, _, n_act, iq, nea = activeset._solve_in(H, J0, f, C, d, tol, rows, cnt, eqrow, w, guess, n_guess,
-                                                           active, JT, R, dv, z, r, a, u, act, act_flag, norm)
-        return st, value, n_act, cnt, iq, nea
-    sJT, sR, sw, su, sact, sinfo = slots
-    iq, nea, k_old = sinfo[slot, 0], sinfo[slot, 1], sinfo[slot, 2]
-    n = w.shape[0]
-    for i in range(n):
-        w[i] = sw[slot, i]
-        for j in range(n):
-            JT[i, j] = sJT[slot, i, j]
-    for i in range(iq):
-        u[i] = su[slot, i]
-        act[i] = sact[slot, i]
-        for j in range(iq):
-            R[i, j] = sR[slot, i, j]
-    for i in range(iq, n + 1):
-        u[i] = 0.0
-        act[i] = -1
-    st, value, _, n_act, iq, nea = activeset.resume(H, f, C, d, tol, rows, k_old, cnt, eqrow, w, active, JT, R, dv,
-                                                    z, r, a, u, act, act_flag, norm, iq, nea)
-    return st, value, n_act, cnt, iq, nea
-
-
-@njit(cache=True)
-def _save(slots, slot, ws, w, iq, nea, cnt):
-    """Keep the final state of the last QP (``ws``, ``w``) in ``slots[slot]``."""
-    JT, R, dv, z, r, a, u, act, act_flag, norm = ws
-    sJT, sR, sw, su, sact, sinfo = slots
-    n = w.shape[0]
-    for i in range(n):
-        sw[slot, i] = w[i]
-        for j in range(n):
-            sJT[slot, i, j] = JT[i, j]
-    for i in range(iq):
-        su[slot, i] = u[i]
-        sact[slot, i] = act[i]
-        for j in range(iq):
-            sR[slot, i, j] = R[i, j]
-    sinfo[slot, 0] = iq
-    sinfo[slot, 1] = nea
-    sinfo[slot, 2] = cnt
-    sinfo[slot, 3] = 0  # children that will resume from it
-
-
-@njit(cache=True)
-def _slot_arrays(cap, n):
-    """``cap`` slots for the final states of node QPs with ``n`` variables."""
-    return (np.empty((cap, n, n)), np.empty((cap, n, n)), np.empty((cap, n)), np.empty((cap, n + 1)),
-            np.empty((cap, n + 1), dtype=np.int64), np.zeros((cap, 4), dtype=np.int64))
-
-
-@njit(cache=True)
-def _grow_slots(slots, cap, n):
-    """The slots with twice the capacity, the first ``cap`` copied."""
-    new = _slot_arrays(2 * cap, n)
-    sJT, sR, sw, su, sact, sinfo = slots
-    nJT, nR, nw, nu_, nact, ninfo = new
-    for q in range(cap):
-        for i in range(n):
-            nw[q, i] = sw[q, i]
-            for j in range(n):
-                nJT[q, i, j] = sJT[q, i, j]
-                nR[q, i, j] = sR[q, i, j]
-        for i in range(n + 1):
-            nu_[q, i] = su[q, i]
-            nact[q, i] = sact[q, i]
-        for i in range(4):
-            ninfo[q, i] = sinfo[q, i]
-    return new
-
-
 @njit(cache=True, inline="always")
 def _seconds(clock_id, stamp):
     """``clock_gettime(clock_id)`` in seconds (``stamp``: an int64[2] timespec)."""
@@ -381,7 +98,7 @@ def _code(prefix, N, nm):
 
 
 @njit(cache=True)
-def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id,
+def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id, slot_bytes,
            N, nm, H, J0, Kf, Yhat, C, Rt, tol, Fx, ftol, blocks, ginv, common, term, relax, region, gap,
            Xw, Xt, allowed, A, B, c, reg_ptr, Ex, Eu, e):
     """The best-first search at ``theta`` (see :func:`hybridmpc.methods.bnb.solve_bnb`).
@@ -397,9 +114,10 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
     lifted minimizer of the best leaf (its first N nu entries are the inputs, stage by stage); ``stats`` =
     [nodes, n_qp, child_pruned, root_bound, first_ub].
 
-    Every node QP runs over the rows of :func:`nested_blocks`, so a node's QP resumes from the
-    final state of its parent's (kept in a slot until its last child has resumed, within
-    :data:`SLOT_BYTES`; past it a node is solved cold from its parent's active set).
+    Every node QP runs over the rows of :func:`.tree.nested_blocks`, so a node's QP resumes from
+    the final state of its parent's (:mod:`.nodes`: kept in a slot until its last child has
+    resumed, within ``slot_bytes`` of memory, :data:`SLOT_BYTES` for the library's callers;
+    past it, or with 0, a node is solved cold from its parent's active set).
     """
     n = H.shape[0]
     nt1 = theta.shape[0] + 1
@@ -450,10 +168,10 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
     n_qp = 0
     child_pruned = 0
     root_bound = np.nan
-    # the final states of expanded nodes' QPs, for their children to resume from (within SLOT_BYTES)
+    # the final states of expanded nodes' QPs, for their children to resume from (within slot_bytes)
     slot_cap = 16
-    max_slots = max(1, SLOT_BYTES // (8 * (2 * n * n + 4 * n + 6)))
-    slots = _slot_arrays(slot_cap, n)
+    max_slots = slot_bytes // (8 * (2 * n * n + 4 * n + 6))
+    slots = slot_arrays(slot_cap, n)
     free = np.empty(slot_cap, dtype=np.int64)
     n_free = 0
     n_slots = 0
@@ -464,7 +182,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
         if code in solved:
             continue
         solved.add(code)
-        st, value, _, _, _, _ = _node_qp(seeds[s], N, -1, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, common,
+        st, value, _, _, _, _ = node_qp(seeds[s], N, -1, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, common,
                                          term, relax, region, gap, blk, rows, eqrow, w, active, 0, active, ws, slots)
         n_qp += 1
         if st == SOLVER_ERROR:
@@ -507,14 +225,14 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
         if k == N:
             code = _code(prefix, N, nm)
             if code in solved:
-                n_free = _release(slots, ps, free, n_free)
+                n_free = release(slots, ps, free, n_free)
                 continue
             solved.add(code)
-        st, value, n_act, cnt, iq, nea = _node_qp(prefix, k, ps, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale,
+        st, value, n_act, cnt, iq, nea = node_qp(prefix, k, ps, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale,
                                                   common, term, relax, region, gap, blk, rows, eqrow, w,
                                                   guesses[node], n_guesses[node], active, ws, slots)
         n_qp += 1
-        n_free = _release(slots, ps, free, n_free)
+        n_free = release(slots, ps, free, n_free)
         if st == SOLVER_ERROR:
             code_out = SOLVER_ERROR
             break
@@ -540,7 +258,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
             ms = free[n_free]
         elif n_slots < max_slots:
             if n_slots == slot_cap:
-                slots = _grow_slots(slots, slot_cap, n)
+                slots = grow_slots(slots, slot_cap, n)
                 grown_f = np.empty(2 * slot_cap, dtype=np.int64)
                 _copy(free, grown_f, n_free)
                 free = grown_f
@@ -548,7 +266,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
             ms = n_slots
             n_slots += 1
         if ms >= 0:
-            _save(slots, ms, ws, w, iq, nea, cnt)
+            save(slots, ms, ws, w, iq, nea, cnt)
         guess = nodes >= guess_after and best_value == np.inf
         realizable = match(w, xt, Xw, k, N, allowed, A, B, c, reg_ptr, Ex, Eu, e, modes)
         guess_mode = modes[k]
@@ -560,7 +278,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                 solved.add(code)
                 # the leaf's QP overwrites w: keep the node's for its children's bounds
                 _copy(w, wk, n)
-                st, leaf_value, _, _, _, _ = _node_qp(seq, N, ms, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale,
+                st, leaf_value, _, _, _, _ = node_qp(seq, N, ms, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale,
                                                       common, term, relax, region, gap, blk, rows, eqrow, w,
                                                       node_active, n_act, active, ws, slots)
                 n_qp += 1
@@ -629,17 +347,6 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
     return code_out, best_seq, best_w, best_value, np.array([nodes, n_qp, child_pruned, root_bound, first_ub])
 
 
-@njit(cache=True, inline="always")
-def _release(slots, slot, free, n_free):
-    """One child of ``slot`` has resumed from it; the slot is free once all have. Returns ``n_free``."""
-    if slot >= 0:
-        slots[5][slot, 3] -= 1
-        if slots[5][slot, 3] == 0:
-            free[n_free] = slot
-            n_free += 1
-    return n_free
-
-
 # ----------------------------------------------------------------------------------------------
 # compilation
 # ----------------------------------------------------------------------------------------------
@@ -692,15 +399,15 @@ def _compile_search(args) -> None:
     if sig in _SEARCH.overloads:
         return
     T = dict(zip(("N", "nm", "H", "J0", "Kf", "Yhat", "C", "Rt", "tol", "Fx", "ftol", "blocks", "ginv", "common",
-                  "term", "relax", "region", "gap"), sig[7:]))
+                  "term", "relax", "region", "gap"), sig[8:]))
     i, f = nbt.int64, nbt.float64
     I1, F1, F2 = nbt.int64[::1], nbt.float64[::1], nbt.float64[:, ::1]
-    _pin(activeset._project, (F2, F1, i, F2, F1, F1, F1))
-    _pin(activeset._add_constraint, (F2, F2, F1, i))
-    _pin(activeset._drop_constraint, (F2, F2, I1, F1, i, i))
+    _pin(gisteps._project, (F2, F1, i, F2, F1, F1, F1))
+    _pin(gisteps._add_constraint, (F2, F2, F1, i))
+    _pin(gisteps._drop_constraint, (F2, F2, I1, F1, i, i))
     B1, I2, F3 = nbt.boolean[::1], nbt.int64[:, ::1], nbt.float64[:, :, ::1]
     ws = nbt.Tuple((F2, F2, F1, F1, F1, F1, F1, I1, B1, F1))
     slots = nbt.Tuple((F3, F3, F2, F2, I2, I2))
-    _pin(_node_qp, (I1, i, i, i, T["H"], T["J0"], F1, T["C"], F1, F1, T["blocks"], F1, T["ftol"], f, T["common"],
+    _pin(nodes.node_qp, (I1, i, i, i, T["H"], T["J0"], F1, T["C"], F1, F1, T["blocks"], F1, T["ftol"], f, T["common"],
                     T["term"], T["relax"], T["region"], T["gap"], I1, I1, B1, F1, I1, i, I1, ws, slots))
     _SEARCH.compile(sig)

@@ -348,7 +348,7 @@ def _search_compiled(tree: _Tree, theta: np.ndarray, seeds: list, max_nodes: int
     # node GUESS_AFTER on under a time limit (a short search does not pay for them)
     guess_after = 0 if max_nodes is not None else kernel.GUESS_AFTER if time_limit is not None else 1 << 62
     head = (theta, seed_arr, max_nodes or 0, float(time_limit or 0.0), guess_after, PRUNE_TOL,
-            kernel.CLOCK_ID)
+            kernel.CLOCK_ID, kernel.SLOT_BYTES)
     if not tree.compiled:  # once per problem: compiled (or loaded) for its tables' types
         kernel.compile_search(lambda: head + tree.kernel_args, _announce_compilation)
         tree.compiled = True

@@ -1,8 +1,8 @@
 """Methods layer ('bnb'): the Python engine (``engine='python'``), a thin driver over the shared tree logic.
 
 The best-first search of ``docs/bnb.md`` with the heap loop in Python: the tree logic is the
-compiled engine's own (:func:`.kernel.node_blocks`, :func:`.kernel.blocks_ok`,
-:func:`.kernel.child_bounds`, :func:`.kernel.match`, over the same packed tables of
+compiled engine's own (:func:`.tree.node_blocks`, :func:`.tree.blocks_ok`,
+:func:`.tree.child_bounds`, :func:`.tree.match`, over the same packed tables of
 :class:`.tables.Tables`), and the node QPs -- the lifted QP of the cost (13) over the node's rows:
 (10)-(11), the regions (6) and dynamics (4)-(5) of its exact stages, the relaxations of the
 others, (12) -- are solved by DAQP, one workspace per node (factorizations done once, a solve
@@ -24,7 +24,7 @@ from ...errors import SolverError
 from ...problem import HorizonProblem
 from ...qp import solve_qp
 from ...status import NAMES, OPTIMAL, USER_LIMIT
-from .kernel import blocks_ok, child_bounds, match, node_blocks
+from .tree import blocks_ok, child_bounds, match, node_blocks
 from .tables import Tables, independent, split
 
 __all__ = ["Step", "NodeQP", "CondensedLeaf", "Outcome", "search_python", "PRIMAL_TOL"]
@@ -56,9 +56,9 @@ class Step:
 
 
 class NodeQP:
-    """A node or lifted leaf: the lifted QP over the rows of ``prefix`` (:func:`.kernel.node_blocks`),
+    """A node or lifted leaf: the lifted QP over the rows of ``prefix`` (:func:`.tree.node_blocks`),
     solved by DAQP. ``A w <= / = Rt t`` (equalities first, DAQP sense 5); the blocks' rows
-    without variables are checked by :func:`.kernel.blocks_ok`, those left by the rewrite of
+    without variables are checked by :func:`.tree.blocks_ok`, those left by the rewrite of
     dependent equalities (``fix t = 0``) here."""
 
     __slots__ = ("sequence", "depth", "tables", "ids", "has_fix", "A", "Rt", "sense", "fix", "fix_tol", "model",

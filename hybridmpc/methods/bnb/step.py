@@ -130,7 +130,7 @@ def check_plan(x0, U, u_prev, backlash, Ap, Bp, A, B, c, reg_ptr, Ex, Eu, e, W, 
 #: then :func:`plan_data`), with their number of dimensions. :func:`control_step` reads them by position.
 STEP_LAYOUT = (
     ("last", 1), ("auto", 0), ("unit", 0), ("data_scale", 0), ("rate_matters", 0), ("check_value", 0),
-    ("max_nodes", 0), ("time_limit", 0), ("guess_after", 0), ("prune_tol", 0), ("clock_id", 0),
+    ("max_nodes", 0), ("time_limit", 0), ("guess_after", 0), ("prune_tol", 0), ("clock_id", 0), ("slot_bytes", 0),
     # the search's tables (working unit)
     ("N", 0), ("nm", 0), ("H", 2), ("J0", 2), ("Kf", 2), ("Yhat", 2), ("C", 2), ("Rt", 2), ("tol", 1), ("Fx", 2),
     ("ftol", 1), ("blocks", 2), ("ginv", 1), ("common", 0), ("term", 0), ("relax", 1), ("region", 2), ("gap", 2),
@@ -207,21 +207,21 @@ def control_step(x, u_prev, previous, F, I, L):
     last = _v1(I, L, 0)
     auto, unit, data_scale, rate_matters = I[L[1, 1]] != 0, F[L[2, 1]], F[L[3, 1]], I[L[4, 1]] != 0
     check_value, max_nodes, time_limit, guess_after = I[L[5, 1]] != 0, I[L[6, 1]], F[L[7, 1]], I[L[8, 1]]
-    prune_tol, clock_id = F[L[9, 1]], I[L[10, 1]]
-    N, nm, H, J0, Kf, Yhat = I[L[11, 1]], I[L[12, 1]], _v2(F, L, 13), _v2(F, L, 14), _v2(F, L, 15), _v2(F, L, 16)
-    C, Rt, tol, Fx, ftol, blocks = _v2(F, L, 17), _v2(F, L, 18), _v1(F, L, 19), _v2(F, L, 20), _v1(F, L, 21), \
-        _v2(I, L, 22)
-    ginv, common, term, relax, region, gap = _v1(F, L, 23), I[L[24, 1]], I[L[25, 1]], _v1(I, L, 26), \
-        _v2(I, L, 27), _v2(I, L, 28)
-    Xw, Xt, allowed, sA, sB, sc = _v3(F, L, 29), _v3(F, L, 30), _v2(I, L, 31) != 0, _v3(F, L, 32), \
-        _v3(F, L, 33), _v2(F, L, 34)
-    sreg_ptr, sEx, sEu, se = _v1(I, L, 35), _v2(F, L, 36), _v2(F, L, 37), _v1(F, L, 38)
-    backlash, Ap, Bp, A, B, c = _v1(F, L, 39), _v2(F, L, 40), _v1(F, L, 41), _v3(F, L, 42), _v3(F, L, 43), \
-        _v2(F, L, 44)
-    reg_ptr, Ex, Eu, e, W, Rm = _v1(I, L, 45), _v2(F, L, 46), _v2(F, L, 47), _v1(F, L, 48), _v2(F, L, 49), \
-        _v2(F, L, 50)
-    rate, u_lo, u_hi, x_lo, x_hi, T = _v1(F, L, 51), _v1(F, L, 52), _v1(F, L, 53), _v1(F, L, 54), _v1(F, L, 55), \
-        _v2(F, L, 56)
+    prune_tol, clock_id, slot_bytes = F[L[9, 1]], I[L[10, 1]], I[L[11, 1]]
+    N, nm, H, J0, Kf, Yhat = I[L[12, 1]], I[L[13, 1]], _v2(F, L, 14), _v2(F, L, 15), _v2(F, L, 16), _v2(F, L, 17)
+    C, Rt, tol, Fx, ftol, blocks = _v2(F, L, 18), _v2(F, L, 19), _v1(F, L, 20), _v2(F, L, 21), _v1(F, L, 22), \
+        _v2(I, L, 23)
+    ginv, common, term, relax, region, gap = _v1(F, L, 24), I[L[25, 1]], I[L[26, 1]], _v1(I, L, 27), \
+        _v2(I, L, 28), _v2(I, L, 29)
+    Xw, Xt, allowed, sA, sB, sc = _v3(F, L, 30), _v3(F, L, 31), _v2(I, L, 32) != 0, _v3(F, L, 33), \
+        _v3(F, L, 34), _v2(F, L, 35)
+    sreg_ptr, sEx, sEu, se = _v1(I, L, 36), _v2(F, L, 37), _v2(F, L, 38), _v1(F, L, 39)
+    backlash, Ap, Bp, A, B, c = _v1(F, L, 40), _v2(F, L, 41), _v1(F, L, 42), _v3(F, L, 43), _v3(F, L, 44), \
+        _v2(F, L, 45)
+    reg_ptr, Ex, Eu, e, W, Rm = _v1(I, L, 46), _v2(F, L, 47), _v2(F, L, 48), _v1(F, L, 49), _v2(F, L, 50), \
+        _v2(F, L, 51)
+    rate, u_lo, u_hi, x_lo, x_hi, T = _v1(F, L, 52), _v1(F, L, 53), _v1(F, L, 54), _v1(F, L, 55), _v1(F, L, 56), \
+        _v2(F, L, 57)
 
     nx, nu = x.shape[0], u_prev.shape[0]
     states = np.empty((N + 1, nx))
@@ -258,6 +258,7 @@ def control_step(x, u_prev, previous, F, I, L):
             seeds[s, j] = previous[j + 1]
         seeds[s, N - 1] = last[s]
     code, seq, w, value, stats = _SEARCH(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id,
+                                         slot_bytes,
                                          N, nm, H, J0, Kf, Yhat, C, Rt, tol, Fx, ftol, blocks, ginv, common, term,
                                          relax, region, gap, Xw, Xt, allowed, sA, sB, sc, sreg_ptr, sEx, sEu, se)
     if code == USER_LIMIT and not value < np.inf:
@@ -370,12 +371,12 @@ class CompiledStep:
         check = plan_data(p)
         self._cold = np.full(N, -1, dtype=np.int64)
         self._zero_input = np.zeros(nu)
-        values = dict(zip([name for name, _ in STEP_LAYOUT[11:]], (*tree.kernel_args, *check)))
+        values = dict(zip([name for name, _ in STEP_LAYOUT[12:]], (*tree.kernel_args, *check)))
         values.update(last=np.array(last, dtype=np.int64), auto=bool(p.auto_unit), unit=float(unit),
                       data_scale=float(p.data_scale), rate_matters=bool(p.has_rate_limit), check_value=backlash,
                       max_nodes=0, time_limit=float(time_limit or 0.0),
                       guess_after=kernel.GUESS_AFTER if time_limit else 1 << 62, prune_tol=float(method.PRUNE_TOL),
-                      clock_id=int(kernel.CLOCK_ID))
+                      clock_id=int(kernel.CLOCK_ID), slot_bytes=int(kernel.SLOT_BYTES))
         self._packed = pack(values)
         # the previous plan this step returned (1-based, as the caller passes it back) and its 0-based modes
         self._last_modes: tuple[np.ndarray | None, np.ndarray] = (None, self._cold)

@@ -153,8 +153,8 @@ class Tables:
     and a range of ``Fx t >= 0 / = 0`` with ``ftol``); ``common``, ``term``, ``relax[j]``,
     ``region[j, i]`` and ``gap[j, i]`` are block ids (-1 where mode ``i`` is not allowed at stage
     ``j``). ``ginv[r] = 1 / (2 C_r H^-1 C_r')`` is the dual gain of a violated row
-    (:func:`.kernel.child_bounds`). ``Xw, Xt`` split ``X``; ``A, B, c, reg_ptr, Ex, Eu, e`` are
-    the system's modes (4)-(6) for the realizability test (:func:`.kernel.match`), ``B`` stacked
+    (:func:`.tree.child_bounds`). ``Xw, Xt`` split ``X``; ``A, B, c, reg_ptr, Ex, Eu, e`` are
+    the system's modes (4)-(6) for the realizability test (:func:`.tree.match`), ``B`` stacked
     as (nm, nx, nu) and ``Eu`` as (rows, nu) (one input: nu = 1).
     """
 
@@ -200,7 +200,7 @@ class Tables:
         self.ftol = np.concatenate(ftol)
         self.blocks = np.array([starts, ends, fstarts, fends, is_eq], dtype=np.int64).T.copy()
         self.H = lifted.H
-        # a child's bound gains (c'w - d)^2 / (2 c'H^-1 c) from a violated row (kernel.child_bounds)
+        # a child's bound gains (c'w - d)^2 / (2 c'H^-1 c) from a violated row (tree.child_bounds)
         g = 2.0 * np.einsum("ij,ij->i", self.C, self.C @ np.linalg.inv(self.H))
         big = np.maximum(np.abs(self.C).max(axis=1, initial=0.0), np.abs(self.Rt).max(axis=1, initial=0.0))
         self.ginv = np.where(g > 1e-12 * (1.0 + big) ** 2, 1.0 / np.maximum(g, 1e-300), 0.0)

@@ -1,0 +1,129 @@
+"""Methods layer ('bnb'): the node QPs of the compiled search, and the slots that keep a parent's final state.
+
+A node's rows (:func:`.tree.nested_blocks`) are its parent's and those of its new exact
+stage, so its QP resumes from its parent's optimum (:func:`.activeset.resume`, a dual warm
+start): the parent's final state -- ``JT``, ``R``, the multipliers, the active positions and
+the minimiser -- is kept in a slot until the last of its children has resumed from it. Slots
+live in arrays that grow by doubling up to the search's memory budget
+(``slot_bytes`` of :func:`.kernel.search`); a node without one is solved cold from its parent's active set.
+Measured on the paper's problem (20 states, the persistent solver): N = 10 0.279 -> 0.177 ms
+median, N = 20 1.15 -> 0.79 ms, the restricted problem at N = 16 54 -> 29 ms against cold
+node QPs warm-started from the parent's active set.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ...status import INFEASIBLE
+from . import activeset
+from .tree import blocks_ok, nested_blocks
+
+__all__ = ["node_qp", "save", "slot_arrays", "grow_slots", "release"]
+
+
+@njit(cache=True)
+def node_qp(prefix, k, slot, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, common, term, relax, region, gap,
+             blk, rows, eqrow, w, guess, n_guess, active, ws, slots):
+    """Solve the QP of the node ``prefix[:k]`` (a leaf when ``k == N``) over the rows of
+    :func:`nested_blocks`: ``(status, value, n_active, n_rows, iq, nea)``.
+
+    ``slot >= 0``: resume from the final state of an ancestor's QP kept in ``slots`` (its rows
+    are the first of this node's; :func:`.activeset.resume`); else a cold solve from the
+    unconstrained minimiser, ``guess[:n_guess]`` (global row ids, e.g. the parent's active set)
+    taken as active first. The active inequalities of the optimum are written to ``active``;
+    ``iq``, ``nea`` describe the final state left in ``ws`` (:func:`save`).
+    """
+    JT, R, dv, z, r, a, u, act, act_flag, norm = ws
+    nb = nested_blocks(prefix, k, N, common, term, relax, region, gap, blk)
+    if not blocks_ok(blk, nb, blocks, fixv, ftol, scale):
+        return INFEASIBLE, np.inf, 0, 0, 0, 0
+    cnt = 0
+    for i in range(nb):
+        b = blk[i]
+        for r_ in range(blocks[b, 0], blocks[b, 1]):
+            rows[cnt] = r_
+            eqrow[cnt] = blocks[b, 4] == 1
+            cnt += 1
+    if slot < 0:
+        st, value, _, n_act, iq, nea = activeset._solve_in(H, J0, f, C, d, tol, rows, cnt, eqrow, w, guess, n_guess,
+                                                           active, JT, R, dv, z, r, a, u, act, act_flag, norm)
+        return st, value, n_act, cnt, iq, nea
+    sJT, sR, sw, su, sact, sinfo = slots
+    iq, nea, k_old = sinfo[slot, 0], sinfo[slot, 1], sinfo[slot, 2]
+    n = w.shape[0]
+    for i in range(n):
+        w[i] = sw[slot, i]
+        for j in range(n):
+            JT[i, j] = sJT[slot, i, j]
+    for i in range(iq):
+        u[i] = su[slot, i]
+        act[i] = sact[slot, i]
+        for j in range(iq):
+            R[i, j] = sR[slot, i, j]
+    for i in range(iq, n + 1):
+        u[i] = 0.0
+        act[i] = -1
+    st, value, _, n_act, iq, nea = activeset.resume(H, f, C, d, tol, rows, k_old, cnt, eqrow, w, active, JT, R, dv,
+                                                    z, r, a, u, act, act_flag, norm, iq, nea)
+    return st, value, n_act, cnt, iq, nea
+
+
+@njit(cache=True)
+def save(slots, slot, ws, w, iq, nea, cnt):
+    """Keep the final state of the last QP (``ws``, ``w``) in ``slots[slot]``."""
+    JT, R, dv, z, r, a, u, act, act_flag, norm = ws
+    sJT, sR, sw, su, sact, sinfo = slots
+    n = w.shape[0]
+    for i in range(n):
+        sw[slot, i] = w[i]
+        for j in range(n):
+            sJT[slot, i, j] = JT[i, j]
+    for i in range(iq):
+        su[slot, i] = u[i]
+        sact[slot, i] = act[i]
+        for j in range(iq):
+            sR[slot, i, j] = R[i, j]
+    sinfo[slot, 0] = iq
+    sinfo[slot, 1] = nea
+    sinfo[slot, 2] = cnt
+    sinfo[slot, 3] = 0  # children that will resume from it
+
+
+@njit(cache=True)
+def slot_arrays(cap, n):
+    """``cap`` slots for the final states of node QPs with ``n`` variables."""
+    return (np.empty((cap, n, n)), np.empty((cap, n, n)), np.empty((cap, n)), np.empty((cap, n + 1)),
+            np.empty((cap, n + 1), dtype=np.int64), np.zeros((cap, 4), dtype=np.int64))
+
+
+@njit(cache=True)
+def grow_slots(slots, cap, n):
+    """The slots with twice the capacity, the first ``cap`` copied."""
+    new = slot_arrays(2 * cap, n)
+    sJT, sR, sw, su, sact, sinfo = slots
+    nJT, nR, nw, nu_, nact, ninfo = new
+    for q in range(cap):
+        for i in range(n):
+            nw[q, i] = sw[q, i]
+            for j in range(n):
+                nJT[q, i, j] = sJT[q, i, j]
+                nR[q, i, j] = sR[q, i, j]
+        for i in range(n + 1):
+            nu_[q, i] = su[q, i]
+            nact[q, i] = sact[q, i]
+        for i in range(4):
+            ninfo[q, i] = sinfo[q, i]
+    return new
+
+
+@njit(cache=True, inline="always")
+def release(slots, slot, free, n_free):
+    """One child of ``slot`` has resumed from it; the slot is free once all have. Returns ``n_free``."""
+    if slot >= 0:
+        slots[5][slot, 3] -= 1
+        if slots[5][slot, 3] == 0:
+            free[n_free] = slot
+            n_free += 1
+    return n_free
