@@ -183,15 +183,16 @@ def test_a_trusted_solution_is_the_dataclasss():
         hm.Solution.trusted(**values)
 
 
-def test_the_plan_passed_back_is_the_warm_start_and_any_plan_gives_the_optimum():
+def test_any_previous_plan_gives_the_optimum_and_a_bad_one_takes_the_full_path():
     problem = examples.seron2005(5)
     step = CompiledStep(problem)
     x0, u_prev = [0.2, 1.2, 1.6], 0.3
     first = step(x0, u_prev)
-    assert step._last_modes[0] is first.modes and np.array_equal(step._last_modes[1], first.modes - 1)
-    x1 = first.states[1]
-    again = step(x1, first.first_input, first.modes)  # the returned plan: its 0-based modes reused
-    ref = problem.solve(x1, first.first_input, method="bnb")
-    assert again.cost == pytest.approx(ref.cost, rel=1e-12) and np.array_equal(again.modes, ref.modes)
-    other = step(x1, first.first_input, np.array([1, 1, 1, 1, 1]))  # another plan: converted, same optimum
-    assert other.cost == pytest.approx(ref.cost, rel=1e-12)
+    assert first.modes.dtype == np.int64 and first.inputs.shape == (5,)
+    x1, u1 = first.states[1], first.first_input
+    ref = problem.solve(x1, u1, method="bnb")
+    for plan in (first.modes, [1, 1, 1, 1, 1], np.array([3, 3, 1, 2, 2], dtype=np.int32)):
+        sol = step(x1, u1, plan)  # the returned plan (a receding-horizon loop), a list, int32
+        assert sol.cost == pytest.approx(ref.cost, rel=1e-12) and np.array_equal(sol.modes, ref.modes)
+    for bad in ([1, 1, 4, 1, 1], [1, 1, 1, 1], [1.0, 1.5, 1, 1, 1], [0, 1, 1, 1, 1]):
+        assert step(x1, u1, bad) is None, bad  # the full path reports it (BnBSolver)

@@ -188,17 +188,19 @@ def _v3(buf, L, k):
 
 
 @njit(cache=True)
-def control_step(x, u_prev, previous, F, I, L):
+def control_step(x, u_prev, previous, warm, F, I, L):
     """One step: ``theta``, the shifted incumbents, :func:`.kernel.search`, :func:`check_plan`.
 
-    ``previous`` (N,) is the previous plan's modes (0-based; ``previous[0] < 0``: none); ``F``,
+    ``previous`` (N,) is the previous plan's modes (1-based; read when ``warm``; a mode outside
+    ``1 .. nm`` takes the full path, which reports it); ``F``,
     ``I``, ``L`` the step's constants (:func:`pack`, :data:`STEP_LAYOUT`): ``last`` the modes tried
     at the last stage of the shifted plan; ``max_nodes``, ``time_limit``, ``guess_after`` are
     passed to the search. The search's tables are those of the problem in the working ``unit``;
     the re-simulation's data (``backlash`` ... ``T``) the caller's. With ``auto``, a state whose
     working unit (:meth:`HorizonProblem.unit_for`) is not ``unit`` takes the full path.
 
-    Returns ``(code, sequence, U, states, cost, violation, stats)``: ``code`` OPTIMAL when the
+    Returns ``(code, modes, U, states, cost, violation, nodes, n_qp, child_pruned, root_bound,
+    first_ub)`` (``modes`` 1-based, ``U`` the inputs stage by stage, flat): ``code`` OPTIMAL when the
     answer passed every check, USER_LIMIT when the search stopped at ``time_limit`` (with the best
     leaf, checked, when ``cost`` is finite; none found otherwise), else :data:`FULL_PATH` (the
     caller decides with the full path).
@@ -226,7 +228,9 @@ def control_step(x, u_prev, previous, F, I, L):
     nx, nu = x.shape[0], u_prev.shape[0]
     states = np.empty((N + 1, nx))
     U = np.empty((N, nu))
-    empty = np.zeros(5)
+    modes = np.empty(N, dtype=np.int64)
+    flat = U.reshape(N * nu)
+    nan = np.nan
     theta = np.empty(nu + nx)
     big = 0.0
     for i in range(nu):
@@ -237,34 +241,39 @@ def control_step(x, u_prev, previous, F, I, L):
         theta[nu + i] = x[i] / unit
         big = max(big, abs(x[i]))
     if not np.isfinite(big):
-        return FULL_PATH, previous, U, states, np.inf, np.inf, empty
+        return FULL_PATH, modes, flat, states, np.inf, np.inf, 0.0, 0.0, 0.0, nan, np.inf
     if auto:
         scale = max(data_scale, big)
         here = 1.0
         if scale != 0.0 and not 2.0 ** -6 <= scale <= 2.0 ** 6:
             here = 2.0 ** np.round(np.log2(scale))
         if here != unit:
-            return FULL_PATH, previous, U, states, np.inf, np.inf, empty  # another working unit
+            return FULL_PATH, modes, flat, states, np.inf, np.inf, 0.0, 0.0, 0.0, nan, np.inf  # another unit
     n_seeds = 0
-    if previous[0] >= 0:
+    if warm:
         ok = True
-        for j in range(N - 1):
-            if not allowed[j, previous[j + 1]]:
+        for j in range(N):
+            if not 1 <= previous[j] <= nm:
+                return FULL_PATH, modes, flat, states, np.inf, np.inf, 0.0, 0.0, 0.0, nan, np.inf  # not a plan
+            if j > 0 and not allowed[j - 1, previous[j] - 1]:
                 ok = False
         n_seeds = last.shape[0] if ok else 0
     seeds = np.empty((n_seeds, N), dtype=np.int64)
     for s in range(n_seeds):
         for j in range(N - 1):
-            seeds[s, j] = previous[j + 1]
+            seeds[s, j] = previous[j + 1] - 1
         seeds[s, N - 1] = last[s]
     code, seq, w, value, stats = _SEARCH(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id,
                                          slot_bytes,
                                          N, nm, H, J0, Kf, Yhat, C, Rt, tol, Fx, ftol, blocks, ginv, common, term,
                                          relax, region, gap, Xw, Xt, allowed, sA, sB, sc, sreg_ptr, sEx, sEu, se)
-    if code == USER_LIMIT and not value < np.inf:
-        return USER_LIMIT, seq, U, states, np.inf, np.inf, stats  # the time limit, and no incumbent
+    nodes, n_qp, child_pruned, root, first_ub = stats[0], stats[1], stats[2], stats[3], stats[4]
+    for j in range(N):
+        modes[j] = seq[j] + 1
+    if code == USER_LIMIT and not value < np.inf:  # the time limit, and no incumbent
+        return USER_LIMIT, modes, flat, states, np.inf, np.inf, nodes, n_qp, child_pruned, root, first_ub
     if (code != OPTIMAL and code != USER_LIMIT) or not value < np.inf:
-        return FULL_PATH, seq, U, states, np.inf, np.inf, stats
+        return FULL_PATH, modes, flat, states, np.inf, np.inf, nodes, n_qp, child_pruned, root, first_ub
     for j in range(N):
         for i in range(nu):
             U[j, i] = w[j * nu + i] * unit
@@ -276,11 +285,11 @@ def control_step(x, u_prev, previous, F, I, L):
     for i in range(nx):
         big = max(big, abs(x[i]))
     if not ok or viol > 1e-6 * max(big, data_scale):  # HorizonProblem.feasibility_tol
-        return FULL_PATH, seq, U, states, cost, viol, stats
+        return FULL_PATH, modes, flat, states, cost, viol, nodes, n_qp, child_pruned, root, first_ub
     cost_w = cost / (unit * unit)  # in the working unit, as the search's value
     if check_value and abs(cost_w - value) > COST_TOL * max(1.0, abs(value)):
-        return FULL_PATH, seq, U, states, cost, viol, stats
-    return code, seq, U, states, cost, viol, stats
+        return FULL_PATH, modes, flat, states, cost, viol, nodes, n_qp, child_pruned, root, first_ub
+    return code, modes, flat, states, cost, viol, nodes, n_qp, child_pruned, root, first_ub
 
 
 def compile_check(on_compile=None) -> None:
@@ -369,8 +378,9 @@ class CompiledStep:
         last = shift_modes(p)
         backlash = isinstance(p.system, BacklashSystem)
         check = plan_data(p)
-        self._cold = np.full(N, -1, dtype=np.int64)
+        self._cold = np.zeros(N, dtype=np.int64)  # (no previous plan: not read)
         self._zero_input = np.zeros(nu)
+        self._u_one = np.zeros(1)  # u_{-1} of a one-input call, written in place
         values = dict(zip([name for name, _ in STEP_LAYOUT[12:]], (*tree.kernel_args, *check)))
         values.update(last=np.array(last, dtype=np.int64), auto=bool(p.auto_unit), unit=float(unit),
                       data_scale=float(p.data_scale), rate_matters=bool(p.has_rate_limit), check_value=backlash,
@@ -378,9 +388,7 @@ class CompiledStep:
                       guess_after=kernel.GUESS_AFTER if time_limit else 1 << 62, prune_tol=float(method.PRUNE_TOL),
                       clock_id=int(kernel.CLOCK_ID), slot_bytes=int(kernel.SLOT_BYTES))
         self._packed = pack(values)
-        # the previous plan this step returned (1-based, as the caller passes it back) and its 0-based modes
-        self._last_modes: tuple[np.ndarray | None, np.ndarray] = (None, self._cold)
-        args = (np.zeros(nx), np.zeros(nu), self._cold) + self._packed
+        args = (np.zeros(nx), np.zeros(nu), self._cold, False) + self._packed
         sig = tuple(typeof(a) for a in args)
         if sig not in control_step.overloads:
             with watch_compilation(method._announce_compilation):
@@ -400,39 +408,37 @@ class CompiledStep:
             the full path does; the full path is not run again).
         """
         t0 = time.perf_counter()
-        x = np.array(x, dtype=float)
+        x = np.ascontiguousarray(x, dtype=float)  # (no copy of a float array)
         if x.shape != (self.nx,):
             return None
         if u_prev is None:
             if self._rate_matters:
                 return None
             u = self._zero_input
+        elif self.nu == 1 and isinstance(u_prev, (float, np.floating)):
+            u = self._u_one
+            u[0] = u_prev
         else:
             u = np.array(u_prev, dtype=float).reshape(-1)
             if u.shape != (self.nu,):
                 return None
-        if previous is None:
-            prev = self._cold
-        elif previous is self._last_modes[0]:
-            prev = self._last_modes[1]  # the plan this step returned last (a receding-horizon loop)
-        else:
-            prev = np.array(previous, dtype=np.int64).reshape(-1) - 1
-            if prev.shape != (self.N,) or prev.min() < 0 or prev.max() >= self._n_modes:
-                return None  # the full path validates (and reports) the incumbent
-        code, seq, U, states, cost, viol, stats = control_step(x, u, prev, *self._packed)
+        prev = self._cold if previous is None else previous
+        if not (type(prev) is np.ndarray and prev.dtype == np.int64 and prev.shape == (self.N,)
+                and prev.flags.c_contiguous):
+            prev = np.asarray(prev)
+            if prev.dtype.kind not in "iu" or prev.shape != (self.N,):
+                return None  # the full path validates (and reports) the plan
+            prev = np.ascontiguousarray(prev, dtype=np.int64)
+        code, modes, U, states, cost, viol, nodes, n_qp, child_pruned, root, first_ub = control_step(
+            x, u, prev, previous is not None, *self._packed)
         if code == USER_LIMIT and not cost < np.inf:
             raise SolverError(f"bnb: no feasible mode sequence found within time_limit = {self.time_limit:g} s")
         if code != OPTIMAL and code != USER_LIMIT:
             return None
-        nodes, n_qp, child_pruned, root, first_ub = stats.tolist()
-        modes = seq + 1
-        # a controller passes `modes` back as `previous` (were they changed in place since, the
-        # seeds would be the plan returned: they change the work, never the answer)
-        self._last_modes = (modes, seq)
         return Solution.trusted(
-            inputs=U[:, 0] if self.nu == 1 else U, states=states, modes=modes, cost=cost, status=NAMES[code],
-            method="bnb", solver=self._solver, solve_time=time.perf_counter() - t0, n_sequences=self._n_sequences,
-            n_pruned=0, n_qp=int(n_qp), violation=max(0.0, viol), slack=None,
+            inputs=U if self.nu == 1 else U.reshape(self.N, self.nu), states=states, modes=modes, cost=cost,
+            status=NAMES[code], method="bnb", solver=self._solver, solve_time=time.perf_counter() - t0,
+            n_sequences=self._n_sequences, n_pruned=0, n_qp=int(n_qp), violation=max(0.0, viol), slack=None,
             extra={"nodes": int(nodes), "child_pruned": int(child_pruned),
                    "lower_bound": None if root != root else root, "qp_value": None, "incumbent_value": first_ub,
                    "regularization": 0.0, "leaves": "lifted", "engine": "compiled step"})
