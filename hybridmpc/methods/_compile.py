@@ -1,4 +1,4 @@
-"""Methods layer: the notice before numba's first compilation, shared by the compiled methods.
+"""Methods layer: the notice before numba's first compilation, and the floating-point flags, shared by the compiled methods.
 
 Imported only by the numba modules (:mod:`.bnb.kernel`, :mod:`.svd.kernel`), so it loads numba
 only when a compiled method runs.
@@ -8,7 +8,13 @@ from __future__ import annotations
 
 from numba.core import event
 
-__all__ = ["watch_compilation"]
+__all__ = ["watch_compilation", "FASTMATH"]
+
+#: numba's ``fastmath`` flags of the branch and bound's QP code: reassociation (dot products
+#: vectorised) and fused multiply-adds. Not ``nnan``/``ninf``: the code tests for inf and nan.
+#: Measured on the paper's problem (20 states, the persistent solver): N = 10 0.176 -> 0.163 ms,
+#: N = 20 0.509 -> 0.417 ms median.
+FASTMATH = {"reassoc", "contract"}  # (numba takes a set, not a frozenset)
 
 
 class _OnFirstCompile(event.Listener):

@@ -35,6 +35,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .._compile import FASTMATH
 from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR
 from .gisteps import DEP_TOL, R_TOL, _add_row, _drop_constraint, _full_step, _main_loop, _objective, _project
 
@@ -42,7 +43,7 @@ __all__ = ["DEP_TOL", "factor", "solve_qp", "solve_qp_warm", "workspace", "resum
 
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def factor(H):
     """The initial factor ``J0 = L^{-T}`` of ``H = L L'`` (lower Cholesky).
 
@@ -69,7 +70,7 @@ def factor(H):
     return np.ascontiguousarray(X.T)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def solve_qp(H, J0, f, C, d, tol, rows, neq, w):
     """Solve ``min 0.5 w'Hw + f'w`` s.t. ``C[r] w = d[r]`` (``r`` in ``rows[:neq]``) and
     ``C[r] w <= d[r]`` (``r`` in ``rows[neq:]``) by the Goldfarb-Idnani dual method.
@@ -118,7 +119,7 @@ def solve_qp(H, J0, f, C, d, tol, rows, neq, w):
     return st, v, it
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def solve_qp_warm(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out):
     """As :func:`solve_qp`, starting from a guessed active set.
 
@@ -157,7 +158,7 @@ def solve_qp_warm(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out)
     return _solve(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def workspace(n, m):
     """The work arrays of one solve with ``n`` variables and up to ``m`` rows:
     ``(JT, R, dv, z, r, a, u, act, active, eqrow, norm)`` (see :func:`_solve_in`)."""
@@ -166,7 +167,7 @@ def workspace(n, m):
             np.empty(m))
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def _solve(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out):
     """The solver behind :func:`solve_qp` and :func:`solve_qp_warm` (see there);
     returns ``(status, value, iterations, n_active)``."""
@@ -180,7 +181,7 @@ def _solve(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out):
     return status, value, it, n_active
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def _norms(C, rows, lo, hi, norm, d, tol, eqrow):
     """``norm[i] = |C[rows[i]]|`` for the positions ``lo <= i < hi``; False when a row without
     coefficients is violated (``d_r < -tol_r``, or ``|d_r| > tol_r`` for an equality)."""
@@ -196,7 +197,7 @@ def _norms(C, rows, lo, hi, norm, d, tol, eqrow):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def _solve_in(H, J0, f, C, d, tol, rows, k, eqrow, w, guess, n_guess, active_out, JT, R, dv, z, r, a, u, act,
               active, norm):
     """The cold solve in the caller's work arrays (:func:`workspace`): the QP of the positions
@@ -324,7 +325,7 @@ def _solve_in(H, J0, f, C, d, tol, rows, k, eqrow, w, guess, n_guess, active_out
     return _finish(H, f, rows, w, act, active_out, status, iq, nea, it)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def resume(H, f, C, d, tol, rows, k_old, k, eqrow, w, active_out, JT, R, dv, z, r, a, u, act, active, norm, iq,
            nea):
     """Solve the QP of ``rows[:k]`` from the final state of the QP of ``rows[:k_old]`` (its
@@ -365,7 +366,7 @@ def resume(H, f, C, d, tol, rows, k_old, k, eqrow, w, active_out, JT, R, dv, z, 
     return _finish(H, f, rows, w, act, active_out, status, iq, nea, it)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def _finish(H, f, rows, w, act, active_out, status, iq, nea, it):
     """The result of a solve: ``(status, value, it, n_active, iq, nea)``; ``active_out`` the
     global ids of the active inequalities (after the leading equalities)."""

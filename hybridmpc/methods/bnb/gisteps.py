@@ -32,6 +32,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .._compile import FASTMATH
 from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR
 
 #: A new constraint is linearly dependent on the active ones when the part of ``J' a`` outside the
@@ -41,7 +42,7 @@ DEP_TOL = 1e-10
 R_TOL = 1e-12
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def _project(JT, a, iq, R, dv, z, r):
     """For the normal ``a``: ``dv = J' a``, ``z = J_2 dv_2``, ``r = R^{-1} dv_1``.
 
@@ -73,7 +74,7 @@ def _project(JT, a, iq, R, dv, z, r):
     return free, tot
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def _add_constraint(JT, R, dv, iq):
     """Append the normal with ``dv = J' a`` as active column ``iq``; returns the new count.
 
@@ -101,7 +102,7 @@ def _add_constraint(JT, R, dv, iq):
     return iq + 1
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def _drop_constraint(JT, R, act, u, iq, qq):
     """Remove active position ``qq`` (of ``iq``; position ``iq`` holds the row being added and
     shifts down with the others); returns the new count ``iq - 1``.
@@ -144,7 +145,7 @@ def _drop_constraint(JT, R, act, u, iq, qq):
     return iq
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def _full_step(JT, R, dv, z, r, u, w, act, t2, iq, pos):
     """Step ``t2`` along ``z`` (multipliers along ``-r``) and make position ``pos`` of the QP's
     rows active as column ``iq`` (an equality, or a guessed row taken as one); returns the new
@@ -158,7 +159,7 @@ def _full_step(JT, R, dv, z, r, u, w, act, t2, iq, pos):
     return _add_constraint(JT, R, dv, iq)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def _objective(H, f, w):
     n = w.shape[0]
     v = 0.0
@@ -170,7 +171,7 @@ def _objective(H, f, w):
     return v
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def _main_loop(C, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, a, u, act, active, iq, nea, it, max_iter):
     """The Goldfarb-Idnani main loop: add the most violated row until none is; ``(status, iq, it)``.
 
@@ -207,7 +208,7 @@ def _main_loop(C, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, a, u, act, a
             return status, iq, it
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def _add_row(C, d, tol, w, JT, R, dv, z, r, a, u, act, active, eqrow, iq, nea, ip, rp, sign, it, max_iter):
     """Step 2 of Goldfarb-Idnani: make position ``ip`` (row ``rp`` as ``sign (C_rp w - d_rp) <= 0``)
     active, moving along ``z`` (primal) and / or the multipliers, dropping the active
@@ -289,7 +290,7 @@ def _add_row(C, d, tol, w, JT, R, dv, z, r, a, u, act, active, eqrow, iq, nea, i
             sp += a[j] * w[j]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath=FASTMATH)
 def _clip(u, act, eqrow, nea, iq):
     """Round-off: the active inequalities' multipliers stay non-negative."""
     for j in range(nea, iq):

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from .._compile import FASTMATH
 from ...status import INFEASIBLE
 from . import activeset
 from .tree import blocks_ok, nested_blocks
@@ -23,7 +24,7 @@ from .tree import blocks_ok, nested_blocks
 __all__ = ["node_qp", "save", "slot_arrays", "grow_slots", "release"]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def node_qp(prefix, k, slot, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, common, term, relax, region, gap,
              blk, rows, eqrow, w, guess, n_guess, active, ws, slots):
     """Solve the QP of the node ``prefix[:k]`` (a leaf when ``k == N``) over the rows of
@@ -70,7 +71,7 @@ def node_qp(prefix, k, slot, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, 
     return st, value, n_act, cnt, iq, nea
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def save(slots, slot, ws, w, iq, nea, cnt):
     """Keep the final state of the last QP (``ws``, ``w``) in ``slots[slot]``."""
     JT, R, dv, z, r, a, u, act, act_flag, norm = ws
@@ -91,14 +92,14 @@ def save(slots, slot, ws, w, iq, nea, cnt):
     sinfo[slot, 3] = 0  # children that will resume from it
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def slot_arrays(cap, n):
     """``cap`` slots for the final states of node QPs with ``n`` variables."""
     return (np.empty((cap, n, n)), np.empty((cap, n, n)), np.empty((cap, n)), np.empty((cap, n + 1)),
             np.empty((cap, n + 1), dtype=np.int64), np.zeros((cap, 4), dtype=np.int64))
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=FASTMATH)
 def grow_slots(slots, cap, n):
     """The slots with twice the capacity, the first ``cap`` copied."""
     new = slot_arrays(2 * cap, n)
@@ -118,7 +119,7 @@ def grow_slots(slots, cap, n):
     return new
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath=FASTMATH)
 def release(slots, slot, free, n_free):
     """One child of ``slot`` has resumed from it; the slot is free once all have. Returns ``n_free``."""
     if slot >= 0:
