@@ -153,8 +153,8 @@ def test_the_packed_constants_are_the_step_data():
     step = CompiledStep(problem)
     F, I, L = step._packed
     assert L.shape == (len(STEP_LAYOUT), 5) and F.dtype == float and I.dtype == np.int64
-    data = dict(zip([name for name, _ in STEP_LAYOUT[12:]], (*method._tree(problem.working_at(problem.unit)).kernel_args,
-                                                           *plan_data(problem))))
+    tables = method._tree(problem.working_at(problem.unit)).kernel_args
+    data = dict(zip([name for name, _ in STEP_LAYOUT[12:]], (*tables, *plan_data(problem))))
     for k, (name, ndim) in enumerate(STEP_LAYOUT[12:], start=12):
         kind, offset, *shape = L[k].tolist()
         value = np.asarray(data[name])

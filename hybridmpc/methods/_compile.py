@@ -1,4 +1,4 @@
-"""Methods layer: the notice before numba's first compilation, and the floating-point flags, shared by the compiled methods.
+"""Methods layer: what the compiled methods share -- the notice before numba's first compilation, the fastmath flags.
 
 Imported only by the numba modules (:mod:`.bnb.kernel`, :mod:`.svd.kernel`), so it loads numba
 only when a compiled method runs.

@@ -148,7 +148,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
     stamp = np.zeros(2, dtype=np.int64)
     t_start = _seconds(clock_id, stamp) if time_limit > 0.0 else 0.0
     M = C.shape[0]
-    blk = np.empty(N + 2 * N + 2, dtype=np.int64)
+    blk = np.empty(3 * N + 2, dtype=np.int64)  # (nested_blocks)
     rows = np.empty(M, dtype=np.int64)
     eqrow = np.zeros(M, dtype=np.bool_)
     JT, R, dv, z, r, a, u, act, act_flag, _, norm = activeset.workspace(n, M)
@@ -176,7 +176,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
     n_free = 0
     n_slots = 0
 
-    # the incumbents' leaves first (cold QPs: measured as fast as resuming them from the root)
+    # the incumbents' leaves first (cold QPs: measured faster than resuming them from the root)
     for s in range(seeds.shape[0]):
         code = _code(seeds[s], N, nm)
         if code in solved:
@@ -408,6 +408,7 @@ def _compile_search(args) -> None:
     B1, I2, F3 = nbt.boolean[::1], nbt.int64[:, ::1], nbt.float64[:, :, ::1]
     ws = nbt.Tuple((F2, F2, F1, F1, F1, F1, F1, I1, B1, F1))
     slots = nbt.Tuple((F3, F3, F2, F2, I2, I2))
-    _pin(nodes.node_qp, (I1, i, i, i, T["H"], T["J0"], F1, T["C"], F1, F1, T["blocks"], F1, T["ftol"], f, T["common"],
-                    T["term"], T["relax"], T["region"], T["gap"], I1, I1, B1, F1, I1, i, I1, ws, slots))
+    _pin(nodes.node_qp, (I1, i, i, i, T["H"], T["J0"], F1, T["C"], F1, F1, T["blocks"], F1, T["ftol"], f,
+                         T["common"], T["term"], T["relax"], T["region"], T["gap"], I1, I1, B1, F1, I1, i, I1, ws,
+                         slots))
     _SEARCH.compile(sig)

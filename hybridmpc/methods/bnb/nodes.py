@@ -4,8 +4,8 @@ A node's rows (:func:`.tree.nested_blocks`) are its parent's and those of its ne
 stage, so its QP resumes from its parent's optimum (:func:`.activeset.resume`, a dual warm
 start): the parent's final state -- ``JT``, ``R``, the multipliers, the active positions and
 the minimiser -- is kept in a slot until the last of its children has resumed from it. Slots
-live in arrays that grow by doubling up to the search's memory budget
-(``slot_bytes`` of :func:`.kernel.search`); a node without one is solved cold from its parent's active set.
+live in arrays that grow by doubling up to the search's memory budget (``slot_bytes`` of
+:func:`.kernel.search`); a node without one is solved cold from its parent's active set.
 Measured on the paper's problem (20 states, the persistent solver): N = 10 0.279 -> 0.177 ms
 median, N = 20 1.15 -> 0.79 ms, the restricted problem at N = 16 54 -> 29 ms against cold
 node QPs warm-started from the parent's active set.

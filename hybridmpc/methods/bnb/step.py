@@ -373,7 +373,6 @@ class CompiledStep:
         p = problem
         self.N, self.nx, self.nu = N, nx, nu = p.horizon, p.nx, p.nu
         self._n_sequences = p.n_sequences
-        self._n_modes = p.system.n_modes
         self._rate_matters = p.has_rate_limit
         last = shift_modes(p)
         backlash = isinstance(p.system, BacklashSystem)
