@@ -349,3 +349,26 @@ def test_compiled_limits_and_incumbents():
         assert "no feasible mode sequence found within time_limit" in str(exc)
     else:
         assert guessed.status in ("user_limit", "optimal") and guessed.cost >= exact.cost - 1e-9 * exact.cost
+
+
+def test_node_bound_is_the_tree_size_and_bounds_every_search():
+    """``extra['node_bound']``: the number of allowed prefixes (each popped at most once), the same
+    from the compiled step; no search pops more nodes, whatever the engine or the incumbent."""
+    from hybridmpc.bench.suites import sample_instances
+
+    assert examples.seron2005(3).solve([0.0, 1.0, 1.0], 0.0, method="bnb").extra["node_bound"] == 1 + 3 + 9 + 27
+    restricted = examples.seron2005(4, restricted=True)
+    assert restricted.solve([0.0, 1.0, 1.0], 0.0, method="bnb").extra["node_bound"] == 1 + 2 + 4 + 8 + 16
+    problem = examples.seron2005(5)
+    for engine in ("compiled", "python"):
+        for inst in sample_instances(6):
+            sol = problem.solve(inst.x0, inst.u_prev, method="bnb", engine=engine)
+            assert sol.extra["node_bound"] == 364 and sol.extra["nodes"] <= 364
+            assert sol.n_qp <= 2 * sol.extra["node_bound"]
+    ctrl = BnBController(problem)
+    x, u = np.array([0.0, 2.0, -1.5]), 0.0
+    for _ in range(10):
+        st = ctrl(x, u)
+        assert st.info["path"] == "compiled" and st.solution.extra["node_bound"] == 364
+        assert st.info["nodes"] <= st.solution.extra["node_bound"]
+        x, u = problem.system.step(x, st.u), st.u

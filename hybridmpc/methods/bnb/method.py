@@ -95,6 +95,23 @@ class _Tree:
         self.compiled = False  # whether the compiled search was made ready for these tables' types
 
     @functools.cached_property
+    def node_bound(self) -> int:
+        """A proven bound on the nodes of any solve: the number of allowed prefixes (lengths 0 .. N).
+
+        Each prefix is pushed once, when its parent is expanded (the root once), and popped at
+        most once, so no search of either engine pops more nodes; the QPs are at most twice as
+        many plus the incumbents (each node's QP and the leaf of its matched modes). It is the
+        worst case of the tree, the state decides how much of it a search sees: on the paper's
+        problem the compiled control step popped at most 37 of 364 nodes at N = 5 and 49 of
+        88,573 at N = 10 (``benchmarks/control_step/steps.csv``, 20 states x 40 steps).
+        """
+        total, level = 1, 1
+        for j in range(self.N):
+            level *= len(self.allowed[j])
+            total += level
+        return total
+
+    @functools.cached_property
     def kernel_unavailable(self) -> str:
         """Why the compiled engine does not apply here ('' when it does)."""
         if not _kernel().HAS_CLOCK:  # pragma: no cover - platform without clock_gettime
@@ -260,8 +277,9 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         ``extra``: ``nodes`` (nodes popped), ``child_pruned`` (children discarded by their dual
         bound without a QP), ``lower_bound`` (the root relaxation), ``qp_value`` (the optimum as
         the QP gives it), ``incumbent_value`` (the upper bound from the ``incumbent`` option
-        before the search, inf without one), ``regularization`` (``docs/bnb.md``), ``leaves``,
-        ``engine``.
+        before the search, inf without one), ``node_bound`` (a proven bound on ``nodes``: the
+        number of allowed prefixes, every one popped at most once; :attr:`_Tree.node_bound`),
+        ``regularization`` (``docs/bnb.md``), ``leaves``, ``engine``.
 
     Raises
     ------
@@ -324,7 +342,8 @@ def _conclude(problem: HorizonProblem, tree: _Tree, theta: np.ndarray, out: "Out
         raise_infeasible(problem, theta, f"branch and bound over the {tree.n_sequences} mode sequences "
                                          f"found none feasible")
     extra = {"nodes": out.nodes, "child_pruned": out.child_pruned, "lower_bound": out.root_bound,
-             "qp_value": out.value, "incumbent_value": out.first_ub, "regularization": tree.tables.regularization,
+             "qp_value": out.value, "incumbent_value": out.first_ub, "node_bound": tree.node_bound,
+             "regularization": tree.tables.regularization,
              "leaves": leaf_kind, "engine": engine}
     try:
         sol = finish(problem, theta, out.inputs, out.sequence, method="bnb", solver=out.solver, status=out.status,

@@ -373,6 +373,7 @@ class CompiledStep:
         p = problem
         self.N, self.nx, self.nu = N, nx, nu = p.horizon, p.nx, p.nu
         self._n_sequences = p.n_sequences
+        self._node_bound = tree.node_bound
         self._rate_matters = p.has_rate_limit
         last = shift_modes(p)
         backlash = isinstance(p.system, BacklashSystem)
@@ -440,7 +441,8 @@ class CompiledStep:
             n_sequences=self._n_sequences, n_pruned=0, n_qp=int(n_qp), violation=max(0.0, viol), slack=None,
             extra={"nodes": int(nodes), "child_pruned": int(child_pruned),
                    "lower_bound": None if root != root else root, "qp_value": None, "incumbent_value": first_ub,
-                   "regularization": 0.0, "leaves": "lifted", "engine": "compiled step"})
+                   "node_bound": self._node_bound, "regularization": 0.0, "leaves": "lifted",
+                   "engine": "compiled step"})
 
 
 def _unavailable(problem: HorizonProblem) -> str:
