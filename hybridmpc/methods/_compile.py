@@ -12,8 +12,8 @@ __all__ = ["watch_compilation", "FASTMATH"]
 
 #: numba's ``fastmath`` flags of the branch and bound's QP code: reassociation (dot products
 #: vectorised) and fused multiply-adds. Not ``nnan``/``ninf``: the code tests for inf and nan.
-#: Measured on the paper's problem (20 states, the persistent solver): N = 10 0.176 -> 0.163 ms,
-#: N = 20 0.509 -> 0.417 ms median.
+#: Measured on the paper's problem with ``python benchmarks/bnb_open_loop.py`` (run back to back
+#: without and with the flags): N = 10 0.176 -> 0.163 ms, N = 20 0.509 -> 0.417 ms median.
 FASTMATH = {"reassoc", "contract"}  # (numba takes a set, not a frozenset)
 
 

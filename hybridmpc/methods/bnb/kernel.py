@@ -150,8 +150,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
     M = C.shape[0]
     blk = np.empty(3 * N + 2, dtype=np.int64)  # (nested_blocks)
     rows = np.empty(M, dtype=np.int64)
-    eqrow = np.zeros(M, dtype=np.bool_)
-    JT, R, dv, z, r, a, u, act, act_flag, _, norm = activeset.workspace(n, M)
+    JT, R, dv, z, r, a, u, act, act_flag, eqrow, norm = activeset.workspace(n, M)
     ws = (JT, R, dv, z, r, a, u, act, act_flag, norm)
     w = np.empty(n)
     wk = np.empty(n)
