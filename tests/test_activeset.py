@@ -610,14 +610,14 @@ def _node_qp_args(tree, ctx):
     from hybridmpc.methods.bnb import activeset, nodes
 
     T = tree.tables
-    N, nm, H, J0, Kf, Yhat, C, Rt, tol, Fx, ftol, blocks, ginv, common, term, relax, region, gap = \
+    N, nm, H, J0, Kf, Yhat, Cs, Rt, tol, Fx, ftol, blocks, ginv, common, term, relax, region, gap = \
         T.kernel_args()[:18]
-    n, M = H.shape[0], C.shape[0]
-    JT, R, dv, z, r, a, u, act, act_flag, _, norm = activeset.workspace(n, M)
+    n, M = H.shape[0], Rt.shape[0]
+    JT, R, dv, z, r, u, act, act_flag, _, norm = activeset.workspace(n, M)
     work = (np.empty(3 * N + 2, dtype=np.int64), np.empty(M, dtype=np.int64), np.zeros(M, dtype=np.bool_),
             np.empty(n), np.zeros(n + 1, dtype=np.int64), 0, np.empty(n + 1, dtype=np.int64),
-            (JT, R, dv, z, r, a, u, act, act_flag, norm), nodes.slot_arrays(N + 1, n))
-    return (N, H, J0, ctx.f, C, ctx.d, ctx.tol, blocks, ctx.fixv, ftol, ctx.scale, common, term, relax, region,
+            (JT, R, dv, z, r, u, act, act_flag, norm), nodes.slot_arrays(N + 1, n))
+    return (N, H, J0, ctx.f, Cs, ctx.d, ctx.tol, blocks, ctx.fixv, ftol, ctx.scale, common, term, relax, region,
             gap) + work
 
 
@@ -706,15 +706,16 @@ def test_resume_adds_rows_and_equalities_to_a_solved_qp():
         tol = _tol(C)
         rows = np.arange(k, dtype=np.int64)
         ws = activeset.workspace(n, k)
-        JT, R, dv, z, r, a, u, act, act_flag, _, norm = ws
+        JT, R, dv, z, r, u, act, act_flag, _, norm = ws
         w = np.empty(n)
         out = np.empty(n + 1, dtype=np.int64)
         none = np.empty(0, dtype=np.int64)
-        st0, _, _, _, iq, nea = activeset._solve_in(H, J0, f, C, d, tol, rows, m_old, eq, w, none, 0, out, JT, R, dv,
-                                                    z, r, a, u, act, act_flag, norm)
+        Cs = activeset.sparse_rows(C)
+        st0, _, _, _, iq, nea = activeset._solve_in(H, J0, f, Cs, d, tol, rows, m_old, eq, w, none, 0, out, JT, R,
+                                                    dv, z, r, u, act, act_flag, norm)
         if st0 != OPTIMAL:
             continue
-        st, v, _, _, _, _ = activeset.resume(H, f, C, d, tol, rows, m_old, k, eq, w, out, JT, R, dv, z, r, a, u, act,
+        st, v, _, _, _, _ = activeset.resume(H, f, Cs, d, tol, rows, m_old, k, eq, w, out, JT, R, dv, z, r, u, act,
                                              act_flag, norm, iq, nea)
         order = np.concatenate([np.flatnonzero(eq), np.flatnonzero(~eq)])
         st_cold, v_cold, w_cold, _ = _ours(H, f, C[order], d[order], int(eq.sum()))

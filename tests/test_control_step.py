@@ -147,14 +147,14 @@ def test_a_time_limit_stays_on_the_compiled_path():
 
 def test_the_packed_constants_are_the_step_data():
     from hybridmpc.methods.bnb import method
-    from hybridmpc.methods.bnb.step import STEP_LAYOUT, pack
+    from hybridmpc.methods.bnb.step import STEP_LAYOUT, flat, pack
 
     problem = examples.humanoid_walls(3)  # 3 inputs: every dimension of the layout is used
     step = CompiledStep(problem)
     F, I, L = step._packed
     assert L.shape == (len(STEP_LAYOUT), 5) and F.dtype == float and I.dtype == np.int64
     tables = method._tree(problem.working_at(problem.unit)).kernel_args
-    data = dict(zip([name for name, _ in STEP_LAYOUT[12:]], (*tables, *plan_data(problem))))
+    data = dict(zip([name for name, _ in STEP_LAYOUT[12:]], flat(tables + plan_data(problem))))
     for k, (name, ndim) in enumerate(STEP_LAYOUT[12:], start=12):
         kind, offset, *shape = L[k].tolist()
         value = np.asarray(data[name])

@@ -16,6 +16,16 @@ __all__ = ["watch_compilation", "FASTMATH"]
 #: without and with the flags): N = 10 0.176 -> 0.163 ms, N = 20 0.509 -> 0.417 ms median.
 FASTMATH = {"reassoc", "contract"}  # (numba takes a set, not a frozenset)
 
+# Reference counting. numba counts references to every array it holds in a variable with atomic
+# increments and decrements (``NRT_incref`` / ``NRT_decref``): an argument on entry, an element
+# of a tuple unpacked, a row view, each array parameter of an inlined function. In the branch and
+# bound's tiny QPs that was 45 % of the time of a solve (``perf record`` of 6000 persistent N = 5
+# solves, commit edb0d8e). The functions that allocate nothing (the Goldfarb-Idnani steps and
+# solves, the node QPs, the tree helpers) are compiled with ``_nrt=False`` -- numba's option
+# without reference counting, for code that creates no array -- and are called, not inlined:
+# ``python benchmarks/bnb_open_loop.py`` (with the rows compressed, ``Tables.Cs``; back to back
+# against edb0d8e) N = 10 0.162 -> 0.106 ms median.
+
 
 class _OnFirstCompile(event.Listener):
     """Calls ``callback`` once, before numba's first compilation while installed ("numba:compile"

@@ -37,9 +37,9 @@ from numba import njit
 
 from .._compile import FASTMATH
 from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR
-from .gisteps import DEP_TOL, R_TOL, _add_row, _drop_constraint, _full_step, _main_loop, _objective, _project
+from .gisteps import DEP_TOL, R_TOL, _add_row, _drop_constraint, _full_step, _main_loop, _objective, _project, row_dot
 
-__all__ = ["DEP_TOL", "factor", "solve_qp", "solve_qp_warm", "workspace", "resume"]
+__all__ = ["DEP_TOL", "factor", "solve_qp", "solve_qp_warm", "sparse_rows", "workspace", "resume"]
 
 
 
@@ -159,12 +159,36 @@ def solve_qp_warm(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out)
 
 
 @njit(cache=True, fastmath=FASTMATH)
+def sparse_rows(C):
+    """The rows of the dense table ``C`` (M, n) compressed: ``(ptr, idx, val)``, the coefficients of
+    row ``r`` being ``val[ptr[r]:ptr[r + 1]]`` in the columns ``idx[ptr[r]:ptr[r + 1]]`` (the
+    solver's row format, :func:`.gisteps.row_dot`)."""
+    M, n = C.shape
+    ptr = np.zeros(M + 1, dtype=np.int64)
+    for i in range(M):
+        c = 0
+        for j in range(n):
+            if C[i, j] != 0.0:
+                c += 1
+        ptr[i + 1] = ptr[i] + c
+    idx = np.empty(ptr[M], dtype=np.int64)
+    val = np.empty(ptr[M])
+    q = 0
+    for i in range(M):
+        for j in range(n):
+            if C[i, j] != 0.0:
+                idx[q] = j
+                val[q] = C[i, j]
+                q += 1
+    return ptr, idx, val
+
+
+@njit(cache=True, fastmath=FASTMATH)
 def workspace(n, m):
     """The work arrays of one solve with ``n`` variables and up to ``m`` rows:
-    ``(JT, R, dv, z, r, a, u, act, active, eqrow, norm)`` (see :func:`_solve_in`)."""
-    return (np.empty((n, n)), np.zeros((n, n)), np.empty(n), np.empty(n), np.empty(n + 1), np.empty(n),
-            np.zeros(n + 1), np.full(n + 1, -1), np.zeros(m, dtype=np.bool_), np.zeros(m, dtype=np.bool_),
-            np.empty(m))
+    ``(JT, R, dv, z, r, u, act, active, eqrow, norm)`` (see :func:`_solve_in`)."""
+    return (np.empty((n, n)), np.zeros((n, n)), np.empty(n), np.empty(n), np.empty(n + 1), np.zeros(n + 1),
+            np.full(n + 1, -1), np.zeros(m, dtype=np.bool_), np.zeros(m, dtype=np.bool_), np.empty(m))
 
 
 @njit(cache=True, fastmath=FASTMATH)
@@ -173,34 +197,35 @@ def _solve(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out):
     returns ``(status, value, iterations, n_active)``."""
     n = H.shape[0]
     k = rows.shape[0]
-    JT, R, dv, z, r, a, u, act, active, eqrow, norm = workspace(n, k)
+    JT, R, dv, z, r, u, act, active, eqrow, norm = workspace(n, k)
     for i in range(neq):
         eqrow[i] = True
-    status, value, it, n_active, _, _ = _solve_in(H, J0, f, C, d, tol, rows, k, eqrow, w, guess, n_guess,
-                                                  active_out, JT, R, dv, z, r, a, u, act, active, norm)
+    status, value, it, n_active, _, _ = _solve_in(H, J0, f, sparse_rows(C), d, tol, rows, k, eqrow, w, guess,
+                                                  n_guess, active_out, JT, R, dv, z, r, u, act, active, norm)
     return status, value, it, n_active
 
 
-@njit(cache=True, fastmath=FASTMATH)
-def _norms(C, rows, lo, hi, norm, d, tol, eqrow):
+@njit(cache=True, fastmath=FASTMATH, _nrt=False)
+def _norms(Cs, rows, lo, hi, norm, d, tol, eqrow):
     """``norm[i] = |C[rows[i]]|`` for the positions ``lo <= i < hi``; False when a row without
     coefficients is violated (``d_r < -tol_r``, or ``|d_r| > tol_r`` for an equality)."""
-    n = C.shape[1]
+    ptr, _, val = Cs
     for i in range(lo, hi):
         r_ = rows[i]
         s = 0.0
-        for j in range(n):
-            s += C[r_, j] * C[r_, j]
+        for q in range(ptr[r_], ptr[r_ + 1]):
+            s += val[q] * val[q]
         norm[i] = np.sqrt(s)
         if s == 0.0 and (d[r_] < -tol[r_] or (eqrow[i] and d[r_] > tol[r_])):
             return False
     return True
 
 
-@njit(cache=True, fastmath=FASTMATH)
-def _solve_in(H, J0, f, C, d, tol, rows, k, eqrow, w, guess, n_guess, active_out, JT, R, dv, z, r, a, u, act,
+@njit(cache=True, fastmath=FASTMATH, _nrt=False)
+def _solve_in(H, J0, f, Cs, d, tol, rows, k, eqrow, w, guess, n_guess, active_out, JT, R, dv, z, r, u, act,
               active, norm):
-    """The cold solve in the caller's work arrays (:func:`workspace`): the QP of the positions
+    """The cold solve in the caller's work arrays (:func:`workspace`), ``Cs`` the rows of the table
+    compressed (:func:`sparse_rows`): the QP of the positions
     ``rows[:k]``, equalities where ``eqrow[:k]``; returns ``(status, value, iterations, n_active,
     iq, nea)`` -- ``iq`` active positions ``act[:iq]`` (the first ``nea`` the equalities added
     first), which with ``JT``, ``R``, ``u`` and ``w`` are the final state, a start for
@@ -210,7 +235,7 @@ def _solve_in(H, J0, f, C, d, tol, rows, k, eqrow, w, guess, n_guess, active_out
     max_iter = 5 * (n + k) + 20
 
     # row norms; rows without coefficients are decided here
-    if not _norms(C, rows, 0, k, norm, d, tol, eqrow):
+    if not _norms(Cs, rows, 0, k, norm, d, tol, eqrow):
         return INFEASIBLE, inf, 0, 0, 0, 0
 
     for i in range(n):
@@ -241,11 +266,8 @@ def _solve_in(H, J0, f, C, d, tol, rows, k, eqrow, w, guess, n_guess, active_out
         if not eqrow[i] or norm[i] == 0.0:
             continue
         r_ = rows[i]
-        s = d[r_]
-        for j in range(n):
-            a[j] = -C[r_, j]
-            s += a[j] * w[j]
-        free, tot = _project(JT, a, iq, R, dv, z, r)
+        s = d[r_] - row_dot(Cs, r_, w)  # the normal a = -C_r
+        free, tot = _project(JT, Cs, r_, -1.0, iq, R, dv, z, r)
         if iq >= n or free <= DEP_TOL * DEP_TOL * tot:
             # dependent on the equalities already added: a consistent one is redundant
             if abs(s) <= tol[r_]:
@@ -269,11 +291,8 @@ def _solve_in(H, J0, f, C, d, tol, rows, k, eqrow, w, guess, n_guess, active_out
                     break
             if pos < 0:
                 continue
-            s = d[g]
-            for j in range(n):
-                a[j] = -C[g, j]
-                s += a[j] * w[j]
-            free, tot = _project(JT, a, iq, R, dv, z, r)
+            s = d[g] - row_dot(Cs, g, w)
+            free, tot = _project(JT, Cs, g, -1.0, iq, R, dv, z, r)
             if free <= DEP_TOL * DEP_TOL * tot:
                 continue  # dependent on the active set: leave it to the main loop
             active[pos] = True
@@ -320,13 +339,13 @@ def _solve_in(H, J0, f, C, d, tol, rows, k, eqrow, w, guess, n_guess, active_out
         for j in range(nea, iq):
             u[j] = max(u[j], 0.0)
 
-    status, iq, it = _main_loop(C, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, a, u, act, active, iq, nea,
+    status, iq, it = _main_loop(Cs, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, u, act, active, iq, nea,
                                 it, max_iter)
     return _finish(H, f, rows, w, act, active_out, status, iq, nea, it)
 
 
-@njit(cache=True, fastmath=FASTMATH)
-def resume(H, f, C, d, tol, rows, k_old, k, eqrow, w, active_out, JT, R, dv, z, r, a, u, act, active, norm, iq,
+@njit(cache=True, fastmath=FASTMATH, _nrt=False)
+def resume(H, f, Cs, d, tol, rows, k_old, k, eqrow, w, active_out, JT, R, dv, z, r, u, act, active, norm, iq,
            nea):
     """Solve the QP of ``rows[:k]`` from the final state of the QP of ``rows[:k_old]`` (its
     ``JT``, ``R``, ``u``, ``act[:iq]``, ``w``, as :func:`_solve_in` or this function leave them):
@@ -343,7 +362,7 @@ def resume(H, f, C, d, tol, rows, k_old, k, eqrow, w, active_out, JT, R, dv, z, 
     n = H.shape[0]
     inf = np.inf
     max_iter = 5 * (n + k) + 20
-    if not _norms(C, rows, k_old, k, norm, d, tol, eqrow):
+    if not _norms(Cs, rows, k_old, k, norm, d, tol, eqrow):
         return INFEASIBLE, inf, 0, 0, iq, nea
     for i in range(k):
         active[i] = False
@@ -354,19 +373,17 @@ def resume(H, f, C, d, tol, rows, k_old, k, eqrow, w, active_out, JT, R, dv, z, 
         if not eqrow[i] or norm[i] == 0.0:
             continue
         r_ = rows[i]
-        v = -d[r_]
-        for j in range(n):
-            v += C[r_, j] * w[j]
-        status, iq, it = _add_row(C, d, tol, w, JT, R, dv, z, r, a, u, act, active, eqrow, iq, nea, i, r_,
+        v = row_dot(Cs, r_, w) - d[r_]
+        status, iq, it = _add_row(Cs, d, tol, w, JT, R, dv, z, r, u, act, active, eqrow, iq, nea, i, r_,
                                   -1.0 if v < 0.0 else 1.0, it, max_iter)
         if status != OPTIMAL:
             return status, inf, it, 0, iq, nea
-    status, iq, it = _main_loop(C, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, a, u, act, active, iq, nea,
+    status, iq, it = _main_loop(Cs, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, u, act, active, iq, nea,
                                 it, max_iter)
     return _finish(H, f, rows, w, act, active_out, status, iq, nea, it)
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, _nrt=False)
 def _finish(H, f, rows, w, act, active_out, status, iq, nea, it):
     """The result of a solve: ``(status, value, it, n_active, iq, nea)``; ``active_out`` the
     global ids of the active inequalities (after the leading equalities)."""

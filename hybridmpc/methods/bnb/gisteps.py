@@ -21,7 +21,9 @@ change of the active multipliers is ``r = R^{-1} d_1``.
   the matching columns of ``J``, restore the triangle.
 
 ``J`` is stored transposed (``JT = J'``, initially ``L^{-1}``) so that those rotations and the
-products ``J' a`` and ``J_2 d_2`` run over contiguous rows.
+product ``J_2 d_2`` run over contiguous rows. The constraint rows come compressed
+(``Cs = (ptr, idx, val)``, :func:`.activeset.sparse_rows`): ``C_r w`` and ``J' a`` cost the
+row's coefficients, not ``n``.
 
 Every function works in place on the caller's arrays (:func:`.activeset.workspace`) and is
 called from the solves of :mod:`.activeset`, inside the compiled search.
@@ -42,19 +44,35 @@ DEP_TOL = 1e-10
 R_TOL = 1e-12
 
 
-@njit(cache=True, fastmath=FASTMATH)
-def _project(JT, a, iq, R, dv, z, r):
-    """For the normal ``a``: ``dv = J' a``, ``z = J_2 dv_2``, ``r = R^{-1} dv_1``.
+@njit(cache=True, inline="always", fastmath=FASTMATH)
+def row_dot(Cs, r, w):
+    """``C_r w`` for row ``r`` of the sparse table ``Cs = (ptr, idx, val)`` (compressed rows)."""
+    ptr, idx, val = Cs
+    s = 0.0
+    for q in range(ptr[r], ptr[r + 1]):
+        s += val[q] * w[idx[q]]
+    return s
+
+
+@njit(cache=True, fastmath=FASTMATH, _nrt=False)
+def _project(JT, Cs, rp, sgn, iq, R, dv, z, r):
+    """For the normal ``a = sgn C_rp`` (row ``rp`` of the sparse table ``Cs``): ``dv = J' a``,
+    ``z = J_2 dv_2``, ``r = R^{-1} dv_1``.
 
     Returns ``(|dv_2|^2, |dv|^2)``; ``|dv_2|^2 = z' a`` is the curvature of the step along ``z``.
+    The rows of the bnb tables have a few coefficients each (two on the backlash), so ``J' a``
+    costs ``n`` times their number, not ``n^2``.
     """
-    n = a.shape[0]
+    ptr, idx, val = Cs
+    n = JT.shape[0]
     tot = 0.0
     free = 0.0
+    lo, hi = ptr[rp], ptr[rp + 1]
     for j in range(n):
         s = 0.0
-        for k in range(n):
-            s += JT[j, k] * a[k]
+        for q in range(lo, hi):
+            s += JT[j, idx[q]] * val[q]
+        s *= sgn
         dv[j] = s
         tot += s * s
         if j >= iq:
@@ -74,7 +92,7 @@ def _project(JT, a, iq, R, dv, z, r):
     return free, tot
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, _nrt=False)
 def _add_constraint(JT, R, dv, iq):
     """Append the normal with ``dv = J' a`` as active column ``iq``; returns the new count.
 
@@ -102,7 +120,7 @@ def _add_constraint(JT, R, dv, iq):
     return iq + 1
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, _nrt=False)
 def _drop_constraint(JT, R, act, u, iq, qq):
     """Remove active position ``qq`` (of ``iq``; position ``iq`` holds the row being added and
     shifts down with the others); returns the new count ``iq - 1``.
@@ -145,7 +163,7 @@ def _drop_constraint(JT, R, act, u, iq, qq):
     return iq
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, _nrt=False)
 def _full_step(JT, R, dv, z, r, u, w, act, t2, iq, pos):
     """Step ``t2`` along ``z`` (multipliers along ``-r``) and make position ``pos`` of the QP's
     rows active as column ``iq`` (an equality, or a guessed row taken as one); returns the new
@@ -159,7 +177,7 @@ def _full_step(JT, R, dv, z, r, u, w, act, t2, iq, pos):
     return _add_constraint(JT, R, dv, iq)
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, _nrt=False)
 def _objective(H, f, w):
     n = w.shape[0]
     v = 0.0
@@ -171,8 +189,8 @@ def _objective(H, f, w):
     return v
 
 
-@njit(cache=True, fastmath=FASTMATH)
-def _main_loop(C, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, a, u, act, active, iq, nea, it, max_iter):
+@njit(cache=True, fastmath=FASTMATH, _nrt=False)
+def _main_loop(Cs, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, u, act, active, iq, nea, it, max_iter):
     """The Goldfarb-Idnani main loop: add the most violated row until none is; ``(status, iq, it)``.
 
     The violation of an inactive equality is ``|C_r w - d_r|`` (made active with the sign of its
@@ -187,9 +205,7 @@ def _main_loop(C, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, a, u, act, a
             if active[i] or norm[i] == 0.0:
                 continue
             r_ = rows[i]
-            v = -d[r_]
-            for j in range(n):
-                v += C[r_, j] * w[j]
+            v = row_dot(Cs, r_, w) - d[r_]
             sg = 1.0
             if eqrow[i] and v < 0.0:
                 v = -v
@@ -202,14 +218,14 @@ def _main_loop(C, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, a, u, act, a
                     sign = sg
         if ip < 0:
             return OPTIMAL, iq, it
-        status, iq, it = _add_row(C, d, tol, w, JT, R, dv, z, r, a, u, act, active, eqrow, iq, nea, ip, rows[ip],
+        status, iq, it = _add_row(Cs, d, tol, w, JT, R, dv, z, r, u, act, active, eqrow, iq, nea, ip, rows[ip],
                                   sign, it, max_iter)
         if status != OPTIMAL:
             return status, iq, it
 
 
-@njit(cache=True, fastmath=FASTMATH)
-def _add_row(C, d, tol, w, JT, R, dv, z, r, a, u, act, active, eqrow, iq, nea, ip, rp, sign, it, max_iter):
+@njit(cache=True, fastmath=FASTMATH, _nrt=False)
+def _add_row(Cs, d, tol, w, JT, R, dv, z, r, u, act, active, eqrow, iq, nea, ip, rp, sign, it, max_iter):
     """Step 2 of Goldfarb-Idnani: make position ``ip`` (row ``rp`` as ``sign (C_rp w - d_rp) <= 0``)
     active, moving along ``z`` (primal) and / or the multipliers, dropping the active
     inequalities whose multipliers reach zero on the way; ``(status, iq, it)``.
@@ -220,18 +236,14 @@ def _add_row(C, d, tol, w, JT, R, dv, z, r, a, u, act, active, eqrow, iq, nea, i
     """
     n = w.shape[0]
     inf = np.inf
-    for j in range(n):
-        a[j] = -sign * C[rp, j]
-    sp = sign * d[rp]
-    for j in range(n):
-        sp += a[j] * w[j]
+    sp = sign * (d[rp] - row_dot(Cs, rp, w))  # a'w + sign d_rp with the normal a = -sign C_rp
     u[iq] = 0.0
     act[iq] = ip
     while True:
         it += 1
         if it > max_iter:
             return SOLVER_ERROR, iq, it
-        free, tot = _project(JT, a, iq, R, dv, z, r)
+        free, tot = _project(JT, Cs, rp, -sign, iq, R, dv, z, r)
         dependent = iq >= n or free <= DEP_TOL * DEP_TOL * tot
         # dual step length: the first active inequality whose multiplier reaches zero
         rmax = 0.0
@@ -285,9 +297,7 @@ def _add_row(C, d, tol, w, JT, R, dv, z, r, a, u, act, active, eqrow, iq, nea, i
         # partial step: drop the blocking row and go on towards row ip
         active[act[l]] = False
         iq = _drop_constraint(JT, R, act, u, iq, l)
-        sp = sign * d[rp]
-        for j in range(n):
-            sp += a[j] * w[j]
+        sp = sign * (d[rp] - row_dot(Cs, rp, w))
 
 
 @njit(cache=True, inline="always", fastmath=FASTMATH)

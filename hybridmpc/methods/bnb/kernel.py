@@ -68,10 +68,11 @@ def _seconds(clock_id, stamp):
     return stamp[0] + 1e-9 * stamp[1]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, _nrt=False)
 def _copy(src, dst, count):
     """``dst[:count] = src[:count]`` (a loop: numba's slice assignment compiles a shape check
-    with a formatted error message at every use)."""
+    with a formatted error message at every use; a call, not inlined: an inlined function's
+    array arguments are reference-counted copies)."""
     for i in range(count):
         dst[i] = src[i]
 
@@ -99,7 +100,7 @@ def _code(prefix, N, nm):
 
 @njit(cache=True)
 def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id, slot_bytes,
-           N, nm, H, J0, Kf, Yhat, C, Rt, tol, Fx, ftol, blocks, ginv, common, term, relax, region, gap,
+           N, nm, H, J0, Kf, Yhat, Cs, Rt, tol, Fx, ftol, blocks, ginv, common, term, relax, region, gap,
            Xw, Xt, allowed, A, B, c, reg_ptr, Ex, Eu, e):
     """The best-first search at ``theta`` (see :func:`hybridmpc.methods.bnb.solve_bnb`).
 
@@ -147,16 +148,17 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
             xt[j, i] = acc
     stamp = np.zeros(2, dtype=np.int64)
     t_start = _seconds(clock_id, stamp) if time_limit > 0.0 else 0.0
-    M = C.shape[0]
+    M = Rt.shape[0]
     blk = np.empty(3 * N + 2, dtype=np.int64)  # (nested_blocks)
     rows = np.empty(M, dtype=np.int64)
-    JT, R, dv, z, r, a, u, act, act_flag, eqrow, norm = activeset.workspace(n, M)
-    ws = (JT, R, dv, z, r, a, u, act, act_flag, norm)
+    JT, R, dv, z, r, u, act, act_flag, eqrow, norm = activeset.workspace(n, M)
+    ws = (JT, R, dv, z, r, u, act, act_flag, norm)
     w = np.empty(n)
     wk = np.empty(n)
     active = np.empty(n + 1, dtype=np.int64)       # the active rows of the last QP
     node_active = np.empty(n + 1, dtype=np.int64)  # ... of the node being expanded
     modes = np.zeros(N, dtype=np.int64)
+    x_buf, xn_buf = np.empty(xt.shape[1]), np.empty(xt.shape[1])  # match's work arrays
     seq = np.zeros(N, dtype=np.int64)
     best_seq = np.zeros(N, dtype=np.int64)
     best_w = np.zeros(n)
@@ -171,6 +173,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
     slot_cap = 16
     max_slots = slot_bytes // (8 * (2 * n * n + 4 * n + 6))
     slots = slot_arrays(slot_cap, n)
+    sinfo = slots[5]  # per slot: iq, nea, rows, children that will resume from it
     free = np.empty(slot_cap, dtype=np.int64)
     n_free = 0
     n_slots = 0
@@ -181,7 +184,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
         if code in solved:
             continue
         solved.add(code)
-        st, value, _, _, _, _ = node_qp(seeds[s], N, -1, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, common,
+        st, value, _, _, _, _ = node_qp(seeds[s], N, -1, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale, common,
                                          term, relax, region, gap, blk, rows, eqrow, w, active, 0, active, ws, slots)
         n_qp += 1
         if st == SOLVER_ERROR:
@@ -224,14 +227,14 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
         if k == N:
             code = _code(prefix, N, nm)
             if code in solved:
-                n_free = release(slots, ps, free, n_free)
+                n_free = release(sinfo, ps, free, n_free)
                 continue
             solved.add(code)
-        st, value, n_act, cnt, iq, nea = node_qp(prefix, k, ps, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale,
+        st, value, n_act, cnt, iq, nea = node_qp(prefix, k, ps, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
                                                   common, term, relax, region, gap, blk, rows, eqrow, w,
                                                   guesses[node], n_guesses[node], active, ws, slots)
         n_qp += 1
-        n_free = release(slots, ps, free, n_free)
+        n_free = release(sinfo, ps, free, n_free)
         if st == SOLVER_ERROR:
             code_out = SOLVER_ERROR
             break
@@ -258,6 +261,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
         elif n_slots < max_slots:
             if n_slots == slot_cap:
                 slots = grow_slots(slots, slot_cap, n)
+                sinfo = slots[5]
                 grown_f = np.empty(2 * slot_cap, dtype=np.int64)
                 _copy(free, grown_f, n_free)
                 free = grown_f
@@ -267,7 +271,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
         if ms >= 0:
             save(slots, ms, ws, w, iq, nea, cnt)
         guess = nodes >= guess_after and best_value == np.inf
-        realizable = match(w, xt, Xw, k, N, allowed, A, B, c, reg_ptr, Ex, Eu, e, modes)
+        realizable = match(w, xt, Xw, k, N, allowed, A, B, c, reg_ptr, Ex, Eu, e, modes, x_buf, xn_buf)
         guess_mode = modes[k]
         if realizable or guess:
             for j in range(N):
@@ -277,7 +281,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                 solved.add(code)
                 # the leaf's QP overwrites w: keep the node's for its children's bounds
                 _copy(w, wk, n)
-                st, leaf_value, _, _, _, _ = node_qp(seq, N, ms, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale,
+                st, leaf_value, _, _, _, _ = node_qp(seq, N, ms, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
                                                       common, term, relax, region, gap, blk, rows, eqrow, w,
                                                       node_active, n_act, active, ws, slots)
                 n_qp += 1
@@ -297,7 +301,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                             n_free += 1
                         continue  # the relaxed optimum is a true trajectory: the node is closed
                 _copy(wk, w, n)  # the node's optimum again, for its children's bounds
-        child_bounds(k, value, w, C, d, tol, fixv, ftol, scale, blocks, ginv, region, gap, allowed, bounds_buf)
+        child_bounds(k, value, w, Cs, d, tol, fixv, ftol, scale, blocks, ginv, region, gap, allowed, bounds_buf)
         # ties on the bound pop last-in first (depth first), the guessed mode first
         for rank in range(2):
             for m in range(nm):
@@ -327,18 +331,20 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                     _copy(n_guesses, grown_n, used)
                     n_guesses = grown_n
                     prefix = arena[node]
-                _copy(prefix, arena[used], k)
+                for q in range(k):  # (loops: a row view is a reference-counted array)
+                    arena[used, q] = prefix[q]
                 arena[used, k] = m
                 depth[used] = k + 1
                 pslot[used] = ms
                 if ms >= 0:
-                    slots[5][ms, 3] += 1
-                _copy(node_active, guesses[used], n_act)
+                    sinfo[ms, 3] += 1
+                for q in range(n_act):
+                    guesses[used, q] = node_active[q]
                 n_guesses[used] = n_act
                 order += 1
                 heapq.heappush(heap, (cb, -order, used))
                 used += 1
-        if ms >= 0 and slots[5][ms, 3] == 0:  # no child resumes from it
+        if ms >= 0 and sinfo[ms, 3] == 0:  # no child resumes from it
             free[n_free] = ms
             n_free += 1
     if code_out == OPTIMAL and best_value == np.inf:
@@ -384,8 +390,7 @@ def compile_search(args, on_compile=None) -> None:
     soon as the argument types are known, and an argument first seen as a literal (``0``, ``-1``)
     compiles a specialization of its own before the loop-carried ``int64`` one (measured: 29
     functions compiled, 35-40 s on 2 shared cores). Here the callees are compiled first, each
-    for the one signature the search uses, with further compilation disabled, and the tree
-    helpers are inlined into the search (``inline="always"``): 10 functions. The pinned
+    for the one signature the search uses, with further compilation disabled. The pinned
     callees are private to the search (the active-set helpers take only the solver's own work
     arrays), so no other caller is restricted.
     """
@@ -397,17 +402,17 @@ def _compile_search(args) -> None:
     sig = tuple(typeof(a) for a in args)
     if sig in _SEARCH.overloads:
         return
-    T = dict(zip(("N", "nm", "H", "J0", "Kf", "Yhat", "C", "Rt", "tol", "Fx", "ftol", "blocks", "ginv", "common",
+    T = dict(zip(("N", "nm", "H", "J0", "Kf", "Yhat", "Cs", "Rt", "tol", "Fx", "ftol", "blocks", "ginv", "common",
                   "term", "relax", "region", "gap"), sig[8:]))
     i, f = nbt.int64, nbt.float64
     I1, F1, F2 = nbt.int64[::1], nbt.float64[::1], nbt.float64[:, ::1]
-    _pin(gisteps._project, (F2, F1, i, F2, F1, F1, F1))
+    _pin(gisteps._project, (F2, T["Cs"], i, f, i, F2, F1, F1, F1))
     _pin(gisteps._add_constraint, (F2, F2, F1, i))
     _pin(gisteps._drop_constraint, (F2, F2, I1, F1, i, i))
     B1, I2, F3 = nbt.boolean[::1], nbt.int64[:, ::1], nbt.float64[:, :, ::1]
-    ws = nbt.Tuple((F2, F2, F1, F1, F1, F1, F1, I1, B1, F1))
+    ws = nbt.Tuple((F2, F2, F1, F1, F1, F1, I1, B1, F1))
     slots = nbt.Tuple((F3, F3, F2, F2, I2, I2))
-    _pin(nodes.node_qp, (I1, i, i, i, T["H"], T["J0"], F1, T["C"], F1, F1, T["blocks"], F1, T["ftol"], f,
+    _pin(nodes.node_qp, (I1, i, i, i, T["H"], T["J0"], F1, T["Cs"], F1, F1, T["blocks"], F1, T["ftol"], f,
                          T["common"], T["term"], T["relax"], T["region"], T["gap"], I1, I1, B1, F1, I1, i, I1, ws,
                          slots))
     _SEARCH.compile(sig)

@@ -24,8 +24,8 @@ from .tree import blocks_ok, nested_blocks
 __all__ = ["node_qp", "save", "slot_arrays", "grow_slots", "release"]
 
 
-@njit(cache=True, fastmath=FASTMATH)
-def node_qp(prefix, k, slot, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, common, term, relax, region, gap,
+@njit(cache=True, fastmath=FASTMATH, _nrt=False)
+def node_qp(prefix, k, slot, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale, common, term, relax, region, gap,
              blk, rows, eqrow, w, guess, n_guess, active, ws, slots):
     """Solve the QP of the node ``prefix[:k]`` (a leaf when ``k == N``) over the rows of
     :func:`nested_blocks`: ``(status, value, n_active, n_rows, iq, nea)``.
@@ -36,7 +36,7 @@ def node_qp(prefix, k, slot, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, 
     taken as active first. The active inequalities of the optimum are written to ``active``;
     ``iq``, ``nea`` describe the final state left in ``ws`` (:func:`save`).
     """
-    JT, R, dv, z, r, a, u, act, act_flag, norm = ws
+    JT, R, dv, z, r, u, act, act_flag, norm = ws
     nb = nested_blocks(prefix, k, N, common, term, relax, region, gap, blk)
     if not blocks_ok(blk, nb, blocks, fixv, ftol, scale):
         return INFEASIBLE, np.inf, 0, 0, 0, 0
@@ -48,8 +48,8 @@ def node_qp(prefix, k, slot, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, 
             eqrow[cnt] = blocks[b, 4] == 1
             cnt += 1
     if slot < 0:
-        st, value, _, n_act, iq, nea = activeset._solve_in(H, J0, f, C, d, tol, rows, cnt, eqrow, w, guess, n_guess,
-                                                           active, JT, R, dv, z, r, a, u, act, act_flag, norm)
+        st, value, _, n_act, iq, nea = activeset._solve_in(H, J0, f, Cs, d, tol, rows, cnt, eqrow, w, guess, n_guess,
+                                                           active, JT, R, dv, z, r, u, act, act_flag, norm)
         return st, value, n_act, cnt, iq, nea
     sJT, sR, sw, su, sact, sinfo = slots
     iq, nea, k_old = sinfo[slot, 0], sinfo[slot, 1], sinfo[slot, 2]
@@ -66,15 +66,15 @@ def node_qp(prefix, k, slot, N, H, J0, f, C, d, tol, blocks, fixv, ftol, scale, 
     for i in range(iq, n + 1):
         u[i] = 0.0
         act[i] = -1
-    st, value, _, n_act, iq, nea = activeset.resume(H, f, C, d, tol, rows, k_old, cnt, eqrow, w, active, JT, R, dv,
-                                                    z, r, a, u, act, act_flag, norm, iq, nea)
+    st, value, _, n_act, iq, nea = activeset.resume(H, f, Cs, d, tol, rows, k_old, cnt, eqrow, w, active, JT, R, dv,
+                                                    z, r, u, act, act_flag, norm, iq, nea)
     return st, value, n_act, cnt, iq, nea
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, _nrt=False)
 def save(slots, slot, ws, w, iq, nea, cnt):
     """Keep the final state of the last QP (``ws``, ``w``) in ``slots[slot]``."""
-    JT, R, dv, z, r, a, u, act, act_flag, norm = ws
+    JT, R, dv, z, r, u, act, act_flag, norm = ws
     sJT, sR, sw, su, sact, sinfo = slots
     n = w.shape[0]
     for i in range(n):
@@ -119,12 +119,13 @@ def grow_slots(slots, cap, n):
     return new
 
 
-@njit(cache=True, inline="always", fastmath=FASTMATH)
-def release(slots, slot, free, n_free):
-    """One child of ``slot`` has resumed from it; the slot is free once all have. Returns ``n_free``."""
+@njit(cache=True, _nrt=False)
+def release(sinfo, slot, free, n_free):
+    """One child of ``slot`` has resumed from it; the slot is free once all have (``sinfo`` is
+    ``slots[5]``). Returns ``n_free``."""
     if slot >= 0:
-        slots[5][slot, 3] -= 1
-        if slots[5][slot, 3] == 0:
+        sinfo[slot, 3] -= 1
+        if sinfo[slot, 3] == 0:
             free[n_free] = slot
             n_free += 1
     return n_free

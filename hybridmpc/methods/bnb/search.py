@@ -279,10 +279,11 @@ def search_python(tree, step: Step, seeds: list, max_nodes: int | None, deadline
     """
     tb = tree.tables
     N, k_allowed = tb.N, tree.allowed
-    C, d, tol, fixv, ftol, scale = tb.C, step.d, step.tol, step.fixv, tb.ftol, step.scale
+    Cs, d, tol, fixv, ftol, scale = tb.Cs, step.d, step.tol, step.fixv, tb.ftol, step.scale
     blocks, ginv, region, gap, allowed = tb.blocks, tb.ginv, tb.region, tb.gap, tb.allowed
     xt, Xw, A, B, c, reg_ptr, Ex, Eu, e = step.xt, tb.Xw, tb.A, tb.B, tb.c, tb.reg_ptr, tb.Ex, tb.Eu, tb.e
     modes = np.zeros(N, dtype=np.int64)
+    x_buf, xn_buf = np.empty(xt.shape[1]), np.empty(xt.shape[1])  # match's work arrays
     cb = np.empty(tb.nm)
     nodes_cache = tree.nodes
     best_value, best, cut = np.inf, None, np.inf
@@ -339,14 +340,14 @@ def search_python(tree, step: Step, seeds: list, max_nodes: int | None, deadline
             root_bound = value
         if value >= cut:
             continue
-        realizable = match(w, xt, Xw, k, N, allowed, A, B, c, reg_ptr, Ex, Eu, e, modes)
+        realizable = match(w, xt, Xw, k, N, allowed, A, B, c, reg_ptr, Ex, Eu, e, modes, x_buf, xn_buf)
         tail = tuple(modes[k:].tolist())
         if realizable or (want_guess and best is None):
             leaf_value = try_leaf(prefix + tail)
             if realizable and leaf_value is not None and leaf_value <= value + prune_tol * max(1.0, abs(value)):
                 continue  # the relaxed optimum is a true trajectory: the node is closed
         guess = tail[0]
-        child_bounds(k, value, w, C, d, tol, fixv, ftol, scale, blocks, ginv, region, gap, allowed, cb)
+        child_bounds(k, value, w, Cs, d, tol, fixv, ftol, scale, blocks, ginv, region, gap, allowed, cb)
         bounds = cb.tolist()
         # ties on the bound pop last-in first (depth first), the guessed mode first
         later = None

@@ -40,7 +40,7 @@ from .._compile import watch_compilation
 from .kernel import _SEARCH  # the compiled search itself (tests may wrap the module attribute)
 from .method import shift_modes
 
-__all__ = ["CompiledStep", "control_step", "check_plan", "plan_data", "compile_check", "pack", "STEP_LAYOUT",
+__all__ = ["CompiledStep", "control_step", "check_plan", "plan_data", "compile_check", "pack", "flat", "STEP_LAYOUT",
            "FULL_PATH", "COST_TOL"]
 
 #: Relative agreement required between the re-simulated cost and the search's QP value (backlash).
@@ -126,19 +126,25 @@ def check_plan(x0, U, u_prev, backlash, Ap, Bp, A, B, c, reg_ptr, Ex, Eu, e, W, 
 # ----------------------------------------------------------------------------------------------
 # the step's data, packed: three arrays instead of 60 arguments
 # ----------------------------------------------------------------------------------------------
-#: The step's constants, in the order of :func:`pack` (scalars, then :meth:`.tables.Tables.kernel_args`,
-#: then :func:`plan_data`), with their number of dimensions. :func:`control_step` reads them by position.
+#: The step's constants, in the order of :func:`pack` (scalars, then :meth:`.tables.Tables.kernel_args`
+#: with the compressed rows ``Cs`` as three entries, then :func:`plan_data`), with their number of dimensions. :func:`control_step` reads them by position.
 STEP_LAYOUT = (
     ("last", 1), ("auto", 0), ("unit", 0), ("data_scale", 0), ("rate_matters", 0), ("check_value", 0),
     ("max_nodes", 0), ("time_limit", 0), ("guess_after", 0), ("prune_tol", 0), ("clock_id", 0), ("slot_bytes", 0),
     # the search's tables (working unit)
-    ("N", 0), ("nm", 0), ("H", 2), ("J0", 2), ("Kf", 2), ("Yhat", 2), ("C", 2), ("Rt", 2), ("tol", 1), ("Fx", 2),
-    ("ftol", 1), ("blocks", 2), ("ginv", 1), ("common", 0), ("term", 0), ("relax", 1), ("region", 2), ("gap", 2),
+    ("N", 0), ("nm", 0), ("H", 2), ("J0", 2), ("Kf", 2), ("Yhat", 2), ("Cp", 1), ("Ci", 1), ("Cv", 1), ("Rt", 2),
+    ("tol", 1), ("Fx", 2), ("ftol", 1), ("blocks", 2), ("ginv", 1), ("common", 0), ("term", 0), ("relax", 1), ("region", 2), ("gap", 2),
     ("Xw", 3), ("Xt", 3), ("allowed", 2), ("sA", 3), ("sB", 3), ("sc", 2), ("sreg_ptr", 1), ("sEx", 2), ("sEu", 2),
     ("se", 1),
     # the re-simulation (the caller's units)
     ("backlash", 1), ("Ap", 2), ("Bp", 1), ("A", 3), ("B", 3), ("c", 2), ("reg_ptr", 1), ("Ex", 2), ("Eu", 2),
     ("e", 1), ("W", 2), ("Rm", 2), ("rate", 1), ("u_lo", 1), ("u_hi", 1), ("x_lo", 1), ("x_hi", 1), ("T", 2))
+
+
+def flat(args: tuple) -> tuple:
+    """``args`` with each tuple among them (the compressed rows ``Cs``) spliced in: the values of
+    ``STEP_LAYOUT[12:]`` from ``kernel_args + plan_data(problem)``."""
+    return tuple(x for a in args for x in (a if isinstance(a, tuple) else (a,)))
 
 
 def pack(values: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -211,19 +217,19 @@ def control_step(x, u_prev, previous, warm, F, I, L):
     check_value, max_nodes, time_limit, guess_after = I[L[5, 1]] != 0, I[L[6, 1]], F[L[7, 1]], I[L[8, 1]]
     prune_tol, clock_id, slot_bytes = F[L[9, 1]], I[L[10, 1]], I[L[11, 1]]
     N, nm, H, J0, Kf, Yhat = I[L[12, 1]], I[L[13, 1]], _v2(F, L, 14), _v2(F, L, 15), _v2(F, L, 16), _v2(F, L, 17)
-    C, Rt, tol, Fx, ftol, blocks = _v2(F, L, 18), _v2(F, L, 19), _v1(F, L, 20), _v2(F, L, 21), _v1(F, L, 22), \
-        _v2(I, L, 23)
-    ginv, common, term, relax, region, gap = _v1(F, L, 24), I[L[25, 1]], I[L[26, 1]], _v1(I, L, 27), \
-        _v2(I, L, 28), _v2(I, L, 29)
-    Xw, Xt, allowed, sA, sB, sc = _v3(F, L, 30), _v3(F, L, 31), _v2(I, L, 32) != 0, _v3(F, L, 33), \
-        _v3(F, L, 34), _v2(F, L, 35)
-    sreg_ptr, sEx, sEu, se = _v1(I, L, 36), _v2(F, L, 37), _v2(F, L, 38), _v1(F, L, 39)
-    backlash, Ap, Bp, A, B, c = _v1(F, L, 40), _v2(F, L, 41), _v1(F, L, 42), _v3(F, L, 43), _v3(F, L, 44), \
-        _v2(F, L, 45)
-    reg_ptr, Ex, Eu, e, W, Rm = _v1(I, L, 46), _v2(F, L, 47), _v2(F, L, 48), _v1(F, L, 49), _v2(F, L, 50), \
-        _v2(F, L, 51)
-    rate, u_lo, u_hi, x_lo, x_hi, T = _v1(F, L, 52), _v1(F, L, 53), _v1(F, L, 54), _v1(F, L, 55), _v1(F, L, 56), \
-        _v2(F, L, 57)
+    Cs, Rt, tol, Fx, ftol, blocks = (_v1(I, L, 18), _v1(I, L, 19), _v1(F, L, 20)), _v2(F, L, 21), _v1(F, L, 22), \
+        _v2(F, L, 23), _v1(F, L, 24), _v2(I, L, 25)
+    ginv, common, term, relax, region, gap = _v1(F, L, 26), I[L[27, 1]], I[L[28, 1]], _v1(I, L, 29), \
+        _v2(I, L, 30), _v2(I, L, 31)
+    Xw, Xt, allowed, sA, sB, sc = _v3(F, L, 32), _v3(F, L, 33), _v2(I, L, 34) != 0, _v3(F, L, 35), \
+        _v3(F, L, 36), _v2(F, L, 37)
+    sreg_ptr, sEx, sEu, se = _v1(I, L, 38), _v2(F, L, 39), _v2(F, L, 40), _v1(F, L, 41)
+    backlash, Ap, Bp, A, B, c = _v1(F, L, 42), _v2(F, L, 43), _v1(F, L, 44), _v3(F, L, 45), _v3(F, L, 46), \
+        _v2(F, L, 47)
+    reg_ptr, Ex, Eu, e, W, Rm = _v1(I, L, 48), _v2(F, L, 49), _v2(F, L, 50), _v1(F, L, 51), _v2(F, L, 52), \
+        _v2(F, L, 53)
+    rate, u_lo, u_hi, x_lo, x_hi, T = _v1(F, L, 54), _v1(F, L, 55), _v1(F, L, 56), _v1(F, L, 57), _v1(F, L, 58), \
+        _v2(F, L, 59)
 
     nx, nu = x.shape[0], u_prev.shape[0]
     states = np.empty((N + 1, nx))
@@ -265,7 +271,7 @@ def control_step(x, u_prev, previous, warm, F, I, L):
         seeds[s, N - 1] = last[s]
     code, seq, w, value, stats = _SEARCH(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id,
                                          slot_bytes,
-                                         N, nm, H, J0, Kf, Yhat, C, Rt, tol, Fx, ftol, blocks, ginv, common, term,
+                                         N, nm, H, J0, Kf, Yhat, Cs, Rt, tol, Fx, ftol, blocks, ginv, common, term,
                                          relax, region, gap, Xw, Xt, allowed, sA, sB, sc, sreg_ptr, sEx, sEu, se)
     nodes, n_qp, child_pruned, root, first_ub = stats[0], stats[1], stats[2], stats[3], stats[4]
     for j in range(N):
@@ -381,7 +387,7 @@ class CompiledStep:
         self._cold = np.zeros(N, dtype=np.int64)  # (no previous plan: not read)
         self._zero_input = np.zeros(nu)
         self._u_one = np.zeros(1)  # u_{-1} of a one-input call, written in place
-        values = dict(zip([name for name, _ in STEP_LAYOUT[12:]], (*tree.kernel_args, *check)))
+        values = dict(zip([name for name, _ in STEP_LAYOUT[12:]], flat(tree.kernel_args + check)))
         values.update(last=np.array(last, dtype=np.int64), auto=bool(p.auto_unit), unit=float(unit),
                       data_scale=float(p.data_scale), rate_matters=bool(p.has_rate_limit), check_value=backlash,
                       max_nodes=0, time_limit=float(time_limit or 0.0),

@@ -224,6 +224,14 @@ class Tables:
         self.e = np.concatenate([m.e for m in modes])
 
     @functools.cached_property
+    def Cs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The rows of ``C`` compressed, ``(ptr, idx, val)`` (:func:`.activeset.sparse_rows`): the
+        node QPs' row format (a lifted row has a few coefficients: two or fewer on the backlash)."""
+        ptr = np.concatenate([[0], np.cumsum(np.count_nonzero(self.C, axis=1))]).astype(np.int64)
+        nz = np.nonzero(self.C)  # (row-major order)
+        return ptr, nz[1].astype(np.int64), np.ascontiguousarray(self.C[nz])
+
+    @functools.cached_property
     def J0(self) -> np.ndarray:
         """``inv(L).T`` with ``H = L L'``, the Goldfarb–Idnani solver's initial factor (numba, on first use)."""
         from .activeset import factor
@@ -232,6 +240,6 @@ class Tables:
 
     def kernel_args(self) -> tuple:
         """The tables in the order of :func:`.kernel.search`'s arguments after ``clock_id``."""
-        return (self.N, self.nm, self.H, self.J0, self.Kf, self.Yhat, self.C, self.Rt, self.tol, self.Fx,
+        return (self.N, self.nm, self.H, self.J0, self.Kf, self.Yhat, self.Cs, self.Rt, self.tol, self.Fx,
                 self.ftol, self.blocks, self.ginv, self.common, self.term, self.relax, self.region, self.gap,
                 self.Xw, self.Xt, self.allowed, self.A, self.B, self.c, self.reg_ptr, self.Ex, self.Eu, self.e)

@@ -94,10 +94,11 @@ def blocks_ok(ids, n_blocks, blocks, fixv, ftol, scale):
     return True
 
 
-@njit(cache=True, inline="always")
-def child_bounds(k, value, w, C, d, tol, fixv, ftol, scale, blocks, ginv, region, gap, allowed, out):
+@njit(cache=True, _nrt=False)
+def child_bounds(k, value, w, Cs, d, tol, fixv, ftol, scale, blocks, ginv, region, gap, allowed, out):
     """Lower bounds on the children of a node at depth ``k`` from the node's optimum ``w`` (value
-    ``value``), written to ``out[m]`` for every mode ``m`` (inf where not allowed or infeasible).
+    ``value``), written to ``out[m]`` for every mode ``m`` (inf where not allowed or infeasible);
+    ``Cs`` the table's rows compressed (:attr:`.tables.Tables.Cs`).
 
     With the node's multipliers ``lambda*`` the Lagrangian equals ``value + 1/2 (w - w*)'H(w -
     w*)``. A child adds rows ``c'w <= d`` (its mode's region and dynamics at stage ``k``); the
@@ -108,7 +109,7 @@ def child_bounds(k, value, w, C, d, tol, fixv, ftol, scale, blocks, ginv, region
     infeasible. (Combining the rows with the exact small NNQP was measured: no gain on the
     backlash.)
     """
-    n = w.shape[0]
+    ptr, idx, val = Cs
     for m in range(out.shape[0]):
         out[m] = np.inf
         if not allowed[k, m]:
@@ -121,8 +122,8 @@ def child_bounds(k, value, w, C, d, tol, fixv, ftol, scale, blocks, ginv, region
                 break
             for r in range(blocks[b, 0], blocks[b, 1]):
                 acc = -d[r]
-                for q in range(n):
-                    acc += C[r, q] * w[q]
+                for q in range(ptr[r], ptr[r + 1]):
+                    acc += val[q] * w[idx[q]]
                 if two_sided:
                     acc = abs(acc)
                 v = acc - tol[r]
@@ -134,22 +135,20 @@ def child_bounds(k, value, w, C, d, tol, fixv, ftol, scale, blocks, ginv, region
             out[m] = value + gain
 
 
-@njit(cache=True, inline="always")
-def match(w, xt, Xw, k, N, allowed, A, B, c, reg_ptr, Ex, Eu, e, modes):
+@njit(cache=True, _nrt=False)
+def match(w, xt, Xw, k, N, allowed, A, B, c, reg_ptr, Ex, Eu, e, modes, x, xn):
     """Whether the relaxed trajectory of ``w`` from stage ``k`` on is a true one; its modes.
 
     ``x_j = Xw[j] w + xt[j]``, ``u_j = w[j nu:(j + 1) nu]`` (``B`` is (nm, nx, nu), ``Eu`` (rows,
     nu); one input is the case nu = 1). Writes into ``modes[k:]`` the allowed mode of each stage
     whose region (6) holds ``(x_j, u_j)`` with the smallest dynamics error (the allowed mode with
     the smallest error if no region holds); the trajectory is realizable when each reproduces
-    ``x_{j+1} = A_i x_j + B_i u_j + c_i`` up to 1e-7 relative.
+    ``x_{j+1} = A_i x_j + B_i u_j + c_i`` up to 1e-7 relative. ``x``, ``xn`` (nx,) are work arrays.
     """
     nx = xt.shape[1]
     nm = A.shape[0]
     nu = B.shape[2]
     n = w.shape[0]
-    x = np.empty(nx)
-    xn = np.empty(nx)
     for i in range(nx):
         acc = xt[k, i]
         for q in range(n):
