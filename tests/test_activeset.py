@@ -645,14 +645,14 @@ def test_resumed_node_qps_match_bnb(instances, variant, N, sample):
             # the chain of ancestors, each resumed from its parent's slot (slot j = depth j)
             slot = -1
             for k in range(len(prefix)):
-                st, _, _, cnt, iq, nea = nodes.node_qp(full, k, slot, *args)
+                st, _, _, cnt, iq, nea, _ = nodes.node_qp(full, k, slot, *args)
                 if st != OPTIMAL:
                     break
                 nodes.save(slots, k, args[-2], w, iq, nea, cnt)
                 slot = k
             else:
-                st, v, _, _, _, _ = nodes.node_qp(full, len(prefix), slot, *args)
-                cold, v_cold, _, _, _, _ = nodes.node_qp(full, len(prefix), -1, *args)
+                st, v, _, _, _, _, _ = nodes.node_qp(full, len(prefix), slot, *args)
+                cold, v_cold, _, _, _, _, _ = nodes.node_qp(full, len(prefix), -1, *args)
                 assert st in (OPTIMAL, INFEASIBLE) and st == cold, prefix
                 counts["resumed"] += 1
             qp = tree.node(prefix) if len(prefix) < N else tree.leaf(prefix, "lifted")

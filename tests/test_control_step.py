@@ -35,6 +35,8 @@ def _loop(problem, ctrl, x0, u_prev, steps):
     (examples.seron2005(4), [(i.x0, i.u_prev) for i in sample_instances(3)]),
     (examples.dead_zone(4), [([0.8, -0.5], 0.0), ([-0.6, 0.9], 0.3)]),
     (examples.humanoid_walls(3), [([0.3, 0.5], None), ([-0.2, -1.0], None)]),
+    # a regularised lifted Hessian: the winning leaf re-solved as its condensed QP
+    (examples.bemporad_morari1999(4), [(i.x0, i.u_prev) for i in sample_instances(2, problem="bemporad_morari1999")]),
 ])
 def test_compiled_steps_give_the_full_paths_answers(problem, states):
     fast, full = BnBController(problem), BnBController(problem, compiled=False)
@@ -47,6 +49,11 @@ def test_compiled_steps_give_the_full_paths_answers(problem, states):
             np.testing.assert_allclose(sa.solution.inputs, sb.solution.inputs, rtol=1e-9, atol=1e-12)
             assert sa.solution.cost == pytest.approx(sb.solution.cost, rel=1e-12, abs=1e-14)
             assert sa.solution.status == "optimal" and sa.solve_time >= sa.info["method_time"] > 0
+            assert sa.solution.solver == sb.solution.solver
+            ea, eb = sa.solution.extra, sb.solution.extra
+            assert (ea["leaves"], ea["regularization"]) == (eb["leaves"], eb["regularization"])
+            if eb["regularization"]:  # the re-solved leaf's value, as the full path's
+                assert ea["qp_value"] == pytest.approx(eb["qp_value"], rel=1e-12)
 
 
 def _evaluate_both(problem, theta, U):
@@ -87,7 +94,7 @@ def test_outside_its_path_the_full_path_answers():
     tracked = ctrl(np.zeros(3), 0.0, x_ref=[0.02, 1.0, 1.0])  # references: the full path
     assert tracked.info["path"] == "full"
     assert BnBController(paper, max_nodes=50).step is None    # options: the full path
-    assert "regularised lifted Hessian" in CompiledStep(examples.bemporad_morari1999(3)).unavailable
+    assert CompiledStep(examples.bemporad_morari1999(3)).unavailable == ""  # (the leaf is re-solved)
     soft = paper.replace(state_bounds=(-5.0, 5.0), soft_weight=1.0)
     assert "soft state bounds" in CompiledStep(soft).unavailable and BnBController(soft).step is None
     with pytest.raises(hm.ModelError, match="x0: expected"):
@@ -113,6 +120,9 @@ def test_the_persistent_solver_answers_as_problem_solve():
         sol = solver(inst.x0, inst.u_prev)
         assert solver.last_path == "compiled"
         assert sol.cost == pytest.approx(ref.cost, rel=1e-12) and np.array_equal(sol.modes, ref.modes)
+        # the same search on both paths: the same nodes and Goldfarb-Idnani steps
+        assert (sol.extra["nodes"], sol.extra["qp_iterations"]) == (ref.extra["nodes"], ref.extra["qp_iterations"])
+        assert sol.extra["qp_iterations"] >= 1
         warm = solver(inst.x0, inst.u_prev, previous=ref.modes)  # any plan: it changes the work only
         assert warm.cost == pytest.approx(ref.cost, rel=1e-12)
     with pytest.raises(hm.ModelError, match=r"previous: expected the previous plan's 6 mode numbers in 1\.\.3"):
@@ -147,15 +157,15 @@ def test_a_time_limit_stays_on_the_compiled_path():
 
 def test_the_packed_constants_are_the_step_data():
     from hybridmpc.methods.bnb import method
-    from hybridmpc.methods.bnb.step import STEP_LAYOUT, flat, pack
+    from hybridmpc.methods.bnb.step import FIRST_TABLE, STEP_LAYOUT, flat, pack
 
     problem = examples.humanoid_walls(3)  # 3 inputs: every dimension of the layout is used
     step = CompiledStep(problem)
     F, I, L = step._packed
     assert L.shape == (len(STEP_LAYOUT), 5) and F.dtype == float and I.dtype == np.int64
     tables = method._tree(problem.working_at(problem.unit)).kernel_args
-    data = dict(zip([name for name, _ in STEP_LAYOUT[12:]], flat(tables + plan_data(problem))))
-    for k, (name, ndim) in enumerate(STEP_LAYOUT[12:], start=12):
+    data = dict(zip([name for name, _ in STEP_LAYOUT[FIRST_TABLE:]], flat(tables + plan_data(problem))))
+    for k, (name, ndim) in enumerate(STEP_LAYOUT[FIRST_TABLE:], start=FIRST_TABLE):
         kind, offset, *shape = L[k].tolist()
         value = np.asarray(data[name])
         buf = F if kind == 0 else I
@@ -164,7 +174,7 @@ def test_the_packed_constants_are_the_step_data():
         assert tuple(shape[:ndim]) == value.shape and np.array_equal(view, value), name
     scalars = dict(last=np.zeros(2, dtype=np.int64), auto=True, unit=1.0, data_scale=1.0, rate_matters=True,
                    check_value=True, max_nodes=0, time_limit=0.0, guess_after=1, prune_tol=1e-9, clock_id=1,
-                   slot_bytes=0)
+                   slot_bytes=0, resolve=False)
     bad = dict(data, **scalars, N=np.zeros(2))  # N is a scalar
     with pytest.raises(ValueError, match="pack: N has 1 dimensions, the layout says 0"):
         pack(bad)

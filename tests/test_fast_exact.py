@@ -279,6 +279,7 @@ def test_engines_choose_the_same_sequence(kind, kwargs):
                 continue
             co = problem.solve(x0, u_prev, method="bnb", engine="compiled")
             assert co.extra["engine"] == "compiled"
+            assert py.extra["qp_iterations"] is None and co.extra["qp_iterations"] >= 0  # (DAQP's are not counted)
             assert co.cost == pytest.approx(py.cost, rel=1e-9, abs=1e-12), (N, x0, u_prev)
             # limits that do not stop the search switch guessed leaves on: same answer, no fallback
             for limits in ({"time_limit": 60.0}, {"max_nodes": 10 ** 6}):

@@ -167,6 +167,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
     solved = {np.int64(-1)}
     nodes = 0
     n_qp = 0
+    n_iter = 0
     child_pruned = 0
     root_bound = np.nan
     # the final states of expanded nodes' QPs, for their children to resume from (within slot_bytes)
@@ -184,12 +185,13 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
         if code in solved:
             continue
         solved.add(code)
-        st, value, _, _, _, _ = node_qp(seeds[s], N, -1, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale, common,
+        st, value, _, _, _, _, it = node_qp(seeds[s], N, -1, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale, common,
                                          term, relax, region, gap, blk, rows, eqrow, w, active, 0, active, ws, slots)
         n_qp += 1
+        n_iter += it
         if st == SOLVER_ERROR:
             return SOLVER_ERROR, best_seq, best_w, best_value, np.array([nodes, n_qp, child_pruned, root_bound,
-                                                                         np.inf])
+                                                                         np.inf, n_iter])
         if st == OPTIMAL and value + offset < best_value:
             best_value = value + offset
             _copy(seeds[s], best_seq, N)
@@ -230,10 +232,11 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                 n_free = release(sinfo, ps, free, n_free)
                 continue
             solved.add(code)
-        st, value, n_act, cnt, iq, nea = node_qp(prefix, k, ps, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
+        st, value, n_act, cnt, iq, nea, it = node_qp(prefix, k, ps, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
                                                   common, term, relax, region, gap, blk, rows, eqrow, w,
                                                   guesses[node], n_guesses[node], active, ws, slots)
         n_qp += 1
+        n_iter += it
         n_free = release(sinfo, ps, free, n_free)
         if st == SOLVER_ERROR:
             code_out = SOLVER_ERROR
@@ -281,10 +284,11 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                 solved.add(code)
                 # the leaf's QP overwrites w: keep the node's for its children's bounds
                 _copy(w, wk, n)
-                st, leaf_value, _, _, _, _ = node_qp(seq, N, ms, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
+                st, leaf_value, _, _, _, _, it = node_qp(seq, N, ms, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
                                                       common, term, relax, region, gap, blk, rows, eqrow, w,
                                                       node_active, n_act, active, ws, slots)
                 n_qp += 1
+                n_iter += it
                 if st == SOLVER_ERROR:
                     code_out = SOLVER_ERROR
                     break
@@ -349,7 +353,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
             n_free += 1
     if code_out == OPTIMAL and best_value == np.inf:
         code_out = INFEASIBLE
-    return code_out, best_seq, best_w, best_value, np.array([nodes, n_qp, child_pruned, root_bound, first_ub])
+    return code_out, best_seq, best_w, best_value, np.array([nodes, n_qp, child_pruned, root_bound, first_ub, n_iter])
 
 
 # ----------------------------------------------------------------------------------------------

@@ -28,7 +28,7 @@ __all__ = ["node_qp", "save", "slot_arrays", "grow_slots", "release"]
 def node_qp(prefix, k, slot, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale, common, term, relax, region, gap,
              blk, rows, eqrow, w, guess, n_guess, active, ws, slots):
     """Solve the QP of the node ``prefix[:k]`` (a leaf when ``k == N``) over the rows of
-    :func:`nested_blocks`: ``(status, value, n_active, n_rows, iq, nea)``.
+    :func:`nested_blocks`: ``(status, value, n_active, n_rows, iq, nea, iterations)``.
 
     ``slot >= 0``: resume from the final state of an ancestor's QP kept in ``slots`` (its rows
     are the first of this node's; :func:`.activeset.resume`); else a cold solve from the
@@ -39,7 +39,7 @@ def node_qp(prefix, k, slot, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
     JT, R, dv, z, r, u, act, act_flag, norm = ws
     nb = nested_blocks(prefix, k, N, common, term, relax, region, gap, blk)
     if not blocks_ok(blk, nb, blocks, fixv, ftol, scale):
-        return INFEASIBLE, np.inf, 0, 0, 0, 0
+        return INFEASIBLE, np.inf, 0, 0, 0, 0, 0
     cnt = 0
     for i in range(nb):
         b = blk[i]
@@ -48,9 +48,9 @@ def node_qp(prefix, k, slot, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
             eqrow[cnt] = blocks[b, 4] == 1
             cnt += 1
     if slot < 0:
-        st, value, _, n_act, iq, nea = activeset._solve_in(H, J0, f, Cs, d, tol, rows, cnt, eqrow, w, guess, n_guess,
+        st, value, it, n_act, iq, nea = activeset._solve_in(H, J0, f, Cs, d, tol, rows, cnt, eqrow, w, guess, n_guess,
                                                            active, JT, R, dv, z, r, u, act, act_flag, norm)
-        return st, value, n_act, cnt, iq, nea
+        return st, value, n_act, cnt, iq, nea, it
     sJT, sR, sw, su, sact, sinfo = slots
     iq, nea, k_old = sinfo[slot, 0], sinfo[slot, 1], sinfo[slot, 2]
     n = w.shape[0]
@@ -66,9 +66,9 @@ def node_qp(prefix, k, slot, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
     for i in range(iq, n + 1):
         u[i] = 0.0
         act[i] = -1
-    st, value, _, n_act, iq, nea = activeset.resume(H, f, Cs, d, tol, rows, k_old, cnt, eqrow, w, active, JT, R, dv,
+    st, value, it, n_act, iq, nea = activeset.resume(H, f, Cs, d, tol, rows, k_old, cnt, eqrow, w, active, JT, R, dv,
                                                     z, r, u, act, act_flag, norm, iq, nea)
-    return st, value, n_act, cnt, iq, nea
+    return st, value, n_act, cnt, iq, nea, it
 
 
 @njit(cache=True, fastmath=FASTMATH, _nrt=False)

@@ -266,6 +266,7 @@ class Outcome:
     root_bound: float | None
     first_ub: float
     solver: str
+    iterations: int | None = None  # the Goldfarb-Idnani steps of the compiled search's QPs
 
 
 def search_python(tree, step: Step, seeds: list, max_nodes: int | None, deadline: float | None, leaf_kind: str,

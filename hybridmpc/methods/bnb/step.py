@@ -40,8 +40,8 @@ from .._compile import watch_compilation
 from .kernel import _SEARCH  # the compiled search itself (tests may wrap the module attribute)
 from .method import shift_modes
 
-__all__ = ["CompiledStep", "control_step", "check_plan", "plan_data", "compile_check", "pack", "flat", "STEP_LAYOUT",
-           "FULL_PATH", "COST_TOL"]
+__all__ = ["CompiledStep", "control_step", "verify", "check_plan", "plan_data", "compile_check", "pack", "flat",
+           "STEP_LAYOUT", "FIRST_TABLE", "FULL_PATH", "COST_TOL"]
 
 #: Relative agreement required between the re-simulated cost and the search's QP value (backlash).
 COST_TOL = 1e-7
@@ -128,9 +128,12 @@ def check_plan(x0, U, u_prev, backlash, Ap, Bp, A, B, c, reg_ptr, Ex, Eu, e, W, 
 # ----------------------------------------------------------------------------------------------
 #: The step's constants, in the order of :func:`pack` (scalars, then :meth:`.tables.Tables.kernel_args`
 #: with the compressed rows ``Cs`` as three entries, then :func:`plan_data`), with their number of dimensions. :func:`control_step` reads them by position.
+#: The index in :data:`STEP_LAYOUT` of the search's first table (after the scalars).
+FIRST_TABLE = 13
 STEP_LAYOUT = (
     ("last", 1), ("auto", 0), ("unit", 0), ("data_scale", 0), ("rate_matters", 0), ("check_value", 0),
     ("max_nodes", 0), ("time_limit", 0), ("guess_after", 0), ("prune_tol", 0), ("clock_id", 0), ("slot_bytes", 0),
+    ("resolve", 0),
     # the search's tables (working unit)
     ("N", 0), ("nm", 0), ("H", 2), ("J0", 2), ("Kf", 2), ("Yhat", 2), ("Cp", 1), ("Ci", 1), ("Cv", 1), ("Rt", 2),
     ("tol", 1), ("Fx", 2), ("ftol", 1), ("blocks", 2), ("ginv", 1), ("common", 0), ("term", 0), ("relax", 1), ("region", 2), ("gap", 2),
@@ -143,7 +146,7 @@ STEP_LAYOUT = (
 
 def flat(args: tuple) -> tuple:
     """``args`` with each tuple among them (the compressed rows ``Cs``) spliced in: the values of
-    ``STEP_LAYOUT[12:]`` from ``kernel_args + plan_data(problem)``."""
+    ``STEP_LAYOUT[FIRST_TABLE:]`` from ``kernel_args + plan_data(problem)``."""
     return tuple(x for a in args for x in (a if isinstance(a, tuple) else (a,)))
 
 
@@ -193,9 +196,15 @@ def _v3(buf, L, k):
     return buf[o:o + L[k, 2] * L[k, 3] * L[k, 4]].reshape((L[k, 2], L[k, 3], L[k, 4]))
 
 
+@njit(cache=True, inline="always")
+def _no_stats():
+    """The search's statistics (:func:`.kernel.search`'s ``stats``) when it did not run."""
+    return np.array([0.0, 0.0, 0.0, np.nan, np.inf, 0.0])
+
+
 @njit(cache=True)
 def control_step(x, u_prev, previous, warm, F, I, L):
-    """One step: ``theta``, the shifted incumbents, :func:`.kernel.search`, :func:`check_plan`.
+    """One step: ``theta``, the shifted incumbents, :func:`.kernel.search`, :func:`verify`.
 
     ``previous`` (N,) is the previous plan's modes (1-based; read when ``warm``; a mode outside
     ``1 .. nm`` takes the full path, which reports it); ``F``,
@@ -205,31 +214,27 @@ def control_step(x, u_prev, previous, warm, F, I, L):
     the re-simulation's data (``backlash`` ... ``T``) the caller's. With ``auto``, a state whose
     working unit (:meth:`HorizonProblem.unit_for`) is not ``unit`` takes the full path.
 
-    Returns ``(code, modes, U, states, cost, violation, nodes, n_qp, child_pruned, root_bound,
-    first_ub)`` (``modes`` 1-based, ``U`` the inputs stage by stage, flat): ``code`` OPTIMAL when the
-    answer passed every check, USER_LIMIT when the search stopped at ``time_limit`` (with the best
-    leaf, checked, when ``cost`` is finite; none found otherwise), else :data:`FULL_PATH` (the
-    caller decides with the full path).
+    Returns ``(code, modes, U, states, cost, violation, stats)`` (``modes`` 1-based, ``U`` the
+    inputs stage by stage, flat, ``stats`` the search's, :func:`.kernel.search`): ``code`` OPTIMAL
+    when the answer passed every check, USER_LIMIT when the search stopped at ``time_limit``
+    (with the best leaf, checked, when ``cost`` is finite; none found otherwise), else
+    :data:`FULL_PATH` (the caller decides with the full path). With ``resolve`` (a regularised lifted Hessian) the
+    search's leaf is returned unchecked (``cost`` its lifted QP value, ``states`` not written): the
+    caller re-solves the leaf of ``modes`` and checks its inputs with :func:`verify`.
     """
     # the scalars and arrays of STEP_LAYOUT, by position
     last = _v1(I, L, 0)
     auto, unit, data_scale, rate_matters = I[L[1, 1]] != 0, F[L[2, 1]], F[L[3, 1]], I[L[4, 1]] != 0
     check_value, max_nodes, time_limit, guess_after = I[L[5, 1]] != 0, I[L[6, 1]], F[L[7, 1]], I[L[8, 1]]
-    prune_tol, clock_id, slot_bytes = F[L[9, 1]], I[L[10, 1]], I[L[11, 1]]
-    N, nm, H, J0, Kf, Yhat = I[L[12, 1]], I[L[13, 1]], _v2(F, L, 14), _v2(F, L, 15), _v2(F, L, 16), _v2(F, L, 17)
-    Cs, Rt, tol, Fx, ftol, blocks = (_v1(I, L, 18), _v1(I, L, 19), _v1(F, L, 20)), _v2(F, L, 21), _v1(F, L, 22), \
-        _v2(F, L, 23), _v1(F, L, 24), _v2(I, L, 25)
-    ginv, common, term, relax, region, gap = _v1(F, L, 26), I[L[27, 1]], I[L[28, 1]], _v1(I, L, 29), \
-        _v2(I, L, 30), _v2(I, L, 31)
-    Xw, Xt, allowed, sA, sB, sc = _v3(F, L, 32), _v3(F, L, 33), _v2(I, L, 34) != 0, _v3(F, L, 35), \
-        _v3(F, L, 36), _v2(F, L, 37)
-    sreg_ptr, sEx, sEu, se = _v1(I, L, 38), _v2(F, L, 39), _v2(F, L, 40), _v1(F, L, 41)
-    backlash, Ap, Bp, A, B, c = _v1(F, L, 42), _v2(F, L, 43), _v1(F, L, 44), _v3(F, L, 45), _v3(F, L, 46), \
-        _v2(F, L, 47)
-    reg_ptr, Ex, Eu, e, W, Rm = _v1(I, L, 48), _v2(F, L, 49), _v2(F, L, 50), _v1(F, L, 51), _v2(F, L, 52), \
-        _v2(F, L, 53)
-    rate, u_lo, u_hi, x_lo, x_hi, T = _v1(F, L, 54), _v1(F, L, 55), _v1(F, L, 56), _v1(F, L, 57), _v1(F, L, 58), \
-        _v2(F, L, 59)
+    prune_tol, clock_id, slot_bytes, resolve = F[L[9, 1]], I[L[10, 1]], I[L[11, 1]], I[L[12, 1]] != 0
+    N, nm, H, J0, Kf, Yhat = I[L[13, 1]], I[L[14, 1]], _v2(F, L, 15), _v2(F, L, 16), _v2(F, L, 17), _v2(F, L, 18)
+    Cs, Rt, tol, Fx, ftol, blocks = (_v1(I, L, 19), _v1(I, L, 20), _v1(F, L, 21)), _v2(F, L, 22), _v1(F, L, 23), \
+        _v2(F, L, 24), _v1(F, L, 25), _v2(I, L, 26)
+    ginv, common, term, relax, region, gap = _v1(F, L, 27), I[L[28, 1]], I[L[29, 1]], _v1(I, L, 30), \
+        _v2(I, L, 31), _v2(I, L, 32)
+    Xw, Xt, allowed, sA, sB, sc = _v3(F, L, 33), _v3(F, L, 34), _v2(I, L, 35) != 0, _v3(F, L, 36), \
+        _v3(F, L, 37), _v2(F, L, 38)
+    sreg_ptr, sEx, sEu, se = _v1(I, L, 39), _v2(F, L, 40), _v2(F, L, 41), _v1(F, L, 42)
 
     nx, nu = x.shape[0], u_prev.shape[0]
     states = np.empty((N + 1, nx))
@@ -247,20 +252,20 @@ def control_step(x, u_prev, previous, warm, F, I, L):
         theta[nu + i] = x[i] / unit
         big = max(big, abs(x[i]))
     if not np.isfinite(big):
-        return FULL_PATH, modes, flat, states, np.inf, np.inf, 0.0, 0.0, 0.0, nan, np.inf
+        return FULL_PATH, modes, flat, states, np.inf, np.inf, _no_stats()
     if auto:
         scale = max(data_scale, big)
         here = 1.0
         if scale != 0.0 and not 2.0 ** -6 <= scale <= 2.0 ** 6:
             here = 2.0 ** np.round(np.log2(scale))
         if here != unit:
-            return FULL_PATH, modes, flat, states, np.inf, np.inf, 0.0, 0.0, 0.0, nan, np.inf  # another unit
+            return FULL_PATH, modes, flat, states, np.inf, np.inf, _no_stats()  # another unit
     n_seeds = 0
     if warm:
         ok = True
         for j in range(N):
             if not 1 <= previous[j] <= nm:
-                return FULL_PATH, modes, flat, states, np.inf, np.inf, 0.0, 0.0, 0.0, nan, np.inf  # not a plan
+                return FULL_PATH, modes, flat, states, np.inf, np.inf, _no_stats()  # not a plan
             if j > 0 and not allowed[j - 1, previous[j] - 1]:
                 ok = False
         n_seeds = last.shape[0] if ok else 0
@@ -273,29 +278,49 @@ def control_step(x, u_prev, previous, warm, F, I, L):
                                          slot_bytes,
                                          N, nm, H, J0, Kf, Yhat, Cs, Rt, tol, Fx, ftol, blocks, ginv, common, term,
                                          relax, region, gap, Xw, Xt, allowed, sA, sB, sc, sreg_ptr, sEx, sEu, se)
-    nodes, n_qp, child_pruned, root, first_ub = stats[0], stats[1], stats[2], stats[3], stats[4]
     for j in range(N):
         modes[j] = seq[j] + 1
     if code == USER_LIMIT and not value < np.inf:  # the time limit, and no incumbent
-        return USER_LIMIT, modes, flat, states, np.inf, np.inf, nodes, n_qp, child_pruned, root, first_ub
+        return USER_LIMIT, modes, flat, states, np.inf, np.inf, stats
     if (code != OPTIMAL and code != USER_LIMIT) or not value < np.inf:
-        return FULL_PATH, modes, flat, states, np.inf, np.inf, nodes, n_qp, child_pruned, root, first_ub
+        return FULL_PATH, modes, flat, states, np.inf, np.inf, stats
     for j in range(N):
         for i in range(nu):
             U[j, i] = w[j * nu + i] * unit
+    if resolve:  # the caller re-solves the leaf of ``modes``, then calls verify
+        return code, modes, flat, states, value, nan, stats
+    ok, cost, viol = verify(x, u_prev, U, value, states, F, I, L)
+    return code if ok else FULL_PATH, modes, flat, states, cost, viol, stats
+
+
+@njit(cache=True)
+def verify(x, u_prev, U, value, states, F, I, L):
+    """Re-simulate the inputs ``U`` (N, nu) from ``(x, u_prev)`` with :func:`check_plan` (the states
+    into ``states``) and check them as :func:`hybridmpc.methods.bnb.solve_bnb` does: a point in
+    every region, the violation within :meth:`HorizonProblem.feasibility_tol`, and for the backlash
+    (``check_value``) the cost within :data:`COST_TOL` of the search's QP value ``value`` (in the
+    working unit). Returns ``(ok, cost, violation)``.
+    """
+    unit, data_scale, check_value = F[L[2, 1]], F[L[3, 1]], I[L[5, 1]] != 0
+    backlash, Ap, Bp, A, B, c = _v1(F, L, 43), _v2(F, L, 44), _v1(F, L, 45), _v3(F, L, 46), _v3(F, L, 47), \
+        _v2(F, L, 48)
+    reg_ptr, Ex, Eu, e, W, Rm = _v1(I, L, 49), _v2(F, L, 50), _v2(F, L, 51), _v1(F, L, 52), _v2(F, L, 53), \
+        _v2(F, L, 54)
+    rate, u_lo, u_hi, x_lo, x_hi, T = _v1(F, L, 55), _v1(F, L, 56), _v1(F, L, 57), _v1(F, L, 58), _v1(F, L, 59), \
+        _v2(F, L, 60)
     ok, cost, viol = check_plan(x, U, u_prev, backlash, Ap, Bp, A, B, c, reg_ptr, Ex, Eu, e, W, Rm, rate, u_lo,
                                 u_hi, x_lo, x_hi, T, states)
     big = unit
-    for i in range(nu):
+    for i in range(u_prev.shape[0]):
         big = max(big, abs(u_prev[i]))
-    for i in range(nx):
+    for i in range(x.shape[0]):
         big = max(big, abs(x[i]))
     if not ok or viol > 1e-6 * max(big, data_scale):  # HorizonProblem.feasibility_tol
-        return FULL_PATH, modes, flat, states, cost, viol, nodes, n_qp, child_pruned, root, first_ub
+        return False, cost, viol
     cost_w = cost / (unit * unit)  # in the working unit, as the search's value
     if check_value and abs(cost_w - value) > COST_TOL * max(1.0, abs(value)):
-        return FULL_PATH, modes, flat, states, cost, viol, nodes, n_qp, child_pruned, root, first_ub
-    return code, modes, flat, states, cost, viol, nodes, n_qp, child_pruned, root, first_ub
+        return False, cost, viol
+    return True, cost, viol
 
 
 def compile_check(on_compile=None) -> None:
@@ -348,8 +373,14 @@ class CompiledStep:
     ----------
     unavailable : str
         Why the compiled step does not apply to ``problem`` ('' when it does): references
-        (tracking), soft state bounds, a regularised lifted Hessian, or a tree the kernel cannot
-        code. Where it does not apply, :meth:`__call__` always returns None.
+        (tracking), soft state bounds, or a tree the kernel cannot code. Where it does not apply,
+        :meth:`__call__` always returns None.
+
+    Notes
+    -----
+    With a regularised lifted Hessian (``docs/bnb.md``) the compiled search ranks the leaves by
+    their lifted QPs and the winning leaf is re-solved as its condensed QP (16)-(17) by DAQP, as
+    the full path does, before :func:`verify` re-simulates its inputs.
     """
 
     def __init__(self, problem: HorizonProblem, time_limit: float | None = None) -> None:
@@ -367,12 +398,14 @@ class CompiledStep:
         # (HorizonProblem.unit); states that need another unit take the full path
         unit = problem.unit
         tree = method._tree(problem.working_at(unit))
-        self.unavailable = tree.kernel_unavailable or (
-            "a regularised lifted Hessian (the winning leaf is re-solved)" if tree.tables.regularization else "")
+        self.unavailable = tree.kernel_unavailable
         if self.unavailable:
             return
         kernel = method._kernel()
         self._solver = method.ACTIVESET
+        self._tree, self._unit = tree, float(unit)
+        self._regularization = tree.tables.regularization
+        self._resolve = bool(self._regularization)  # the winning leaf re-solved (condensed)
         # the search compiled (or loaded) for these tables, then the re-simulation and the step
         method._search_compiled(tree, np.zeros(tree.tables.nt), [], None, None, "lifted")
         compile_check(method._announce_compilation)
@@ -387,18 +420,22 @@ class CompiledStep:
         self._cold = np.zeros(N, dtype=np.int64)  # (no previous plan: not read)
         self._zero_input = np.zeros(nu)
         self._u_one = np.zeros(1)  # u_{-1} of a one-input call, written in place
-        values = dict(zip([name for name, _ in STEP_LAYOUT[12:]], flat(tree.kernel_args + check)))
+        values = dict(zip([name for name, _ in STEP_LAYOUT[FIRST_TABLE:]], flat(tree.kernel_args + check)))
         values.update(last=np.array(last, dtype=np.int64), auto=bool(p.auto_unit), unit=float(unit),
                       data_scale=float(p.data_scale), rate_matters=bool(p.has_rate_limit), check_value=backlash,
                       max_nodes=0, time_limit=float(time_limit or 0.0),
                       guess_after=kernel.GUESS_AFTER if time_limit else 1 << 62, prune_tol=float(method.PRUNE_TOL),
-                      clock_id=int(kernel.CLOCK_ID), slot_bytes=int(kernel.SLOT_BYTES))
+                      clock_id=int(kernel.CLOCK_ID), slot_bytes=int(kernel.SLOT_BYTES), resolve=self._resolve)
         self._packed = pack(values)
         args = (np.zeros(nx), np.zeros(nu), self._cold, False) + self._packed
         sig = tuple(typeof(a) for a in args)
-        if sig not in control_step.overloads:
-            with watch_compilation(method._announce_compilation):
+        check_sig = tuple(typeof(a) for a in (np.zeros(nx), np.zeros(nu), np.zeros((N, nu)), 0.0,
+                                              np.zeros((N + 1, nx)))) + sig[4:]
+        with watch_compilation(method._announce_compilation):
+            if sig not in control_step.overloads:
                 control_step.compile(sig)
+            if self._resolve and check_sig not in verify.overloads:
+                verify.compile(check_sig)
 
     def __call__(self, x, u_prev, previous: np.ndarray | None = None) -> Solution | None:
         """The exact 'bnb' Solution at ``(x, u_prev)``, or None where the full path must decide.
@@ -435,20 +472,45 @@ class CompiledStep:
             if prev.dtype.kind not in "iu" or prev.shape != (self.N,):
                 return None  # the full path validates (and reports) the plan
             prev = np.ascontiguousarray(prev, dtype=np.int64)
-        code, modes, U, states, cost, viol, nodes, n_qp, child_pruned, root, first_ub = control_step(
-            x, u, prev, previous is not None, *self._packed)
+        code, modes, U, states, cost, viol, stats = control_step(x, u, prev, previous is not None, *self._packed)
+        nodes, n_qp, child_pruned, root, first_ub, iterations = stats.tolist()
         if code == USER_LIMIT and not cost < np.inf:
             raise SolverError(f"bnb: no feasible mode sequence found within time_limit = {self.time_limit:g} s")
         if code != OPTIMAL and code != USER_LIMIT:
             return None
+        solver, qp_value, leaves = self._solver, None, "lifted"
+        if self._resolve:
+            resolved = self._resolved(x, u, modes)
+            if resolved is None:
+                return None
+            U, states, cost, viol, qp_value, solver = resolved
+            n_qp, leaves = n_qp + 1, "condensed"
         return Solution.trusted(
             inputs=U if self.nu == 1 else U.reshape(self.N, self.nu), states=states, modes=modes, cost=cost,
-            status=NAMES[code], method="bnb", solver=self._solver, solve_time=time.perf_counter() - t0,
+            status=NAMES[code], method="bnb", solver=solver, solve_time=time.perf_counter() - t0,
             n_sequences=self._n_sequences, n_pruned=0, n_qp=int(n_qp), violation=max(0.0, viol), slack=None,
             extra={"nodes": int(nodes), "child_pruned": int(child_pruned),
-                   "lower_bound": None if root != root else root, "qp_value": None, "incumbent_value": first_ub,
-                   "node_bound": self._node_bound, "regularization": 0.0, "leaves": "lifted",
-                   "engine": "compiled step"})
+                   "lower_bound": None if root != root else root, "qp_value": qp_value, "incumbent_value": first_ub,
+                   "node_bound": self._node_bound, "regularization": self._regularization, "leaves": leaves,
+                   "qp_iterations": int(iterations), "engine": "compiled step"})
+
+    def _resolved(self, x: np.ndarray, u: np.ndarray, modes: np.ndarray) -> tuple | None:
+        """The leaf of ``modes`` (1-based) re-solved as its condensed QP and checked by :func:`verify`:
+        ``(U, states, cost, violation, qp_value, solver)``, or None (the full path decides)."""
+        from .search import Step
+
+        tree, unit = self._tree, self._unit
+        step = Step(tree.tables, np.concatenate([u, x]) / unit)  # theta = [u_{-1}; x_0], working unit
+        leaf = tree.leaf(tuple((modes - 1).tolist()), "condensed")
+        res = leaf.solve(step)
+        if res is None:
+            return None
+        U = np.ascontiguousarray(np.reshape(leaf.inputs(res[1], step), (self.N, self.nu)) * unit)
+        states = np.empty((self.N + 1, self.nx))
+        ok, cost, viol = verify(x, u, U, float(res[0]), states, *self._packed)
+        if not ok:
+            return None
+        return U.reshape(-1), states, cost, viol, float(res[0]), f"{self._solver}+{leaf.backend}"
 
 
 def _unavailable(problem: HorizonProblem) -> str:
