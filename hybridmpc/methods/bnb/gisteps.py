@@ -92,6 +92,16 @@ def _project(JT, Cs, rp, sgn, iq, R, dv, z, r):
     return free, tot
 
 
+@njit(cache=True, inline="always", fastmath=FASTMATH)
+def _norm2(a, b):
+    """``sqrt(a^2 + b^2)`` for a Givens rotation: the square root, and ``hypot`` (about 20 ns
+    a call) only where the squares would overflow or underflow."""
+    h = np.sqrt(a * a + b * b)
+    if h < 1e-150 or h > 1e150:
+        return np.hypot(a, b)
+    return h
+
+
 @njit(cache=True, fastmath=FASTMATH, _nrt=False)
 def _add_constraint(JT, R, dv, iq):
     """Append the normal with ``dv = J' a`` as active column ``iq``; returns the new count.
@@ -105,7 +115,7 @@ def _add_constraint(JT, R, dv, iq):
         if b == 0.0:
             continue
         a = dv[j - 1]
-        h = np.hypot(a, b)
+        h = _norm2(a, b)
         cc = a / h
         ss = b / h
         dv[j - 1] = h
@@ -145,7 +155,7 @@ def _drop_constraint(JT, R, act, u, iq, qq):
         if b == 0.0:
             continue
         a = R[j, j]
-        h = np.hypot(a, b)
+        h = _norm2(a, b)
         cc = a / h
         ss = b / h
         R[j, j] = h
