@@ -77,6 +77,16 @@ def _copy(src, dst, count):
         dst[i] = src[i]
 
 
+@njit(cache=True)
+def _grown(a, used, rows):
+    """``a`` (2-D) with ``rows`` rows, its first ``used`` copied, the others zero."""
+    out = np.zeros((rows, a.shape[1]), dtype=a.dtype)
+    for q in range(used):
+        for i in range(a.shape[1]):
+            out[q, i] = a[q, i]
+    return out
+
+
 @njit(cache=True, inline="always")
 def _matvec(A, x):
     """``A @ x`` by a loop."""
@@ -199,14 +209,14 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
             cut = best_value - prune_tol * max(1.0, abs(best_value))
     first_ub = best_value
 
-    # the arena of prefixes: node id -> (prefix row, depth, the slot its QP resumes from)
+    # the arena of nodes: row = [prefix (N), depth, the slot its QP resumes from, the number of
+    # guesses], and its warm start when no slot is kept for it: its parent's active rows (two
+    # tables grown before a node's children are pushed: a table reassigned in the loop over the
+    # children costs numba a reference count per child and table)
     cap = 64
-    arena = np.zeros((cap, N), dtype=np.int64)
-    depth = np.zeros(cap, dtype=np.int64)
-    pslot = np.full(cap, -1, dtype=np.int64)
-    # each node's warm start when no slot is kept for it: its parent's active rows
+    tab = np.zeros((cap, N + 3), dtype=np.int64)
+    tab[0, N + 1] = -1
     guesses = np.zeros((cap, n + 1), dtype=np.int64)
-    n_guesses = np.zeros(cap, dtype=np.int64)
     used = 1
     heap = [(-np.inf, 0, 0)]
     order = 0
@@ -223,9 +233,8 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
             code_out = USER_LIMIT
             break
         nodes += 1
-        k = depth[node]
-        prefix = arena[node]
-        ps = pslot[node]
+        prefix = tab[node]  # (the prefix is its first k entries)
+        k, ps = prefix[N], prefix[N + 1]
         if k == N:
             code = _code(prefix, N, nm)
             if code in solved:
@@ -234,7 +243,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
             solved.add(code)
         st, value, n_act, cnt, iq, nea, it = node_qp(prefix, k, ps, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
                                                   common, term, relax, region, gap, blk, rows, eqrow, w,
-                                                  guesses[node], n_guesses[node], active, ws, slots)
+                                                  guesses[node], prefix[N + 2], active, ws, slots)
         n_qp += 1
         n_iter += it
         n_free = release(sinfo, ps, free, n_free)
@@ -306,6 +315,11 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                         continue  # the relaxed optimum is a true trajectory: the node is closed
                 _copy(wk, w, n)  # the node's optimum again, for its children's bounds
         child_bounds(k, value, w, Cs, d, tol, fixv, ftol, scale, blocks, ginv, region, gap, allowed, bounds_buf)
+        if used + nm > cap:  # room for the children
+            cap *= 2
+            tab = _grown(tab, used, cap)
+            guesses = _grown(guesses, used, cap)
+            prefix = tab[node]
         # ties on the bound pop last-in first (depth first), the guessed mode first
         for rank in range(2):
             for m in range(nm):
@@ -315,36 +329,16 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                 if cb >= cut:
                     child_pruned += 1
                     continue
-                if used == cap:
-                    cap *= 2
-                    grown = np.zeros((cap, N), dtype=np.int64)
-                    for q in range(used):
-                        _copy(arena[q], grown[q], N)
-                    arena = grown
-                    grown_d = np.zeros(cap, dtype=np.int64)
-                    _copy(depth, grown_d, used)
-                    depth = grown_d
-                    grown_p = np.full(cap, -1, dtype=np.int64)
-                    _copy(pslot, grown_p, used)
-                    pslot = grown_p
-                    grown_g = np.zeros((cap, n + 1), dtype=np.int64)
-                    for q in range(used):
-                        _copy(guesses[q], grown_g[q], n + 1)
-                    guesses = grown_g
-                    grown_n = np.zeros(cap, dtype=np.int64)
-                    _copy(n_guesses, grown_n, used)
-                    n_guesses = grown_n
-                    prefix = arena[node]
                 for q in range(k):  # (loops: a row view is a reference-counted array)
-                    arena[used, q] = prefix[q]
-                arena[used, k] = m
-                depth[used] = k + 1
-                pslot[used] = ms
+                    tab[used, q] = prefix[q]
+                tab[used, k] = m
+                tab[used, N] = k + 1
+                tab[used, N + 1] = ms
+                tab[used, N + 2] = n_act
                 if ms >= 0:
                     sinfo[ms, 3] += 1
                 for q in range(n_act):
                     guesses[used, q] = node_active[q]
-                n_guesses[used] = n_act
                 order += 1
                 heapq.heappush(heap, (cb, -order, used))
                 used += 1
