@@ -123,7 +123,8 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
     Returns ``(code, best_sequence, best_w, best_value, stats)``: ``code`` OPTIMAL, USER_LIMIT,
     INFEASIBLE (no feasible sequence) or SOLVER_ERROR (:mod:`hybridmpc.status`); ``best_w`` the
     lifted minimizer of the best leaf (its first N nu entries are the inputs, stage by stage); ``stats`` =
-    [nodes, n_qp, child_pruned, root_bound, first_ub].
+    [nodes, n_qp, child_pruned, root_bound, first_ub, iterations] (``iterations``: the
+    Goldfarb-Idnani steps of all its QPs).
 
     Every node QP runs over the rows of :func:`.tree.nested_blocks`, so a node's QP resumes from
     the final state of its parent's (:mod:`.nodes`: kept in a slot until its last child has
@@ -195,8 +196,9 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
         if code in solved:
             continue
         solved.add(code)
-        st, value, _, _, _, _, it = node_qp(seeds[s], N, -1, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale, common,
-                                         term, relax, region, gap, blk, rows, eqrow, w, active, 0, active, ws, slots)
+        st, value, _, _, _, _, it = node_qp(seeds[s], N, -1, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
+                                            common, term, relax, region, gap, blk, rows, eqrow, w, active, 0, active,
+                                            ws, slots)
         n_qp += 1
         n_iter += it
         if st == SOLVER_ERROR:
@@ -241,9 +243,9 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                 n_free = release(sinfo, ps, free, n_free)
                 continue
             solved.add(code)
-        st, value, n_act, cnt, iq, nea, it = node_qp(prefix, k, ps, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
-                                                  common, term, relax, region, gap, blk, rows, eqrow, w,
-                                                  guesses[node], prefix[N + 2], active, ws, slots)
+        st, value, n_act, cnt, iq, nea, it = node_qp(prefix, k, ps, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol,
+                                                     scale, common, term, relax, region, gap, blk, rows, eqrow, w,
+                                                     guesses[node], prefix[N + 2], active, ws, slots)
         n_qp += 1
         n_iter += it
         n_free = release(sinfo, ps, free, n_free)
@@ -293,9 +295,9 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                 solved.add(code)
                 # the leaf's QP overwrites w: keep the node's for its children's bounds
                 _copy(w, wk, n)
-                st, leaf_value, _, _, _, _, it = node_qp(seq, N, ms, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
-                                                      common, term, relax, region, gap, blk, rows, eqrow, w,
-                                                      node_active, n_act, active, ws, slots)
+                st, leaf_value, _, _, _, _, it = node_qp(seq, N, ms, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol,
+                                                         scale, common, term, relax, region, gap, blk, rows, eqrow,
+                                                         w, node_active, n_act, active, ws, slots)
                 n_qp += 1
                 n_iter += it
                 if st == SOLVER_ERROR:
@@ -347,7 +349,8 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
             n_free += 1
     if code_out == OPTIMAL and best_value == np.inf:
         code_out = INFEASIBLE
-    return code_out, best_seq, best_w, best_value, np.array([nodes, n_qp, child_pruned, root_bound, first_ub, n_iter])
+    return code_out, best_seq, best_w, best_value, np.array([nodes, n_qp, child_pruned, root_bound, first_ub,
+                                                             n_iter])
 
 
 # ----------------------------------------------------------------------------------------------

@@ -11,8 +11,11 @@ at construction (the problem's data, the tables, the compilation), and per state
    takes the full path),
 2. shifts the previous plan into incumbent sequences (:func:`.method.shift_modes` at the last
    stage, as :meth:`.solver.BnBSolver.candidates` does),
-3. runs the compiled search (:func:`.kernel.search`), and
-4. re-simulates the inputs through the true system in compiled code (:func:`check_plan`: the
+3. runs the compiled search (:func:`.kernel.search`) -- with a regularised lifted Hessian the
+   winning leaf is then re-solved as its condensed QP (by DAQP, in Python, as the full path
+   does) -- and
+4. re-simulates the inputs through the true system in compiled code (:func:`verify` and
+   :func:`check_plan`: the
    backlash (3) itself for a :class:`~hybridmpc.BacklashSystem`, else the first region that
    contains ``(x_j, u_j)``, as :meth:`PWASystem.step`), with the cost (13), the constraint
    violation and the checks of :func:`hybridmpc.methods.bnb.solve_bnb` (the feasibility
@@ -126,17 +129,19 @@ def check_plan(x0, U, u_prev, backlash, Ap, Bp, A, B, c, reg_ptr, Ex, Eu, e, W, 
 # ----------------------------------------------------------------------------------------------
 # the step's data, packed: three arrays instead of 60 arguments
 # ----------------------------------------------------------------------------------------------
-#: The step's constants, in the order of :func:`pack` (scalars, then :meth:`.tables.Tables.kernel_args`
-#: with the compressed rows ``Cs`` as three entries, then :func:`plan_data`), with their number of dimensions. :func:`control_step` reads them by position.
 #: The index in :data:`STEP_LAYOUT` of the search's first table (after the scalars).
 FIRST_TABLE = 13
+#: The step's constants, in the order of :func:`pack` (scalars, then :meth:`.tables.Tables.kernel_args`
+#: with the compressed rows ``Cs`` as three entries, then :func:`plan_data`), with their number of
+#: dimensions. :func:`control_step` and :func:`verify` read them by position.
 STEP_LAYOUT = (
     ("last", 1), ("auto", 0), ("unit", 0), ("data_scale", 0), ("rate_matters", 0), ("check_value", 0),
     ("max_nodes", 0), ("time_limit", 0), ("guess_after", 0), ("prune_tol", 0), ("clock_id", 0), ("slot_bytes", 0),
     ("resolve", 0),
     # the search's tables (working unit)
     ("N", 0), ("nm", 0), ("H", 2), ("J0", 2), ("Kf", 2), ("Yhat", 2), ("Cp", 1), ("Ci", 1), ("Cv", 1), ("Rt", 2),
-    ("tol", 1), ("Fx", 2), ("ftol", 1), ("blocks", 2), ("ginv", 1), ("common", 0), ("term", 0), ("relax", 1), ("region", 2), ("gap", 2),
+    ("tol", 1), ("Fx", 2), ("ftol", 1), ("blocks", 2), ("ginv", 1), ("common", 0), ("term", 0), ("relax", 1),
+    ("region", 2), ("gap", 2),
     ("Xw", 3), ("Xt", 3), ("allowed", 2), ("sA", 3), ("sB", 3), ("sc", 2), ("sreg_ptr", 1), ("sEx", 2), ("sEu", 2),
     ("se", 1),
     # the re-simulation (the caller's units)
@@ -490,7 +495,8 @@ class CompiledStep:
             status=NAMES[code], method="bnb", solver=solver, solve_time=time.perf_counter() - t0,
             n_sequences=self._n_sequences, n_pruned=0, n_qp=int(n_qp), violation=max(0.0, viol), slack=None,
             extra={"nodes": int(nodes), "child_pruned": int(child_pruned),
-                   "lower_bound": None if root != root else root, "qp_value": qp_value, "incumbent_value": first_ub,
+                   "lower_bound": None if root != root else root, "qp_value": qp_value,
+                   "incumbent_value": first_ub,
                    "node_bound": self._node_bound, "regularization": self._regularization, "leaves": leaves,
                    "qp_iterations": int(iterations), "engine": "compiled step"})
 
