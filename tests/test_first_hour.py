@@ -215,7 +215,7 @@ def test_a_cached_compilation_loads_without_a_notice():
 @pytest.mark.slow
 def test_first_compilation_from_an_empty_cache(tmp_path):
     """The issue's bound: one notice, and the first solve done within 20 s on the 2-core machine
-    (its CPU time: the shared machine's wall time depends on what else runs; 14-15 s when idle)."""
+    (its CPU time: the shared machine's wall time depends on what else runs; 18-19 s measured)."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
     res = subprocess.run([sys.executable, "-c", _bnb_script()], capture_output=True, text=True, env=env,
                          timeout=300)

@@ -359,8 +359,10 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
 #: The compiled search itself (tests replace the module attribute ``search`` with wrappers).
 _SEARCH = search
 #: Seconds the compilation of :func:`search` from an empty cache takes on the development machine
-#: (2 shared cores; see :func:`compile_search`), quoted by the first-compilation notice.
-COMPILE_SECONDS = 15
+#: (2 shared cores; see :func:`compile_search`), quoted by the first-compilation notice: the first
+#: ``problem.solve(..., method='bnb')`` of a process with a fresh ``NUMBA_CACHE_DIR`` took
+#: 18.3-18.6 s (``docs/bnb.md``, "Compilation"; the compiled step's, 9.3-9.5 s, comes after it).
+COMPILE_SECONDS = 20
 
 
 def _pin(fn, sig) -> None:
@@ -407,13 +409,26 @@ def _compile_search(args) -> None:
                   "term", "relax", "region", "gap"), sig[8:]))
     i, f = nbt.int64, nbt.float64
     I1, F1, F2 = nbt.int64[::1], nbt.float64[::1], nbt.float64[:, ::1]
-    _pin(gisteps._project, (F2, T["Cs"], i, f, i, F2, F1, F1, F1))
+    B1, I2, F3 = nbt.boolean[::1], nbt.int64[:, ::1], nbt.float64[:, :, ::1]
+    Cs, H, J0 = T["Cs"], T["H"], T["J0"]
+    # the solver, bottom up (a literal 0 or -1 for an int argument compiled a specialization of
+    # its own at each call site: 115 functions, 27-32 s, before these pins)
+    _pin(gisteps._project, (F2, Cs, i, f, i, F2, F1, F1, F1))
     _pin(gisteps._add_constraint, (F2, F2, F1, i))
     _pin(gisteps._drop_constraint, (F2, F2, I1, F1, i, i))
-    B1, I2, F3 = nbt.boolean[::1], nbt.int64[:, ::1], nbt.float64[:, :, ::1]
+    _pin(gisteps._full_step, (F2, F2, F1, F1, F1, F1, F1, I1, f, i, i))
+    _pin(gisteps._add_row, (Cs, F1, F1, F1, F2, F2, F1, F1, F1, F1, I1, B1, B1, i, i, i, i, f, i, i))
+    _pin(gisteps._main_loop, (Cs, F1, F1, I1, i, B1, F1, F1, F2, F2, F1, F1, F1, F1, I1, B1, i, i, i, i))
+    _pin(activeset._norms, (Cs, I1, i, i, F1, F1, F1, B1))
+    _pin(activeset._finish, (H, F1, I1, F1, I1, I1, i, i, i, i))
+    _pin(activeset._solve_in, (H, J0, F1, Cs, F1, F1, I1, i, B1, F1, I1, i, I1, F2, F2, F1, F1, F1, F1, I1, B1, F1))
+    _pin(activeset.resume, (H, F1, Cs, F1, F1, I1, i, i, B1, F1, I1, F2, F2, F1, F1, F1, F1, I1, B1, F1, i, i))
     ws = nbt.Tuple((F2, F2, F1, F1, F1, F1, I1, B1, F1))
     slots = nbt.Tuple((F3, F3, F2, F2, I2, I2))
-    _pin(nodes.node_qp, (I1, i, i, i, T["H"], T["J0"], F1, T["Cs"], F1, F1, T["blocks"], F1, T["ftol"], f,
+    _pin(nodes.slot_arrays, (i, i))
+    _pin(nodes.grow_slots, (slots, i, i))
+    _pin(nodes.release, (I2, i, I1, i))
+    _pin(nodes.node_qp, (I1, i, i, i, H, J0, F1, Cs, F1, F1, T["blocks"], F1, T["ftol"], f,
                          T["common"], T["term"], T["relax"], T["region"], T["gap"], I1, I1, B1, F1, I1, i, I1, ws,
                          slots))
     _SEARCH.compile(sig)

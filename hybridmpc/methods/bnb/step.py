@@ -298,7 +298,7 @@ def control_step(x, u_prev, previous, warm, F, I, L):
     return code if ok else FULL_PATH, modes, flat, states, cost, viol, stats
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def verify(x, u_prev, U, value, states, F, I, L):
     """Re-simulate the inputs ``U`` (N, nu) from ``(x, u_prev)`` with :func:`check_plan` (the states
     into ``states``) and check them as :func:`hybridmpc.methods.bnb.solve_bnb` does: a point in
