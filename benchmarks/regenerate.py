@@ -10,14 +10,15 @@ after the last run (so that every run sees the same work tree: ``machine.json`` 
 ``dirty``); a failed or interrupted run leaves the committed directory as it was and its partial
 output in the temporary directory (the same command on it finishes the rest). Every directory
 gets the ``machine.json`` its command writes. Run it on a clean work tree. The times are those
-of the runs of commit 4c64631 with a warm numba cache (a cold one adds about 15 s to each).
+of the runs of commit 031f9de (21.7 min in all) with a warm numba cache (a cold one adds about 30 s
+to each).
 
 | name | command (``--out DIR --no-progress`` added) | about | feeds in README "## Performance" |
 | --- | --- | --- | --- |
-| results | ``hybridmpc bench --suite all --repeat 5`` | 8 min | the full comparison: open loop, closed loop (step median/p99/max), scaling to N = 20, restricted N = 16 |
+| results | ``hybridmpc bench --suite all --repeat 5`` | 7.9 min | the full comparison: open loop, closed loop (step median/p99/max), scaling to N = 20, restricted N = 16 |
 | fast_exact | ``hybridmpc bench --suite openloop scaling --horizons 5 10 15 --methods bnb miqp:SCIP miqp:GUROBI:bigm enumerate:daqp --variants exact --instances 15 --time-limit 30 --repeat 5`` | 2 min | fast exact control: bnb against CVXPY + Gurobi / SCIP and DAQP enumeration |
 | peers | ``hybridmpc bench --suite peers --horizons 5 10`` | 3 min | native peers on the paper's problem (gurobipy, DAQP's branch and bound), max/median at N = 10 |
-| peers_set | ``hybridmpc bench --suite peers --problem all --horizons 5 10 --instances 5`` | 7.5 min | native peers on the problem set |
+| peers_set | ``hybridmpc bench --suite peers --problem all --horizons 5 10 --instances 5`` | 7.3 min | native peers on the problem set |
 | problem_set | ``hybridmpc bench --suite scaling --problem all --horizons 3 5 8 --instances 5 --methods enumerate:daqp bnb miqp:SCIP --time-limit 10`` | 1.5 min | the problem-set table |
 | long_horizon | ``hybridmpc bench --suite openloop --horizons 30 --methods bnb --variants exact --instances 20 --repeat 5`` | 5 s | exact N = 30 |
 | control_step | ``python benchmarks/control_step.py`` | 5 s | the compiled control step against the full path |
