@@ -223,9 +223,10 @@ def control_step(x, u_prev, previous, warm, F, I, L):
     inputs stage by stage, flat, ``stats`` the search's, :func:`.kernel.search`): ``code`` OPTIMAL
     when the answer passed every check, USER_LIMIT when the search stopped at ``time_limit``
     (with the best leaf, checked, when ``cost`` is finite; none found otherwise), else
-    :data:`FULL_PATH` (the caller decides with the full path). With ``resolve`` (a regularised lifted Hessian) the
-    search's leaf is returned unchecked (``cost`` its lifted QP value, ``states`` not written): the
-    caller re-solves the leaf of ``modes`` and checks its inputs with :func:`verify`.
+    :data:`FULL_PATH` (the caller decides with the full path). With ``resolve`` (a regularised
+    lifted Hessian) the search's leaf is returned unchecked (``cost`` its lifted QP value,
+    ``states`` not written): the caller re-solves the leaf of ``modes`` and checks its inputs with
+    :func:`verify`.
     """
     # the scalars and arrays of STEP_LAYOUT, by position
     last = _v1(I, L, 0)
