@@ -2,8 +2,9 @@
 
 A controller calls 'bnb' at every sampling instant with a new state. Through the front door
 (:func:`hybridmpc.methods.solve`) each call validates the state and the options again, chooses
-the working unit, validates the incumbent sequences and re-simulates the answer in Python:
-about 100 us at N = 5 around a search of about 25 us. :class:`CompiledStep` does that work once,
+the working unit, validates the incumbent sequences and re-simulates the answer in Python: a
+single solve at N = 5 takes 85 us that way against 40 us through this step
+(``benchmarks/control_step/``, commit 031f9de). :class:`CompiledStep` does that work once,
 at construction (the problem's data, the tables, the compilation), and per state only
 
 1. writes ``theta = [u_{-1}; x_0]`` in the working unit of the problem's data
