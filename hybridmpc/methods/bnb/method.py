@@ -150,6 +150,18 @@ class _Tree:
         return leaf
 
 
+    def resolve(self, theta: np.ndarray, sequence: tuple[int, ...], kind: str) -> tuple | None:
+        """The leaf QP of ``sequence`` (0-based) solved as ``kind`` asks at ``theta``:
+        ``(value, inputs, backend)`` (``inputs`` stacked stage by stage), None when infeasible.
+        (The compiled search ranks lifted leaves; its winner is re-solved this way.)"""
+        step = self.step(theta)
+        leaf = self.leaf(sequence, kind)
+        res = leaf.solve(step)
+        if res is None:
+            return None
+        return res[0], leaf.inputs(res[1], step), leaf.backend
+
+
 def _tree(problem: HorizonProblem) -> _Tree:
     tree = problem.cache.get(_CACHE_KEY)
     if tree is None:
@@ -385,13 +397,11 @@ def _search_compiled(tree: _Tree, theta: np.ndarray, seeds: list, max_nodes: int
         inputs = w[:tree.N * tree.tables.nu]  # u_0 .. u_{N-1} stacked; finish reshapes them
         if leaf_kind != "lifted" or tree.tables.regularization:
             # the kernel ranks lifted leaves; the answer is the leaf QP the caller asked for
-            step = tree.step(theta)
-            leaf = tree.leaf(sequence, leaf_kind)
-            res = leaf.solve(step)
+            res = tree.resolve(theta, sequence, leaf_kind)
             if res is None:
                 return None
-            value, inputs = res[0], leaf.inputs(res[1], step)
+            value, inputs, backend = res
             n_qp += 1
-            solver = f"{ACTIVESET}+{leaf.backend}"
+            solver = f"{ACTIVESET}+{backend}"
     return _search().Outcome(NAMES[code], sequence, inputs, value, int(nodes), int(n_qp), int(child_pruned), root,
                              first_ub, solver, int(iterations))

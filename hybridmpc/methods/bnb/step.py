@@ -505,20 +505,18 @@ class CompiledStep:
     def _resolved(self, x: np.ndarray, u: np.ndarray, modes: np.ndarray) -> tuple | None:
         """The leaf of ``modes`` (1-based) re-solved as its condensed QP and checked by :func:`verify`:
         ``(U, states, cost, violation, qp_value, solver)``, or None (the full path decides)."""
-        from .search import Step
-
-        tree, unit = self._tree, self._unit
-        step = Step(tree.tables, np.concatenate([u, x]) / unit)  # theta = [u_{-1}; x_0], working unit
-        leaf = tree.leaf(tuple((modes - 1).tolist()), "condensed")
-        res = leaf.solve(step)
+        unit = self._unit
+        # theta = [u_{-1}; x_0] in the working unit
+        res = self._tree.resolve(np.concatenate([u, x]) / unit, tuple((modes - 1).tolist()), "condensed")
         if res is None:
             return None
-        U = np.ascontiguousarray(np.reshape(leaf.inputs(res[1], step), (self.N, self.nu)) * unit)
+        value, inputs, backend = float(res[0]), res[1], res[2]
+        U = np.ascontiguousarray(np.reshape(inputs, (self.N, self.nu)) * unit)
         states = np.empty((self.N + 1, self.nx))
-        ok, cost, viol = verify(x, u, U, float(res[0]), states, *self._packed)
+        ok, cost, viol = verify(x, u, U, value, states, *self._packed)
         if not ok:
             return None
-        return U.reshape(-1), states, cost, viol, float(res[0]), f"{self._solver}+{leaf.backend}"
+        return U.reshape(-1), states, cost, viol, value, f"{self._solver}+{backend}"
 
 
 def _unavailable(problem: HorizonProblem) -> str:

@@ -225,11 +225,12 @@ class Tables:
 
     @functools.cached_property
     def Cs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The rows of ``C`` compressed, ``(ptr, idx, val)`` (:func:`.activeset.sparse_rows`): the
-        node QPs' row format (a lifted row has a few coefficients: two or fewer on the backlash)."""
-        ptr = np.concatenate([[0], np.cumsum(np.count_nonzero(self.C, axis=1))]).astype(np.int64)
-        nz = np.nonzero(self.C)  # (row-major order)
-        return ptr, nz[1].astype(np.int64), np.ascontiguousarray(self.C[nz])
+        """The rows of ``C`` compressed, ``(ptr, idx, val)`` (:func:`.activeset.sparse_rows`, numba, on
+        first use): the node QPs' row format (a lifted row has a few coefficients: two or fewer on
+        the backlash)."""
+        from .activeset import sparse_rows
+
+        return sparse_rows(self.C)
 
     @functools.cached_property
     def J0(self) -> np.ndarray:
