@@ -14,7 +14,7 @@ from hybridmpc.methods.bnb.activeset import factor, solve_qp, solve_qp_warm
 from hybridmpc.methods.bnb.tree import blocks_ok, node_blocks
 from hybridmpc.methods.bnb.method import _tree
 from hybridmpc.qp import solve_qp as reference_qp
-from hybridmpc.status import INFEASIBLE, OPTIMAL, SOLVER_ERROR
+from hybridmpc.status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 
 
 def _tol(C, extra=None, scale=1.0):
@@ -645,14 +645,14 @@ def test_resumed_node_qps_match_bnb(instances, variant, N, sample):
             # the chain of ancestors, each resumed from its parent's slot (slot j = depth j)
             slot = -1
             for k in range(len(prefix)):
-                st, _, _, cnt, iq, nea, _ = nodes.node_qp(full, k, slot, *args)
+                st, v_k, _, cnt, iq, nea, _ = nodes.node_qp(full, k, slot, *args, np.inf)
                 if st != OPTIMAL:
                     break
-                nodes.save(slots, k, args[-2], w, iq, nea, cnt)
+                nodes.save(slots, k, args[-2], w, iq, nea, cnt, v_k)
                 slot = k
             else:
-                st, v, _, _, _, _, _ = nodes.node_qp(full, len(prefix), slot, *args)
-                cold, v_cold, _, _, _, _, _ = nodes.node_qp(full, len(prefix), -1, *args)
+                st, v, _, _, _, _, _ = nodes.node_qp(full, len(prefix), slot, *args, np.inf)
+                cold, v_cold, _, _, _, _, _ = nodes.node_qp(full, len(prefix), -1, *args, np.inf)
                 assert st in (OPTIMAL, INFEASIBLE) and st == cold, prefix
                 counts["resumed"] += 1
             qp = tree.node(prefix) if len(prefix) < N else tree.leaf(prefix, "lifted")
@@ -711,12 +711,12 @@ def test_resume_adds_rows_and_equalities_to_a_solved_qp():
         out = np.empty(n + 1, dtype=np.int64)
         none = np.empty(0, dtype=np.int64)
         Cs = activeset.sparse_rows(C)
-        st0, _, _, _, iq, nea = activeset._solve_in(H, J0, f, Cs, d, tol, rows, m_old, eq, w, none, 0, out, JT, R,
-                                                    dv, z, r, u, act, act_flag, norm)
+        st0, v0, _, _, iq, nea = activeset._solve_in(H, J0, f, Cs, d, tol, rows, m_old, eq, w, none, 0, out, JT, R,
+                                                     dv, z, r, u, act, act_flag, norm, np.inf)
         if st0 != OPTIMAL:
             continue
         st, v, _, _, _, _ = activeset.resume(H, f, Cs, d, tol, rows, m_old, k, eq, w, out, JT, R, dv, z, r, u, act,
-                                             act_flag, norm, iq, nea)
+                                             act_flag, norm, iq, nea, v0, np.inf)
         order = np.concatenate([np.flatnonzero(eq), np.flatnonzero(~eq)])
         st_cold, v_cold, w_cold, _ = _ours(H, f, C[order], d[order], int(eq.sum()))
         ok, ref = _clarabel(H, f, C[order], d[order], int(eq.sum()))
@@ -728,3 +728,60 @@ def test_resume_adds_rows_and_equalities_to_a_solved_qp():
         else:
             seen["infeasible"] += 1
     assert min(seen.values()) > 10
+
+
+def test_a_qp_stopped_at_its_cap_is_bounded_and_resumes_to_its_optimum():
+    """A solve with a value ``cap`` stops with USER_LIMIT once its dual value reaches it: the value
+    returned lies between the cap and the optimum (a lower bound, as the search uses it), and the
+    state left behind resumes (no new rows) to the optimum or the infeasibility of an uncapped
+    solve (random QPs, Clarabel's verdict beside)."""
+    from hybridmpc.methods.bnb import activeset
+
+    rng = np.random.default_rng(12)
+    seen = {"stopped": 0, "stopped, infeasible": 0, "not stopped": 0}
+    for _ in range(300):
+        n = int(rng.integers(2, 12))
+        H = _random_spd(rng, n)
+        J0 = factor(H)
+        f = 3.0 * rng.standard_normal(n)
+        m = int(rng.integers(1, 3 * n))
+        C = rng.standard_normal((m, n))
+        d = rng.standard_normal(m)
+        eq = np.zeros(m, dtype=np.bool_)
+        eq[:int(rng.integers(0, min(n, m)))] = True
+        tol = _tol(C)
+        rows = np.arange(m, dtype=np.int64)
+        Cs = activeset.sparse_rows(C)
+        none = np.empty(0, dtype=np.int64)
+
+        def solve(cap):
+            JT, R, dv, z, r, u, act, act_flag, _, norm = ws = activeset.workspace(n, m)
+            w, out = np.empty(n), np.empty(n + 1, dtype=np.int64)
+            res = activeset._solve_in(H, J0, f, Cs, d, tol, rows, m, eq, w, none, 0, out, JT, R, dv, z, r, u, act,
+                                      act_flag, norm, cap)
+            return res, ws, w, out
+
+        (st_ref, v_ref, *_), _, _, _ = solve(np.inf)
+        ok, ref = _clarabel(H, f, C, d, int(eq.sum()))
+        assert (st_ref == OPTIMAL) == ok
+        unconstrained = -0.5 * f @ np.linalg.solve(H, f)
+        top = v_ref if ok else unconstrained + 10.0 * (1.0 + abs(unconstrained))
+        cap = unconstrained + rng.uniform(0.05, 0.95) * (top - unconstrained)
+        (st, v, _, _, iq, nea), ws, w, out = solve(cap)
+        if st != USER_LIMIT:
+            assert st == st_ref and (st != OPTIMAL or v == pytest.approx(v_ref, rel=1e-9, abs=1e-9))
+            seen["not stopped"] += 1
+            continue
+        assert v >= cap and (not ok or v <= v_ref + 1e-9 * (1.0 + abs(v_ref)))
+        assert v == pytest.approx(0.5 * w @ H @ w + f @ w, rel=1e-12, abs=1e-12)
+        JT, R, dv, z, r, u, act, act_flag, _, norm = ws
+        st2, v2, _, _, _, _ = activeset.resume(H, f, Cs, d, tol, rows, m, m, eq, w, out, JT, R, dv, z, r, u, act,
+                                               act_flag, norm, iq, nea, v, np.inf)
+        assert st2 == st_ref
+        if ok:
+            assert v2 == pytest.approx(v_ref, rel=1e-8, abs=1e-8)
+            _assert_feasible(C, d, tol, int(eq.sum()), w)
+            seen["stopped"] += 1
+        else:
+            seen["stopped, infeasible"] += 1
+    assert min(seen.values()) > 10, seen

@@ -36,7 +36,7 @@ import numpy as np
 from numba import njit
 
 from .._compile import FASTMATH
-from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR
+from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 from .gisteps import DEP_TOL, R_TOL, _add_row, _drop_constraint, _full_step, _main_loop, _objective, _project, row_dot
 
 __all__ = ["DEP_TOL", "factor", "solve_qp", "solve_qp_warm", "sparse_rows", "workspace", "resume"]
@@ -201,7 +201,7 @@ def _solve(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out):
     for i in range(neq):
         eqrow[i] = True
     status, value, it, n_active, _, _ = _solve_in(H, J0, f, sparse_rows(C), d, tol, rows, k, eqrow, w, guess,
-                                                  n_guess, active_out, JT, R, dv, z, r, u, act, active, norm)
+                                                  n_guess, active_out, JT, R, dv, z, r, u, act, active, norm, np.inf)
     return status, value, it, n_active
 
 
@@ -223,7 +223,7 @@ def _norms(Cs, rows, lo, hi, norm, d, tol, eqrow):
 
 @njit(cache=True, fastmath=FASTMATH, _nrt=False)
 def _solve_in(H, J0, f, Cs, d, tol, rows, k, eqrow, w, guess, n_guess, active_out, JT, R, dv, z, r, u, act,
-              active, norm):
+              active, norm, cap):
     """The cold solve in the caller's work arrays (:func:`workspace`), ``Cs`` the rows of the table
     compressed (:func:`sparse_rows`): the QP of the positions
     ``rows[:k]``, equalities where ``eqrow[:k]``; returns ``(status, value, iterations, n_active,
@@ -339,21 +339,22 @@ def _solve_in(H, J0, f, Cs, d, tol, rows, k, eqrow, w, guess, n_guess, active_ou
         for j in range(nea, iq):
             u[j] = max(u[j], 0.0)
 
-    status, iq, it = _main_loop(Cs, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, u, act, active, iq, nea,
-                                it, max_iter)
-    return _finish(H, f, rows, w, act, active_out, status, iq, nea, it)
+    value = _objective(H, f, w) if cap < inf else 0.0
+    return _loop_and_finish(H, f, Cs, d, tol, rows, k, eqrow, w, active_out, JT, R, dv, z, r, u, act, active, norm,
+                            iq, nea, it, max_iter, value, cap)
 
 
 @njit(cache=True, fastmath=FASTMATH, _nrt=False)
 def resume(H, f, Cs, d, tol, rows, k_old, k, eqrow, w, active_out, JT, R, dv, z, r, u, act, active, norm, iq,
-           nea):
+           nea, value, cap):
     """Solve the QP of ``rows[:k]`` from the final state of the QP of ``rows[:k_old]`` (its
     ``JT``, ``R``, ``u``, ``act[:iq]``, ``w``, as :func:`_solve_in` or this function leave them):
     a dual warm start. That state minimises the objective over its active set with non-negative
     inequality multipliers -- a valid start for the Goldfarb-Idnani method on any QP with more
     rows. The new equalities (``eqrow``) are made active first (steps of the main loop, which may
     drop active inequalities on the way; once active an equality is never dropped, its
-    multiplier free), then the main loop runs over all rows. Returns as :func:`_solve_in`.
+    multiplier free), then the main loop runs over all rows, stopped at the value ``cap``
+    (``value``: the objective at that state). Returns as :func:`_solve_in`.
 
     In the branch and bound a child's rows are its parent's and those of its new exact stage
     (:func:`.tree.nested_blocks`), so a child costs the few steps its stage needs instead of
@@ -374,12 +375,30 @@ def resume(H, f, Cs, d, tol, rows, k_old, k, eqrow, w, active_out, JT, R, dv, z,
             continue
         r_ = rows[i]
         v = row_dot(Cs, r_, w) - d[r_]
-        status, iq, it = _add_row(Cs, d, tol, w, JT, R, dv, z, r, u, act, active, eqrow, iq, nea, i, r_,
-                                  -1.0 if v < 0.0 else 1.0, it, max_iter)
+        status, iq, it, gain = _add_row(Cs, d, tol, w, JT, R, dv, z, r, u, act, active, eqrow, iq, nea, i, r_,
+                                        -1.0 if v < 0.0 else 1.0, it, max_iter)
         if status != OPTIMAL:
             return status, inf, it, 0, iq, nea
-    status, iq, it = _main_loop(Cs, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, u, act, active, iq, nea,
-                                it, max_iter)
+        value += gain
+    return _loop_and_finish(H, f, Cs, d, tol, rows, k, eqrow, w, active_out, JT, R, dv, z, r, u, act, active, norm,
+                            iq, nea, it, max_iter, value, cap)
+
+
+@njit(cache=True, fastmath=FASTMATH, _nrt=False)
+def _loop_and_finish(H, f, Cs, d, tol, rows, k, eqrow, w, active_out, JT, R, dv, z, r, u, act, active, norm, iq,
+                     nea, it, max_iter, value, cap):
+    """The main loop from the current state (objective ``value``), stopped at the value ``cap``
+    (:func:`.gisteps._main_loop`; ``inf``: none), then :func:`_finish`. The carried value is
+    checked by the objective itself before the stop is reported (a stop on round-off goes on); a
+    stopped solve returns USER_LIMIT and the value it reached, a lower bound on the QP's."""
+    while True:
+        status, iq, it, value = _main_loop(Cs, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, u, act, active, iq,
+                                           nea, it, max_iter, value, cap)
+        if status != USER_LIMIT:
+            break
+        value = _objective(H, f, w)
+        if value >= cap:
+            return USER_LIMIT, value, it, 0, iq, nea
     return _finish(H, f, rows, w, act, active_out, status, iq, nea, it)
 
 

@@ -35,7 +35,7 @@ import numpy as np
 from numba import njit
 
 from .._compile import FASTMATH
-from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR
+from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 
 #: A new constraint is linearly dependent on the active ones when the part of ``J' a`` outside the
 #: active range is at most this fraction of ``|J' a|`` (``|a|`` in the ``H^{-1}`` norm).
@@ -200,11 +200,17 @@ def _objective(H, f, w):
 
 
 @njit(cache=True, fastmath=FASTMATH, _nrt=False)
-def _main_loop(Cs, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, u, act, active, iq, nea, it, max_iter):
-    """The Goldfarb-Idnani main loop: add the most violated row until none is; ``(status, iq, it)``.
+def _main_loop(Cs, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, u, act, active, iq, nea, it, max_iter, value,
+               cap):
+    """The Goldfarb-Idnani main loop: add the most violated row until none is; ``(status, iq, it,
+    value)``.
 
     The violation of an inactive equality is ``|C_r w - d_r|`` (made active with the sign of its
     residual); of an inequality ``C_r w - d_r``; scored per unit ``|C_r|`` above ``tol_r``.
+    ``value`` is the objective at ``w`` on entry, carried over the steps (:func:`_add_row`'s
+    gains). Every iterate minimises the objective over its active rows, so its value is a lower
+    bound on the QP's (it only grows): once it reaches ``cap`` the loop stops with USER_LIMIT, the
+    state left valid for another call (the caller may prune the QP, or resume it later).
     """
     n = w.shape[0]
     while True:
@@ -227,18 +233,23 @@ def _main_loop(Cs, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, u, act, act
                     ip = i
                     sign = sg
         if ip < 0:
-            return OPTIMAL, iq, it
-        status, iq, it = _add_row(Cs, d, tol, w, JT, R, dv, z, r, u, act, active, eqrow, iq, nea, ip, rows[ip],
-                                  sign, it, max_iter)
+            return OPTIMAL, iq, it, value
+        status, iq, it, gain = _add_row(Cs, d, tol, w, JT, R, dv, z, r, u, act, active, eqrow, iq, nea, ip,
+                                        rows[ip], sign, it, max_iter)
         if status != OPTIMAL:
-            return status, iq, it
+            return status, iq, it, value
+        value += gain
+        if value >= cap:
+            return USER_LIMIT, iq, it, value
 
 
 @njit(cache=True, fastmath=FASTMATH, _nrt=False)
 def _add_row(Cs, d, tol, w, JT, R, dv, z, r, u, act, active, eqrow, iq, nea, ip, rp, sign, it, max_iter):
     """Step 2 of Goldfarb-Idnani: make position ``ip`` (row ``rp`` as ``sign (C_rp w - d_rp) <= 0``)
     active, moving along ``z`` (primal) and / or the multipliers, dropping the active
-    inequalities whose multipliers reach zero on the way; ``(status, iq, it)``.
+    inequalities whose multipliers reach zero on the way; ``(status, iq, it, gain)``, ``gain`` the
+    objective's increase, ``t z'a (t / 2 + u_a)`` per step of length ``t`` (Goldfarb and Idnani
+    1983, step 2(c); ``u_a`` the new row's multiplier before the step).
 
     Active equalities (``eqrow``) never block or drop (their multipliers are free). An
     equality that cannot be added (dependent on the active rows, none of which may drop) is
@@ -249,10 +260,11 @@ def _add_row(Cs, d, tol, w, JT, R, dv, z, r, u, act, active, eqrow, iq, nea, ip,
     sp = sign * (d[rp] - row_dot(Cs, rp, w))  # a'w + sign d_rp with the normal a = -sign C_rp
     u[iq] = 0.0
     act[iq] = ip
+    gain = 0.0
     while True:
         it += 1
         if it > max_iter:
-            return SOLVER_ERROR, iq, it
+            return SOLVER_ERROR, iq, it, gain
         free, tot = _project(JT, Cs, rp, -sign, iq, R, dv, z, r)
         dependent = iq >= n or free <= DEP_TOL * DEP_TOL * tot
         # dual step length: the first active inequality whose multiplier reaches zero
@@ -281,8 +293,8 @@ def _add_row(Cs, d, tol, w, JT, R, dv, z, r, u, act, active, eqrow, iq, nea, ip,
             if eqrow[ip] and abs(sp) <= tol[rp]:
                 u[iq] = 0.0
                 act[iq] = -1
-                return OPTIMAL, iq, it  # an implied equality
-            return INFEASIBLE, iq, it
+                return OPTIMAL, iq, it, gain  # an implied equality
+            return INFEASIBLE, iq, it, gain
         if t2 == inf:
             # step in the dual space only, then drop the blocking row
             for j in range(iq):
@@ -293,6 +305,7 @@ def _add_row(Cs, d, tol, w, JT, R, dv, z, r, u, act, active, eqrow, iq, nea, ip,
             iq = _drop_constraint(JT, R, act, u, iq, l)
             continue
         t = t1 if t1 < t2 else t2
+        gain += t * free * (0.5 * t + u[iq])
         for j in range(n):
             w[j] += t * z[j]
         for j in range(iq):
@@ -303,7 +316,7 @@ def _add_row(Cs, d, tol, w, JT, R, dv, z, r, u, act, active, eqrow, iq, nea, ip,
             # full step: row ip becomes active
             active[ip] = True
             iq = _add_constraint(JT, R, dv, iq)
-            return OPTIMAL, iq, it
+            return OPTIMAL, iq, it, gain
         # partial step: drop the blocking row and go on towards row ip
         active[act[l]] = False
         iq = _drop_constraint(JT, R, act, u, iq, l)

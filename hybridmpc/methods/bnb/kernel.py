@@ -34,6 +34,9 @@ __all__ = ["search", "HAS_CLOCK", "CLOCK_ID", "GUESS_AFTER", "SLOT_BYTES", "comp
 
 #: Under a time limit, guessed leaves (an early feasible answer) start at this node.
 GUESS_AFTER = 8
+#: A node's QP is deferred once its dual value passes the next node's bound by this fraction of it
+#: (``docs/bnb.md``, "Search"; 0 deferred some nodes 3-4 times on ``humanoid_walls``).
+DEFER_MARGIN = 0.25
 #: Memory the search may keep for the final states of node QPs (children resume from their
 #: parent's; beyond it a child is solved cold from its parent's active set).
 SLOT_BYTES = 1 << 25
@@ -123,8 +126,9 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
     Returns ``(code, best_sequence, best_w, best_value, stats)``: ``code`` OPTIMAL, USER_LIMIT,
     INFEASIBLE (no feasible sequence) or SOLVER_ERROR (:mod:`hybridmpc.status`); ``best_w`` the
     lifted minimizer of the best leaf (its first N nu entries are the inputs, stage by stage); ``stats`` =
-    [nodes, n_qp, child_pruned, root_bound, first_ub, iterations] (``iterations``: the
-    Goldfarb-Idnani steps of all its QPs).
+    [nodes, n_qp, child_pruned, root_bound, first_ub, iterations, deferred] (``iterations``: the
+    Goldfarb-Idnani steps of all its QPs; ``deferred``: node QPs stopped at the next node's
+    bound and pushed back).
 
     Every node QP runs over the rows of :func:`.tree.nested_blocks`, so a node's QP resumes from
     the final state of its parent's (:mod:`.nodes`: kept in a slot until its last child has
@@ -180,6 +184,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
     n_qp = 0
     n_iter = 0
     child_pruned = 0
+    deferred = 0
     root_bound = np.nan
     # the final states of expanded nodes' QPs, for their children to resume from (within slot_bytes)
     slot_cap = 16
@@ -198,12 +203,12 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
         solved.add(code)
         st, value, _, _, _, _, it = node_qp(seeds[s], N, -1, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
                                             common, term, relax, region, gap, blk, rows, eqrow, w, active, 0, active,
-                                            ws, slots)
+                                            ws, slots, cut - offset)
         n_qp += 1
         n_iter += it
         if st == SOLVER_ERROR:
             return SOLVER_ERROR, best_seq, best_w, best_value, np.array([nodes, n_qp, child_pruned, root_bound,
-                                                                         np.inf, n_iter])
+                                                                         np.inf, n_iter, 0.0])
         if st == OPTIMAL and value + offset < best_value:
             best_value = value + offset
             _copy(seeds[s], best_seq, N)
@@ -234,19 +239,28 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
         if time_limit > 0.0 and _seconds(clock_id, stamp) - t_start > time_limit:
             code_out = USER_LIMIT
             break
-        nodes += 1
         prefix = tab[node]  # (the prefix is its first k entries)
-        k, ps = prefix[N], prefix[N + 1]
+        k, ps, n_guess = prefix[N], prefix[N + 1], prefix[N + 2]
+        new = n_guess >= 0  # (a deferred node, n_guess -1, was counted when first popped)
+        if new:
+            nodes += 1
+        else:
+            n_guess = 0
         if k == N:
             code = _code(prefix, N, nm)
             if code in solved:
                 n_free = release(sinfo, ps, free, n_free)
                 continue
             solved.add(code)
+        # an inner node's QP stops once its dual value passes the next node's bound (then it is
+        # deferred: pushed back with that value, its state kept in a slot), a leaf's at the cut
+        qcap = cut
+        if new and k < N and len(heap) > 0 and (n_free > 0 or n_slots < max_slots):
+            qcap = min(cut, heap[0][0] + DEFER_MARGIN * abs(heap[0][0]))
         st, value, n_act, cnt, iq, nea, it = node_qp(prefix, k, ps, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol,
                                                      scale, common, term, relax, region, gap, blk, rows, eqrow, w,
-                                                     guesses[node], prefix[N + 2], active, ws, slots)
-        n_qp += 1
+                                                     guesses[node], n_guess, active, ws, slots, qcap - offset)
+        n_qp += new
         n_iter += it
         n_free = release(sinfo, ps, free, n_free)
         if st == SOLVER_ERROR:
@@ -259,15 +273,18 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                 _copy(w, best_w, n)
                 cut = best_value - prune_tol * max(1.0, abs(best_value))
             continue
-        if st != OPTIMAL:
+        if st == USER_LIMIT and qcap == cut:
+            continue  # its bound reached the incumbent's
+        if st != OPTIMAL and st != USER_LIMIT:
             continue
         value += offset
-        _copy(active, node_active, n_act)
-        if np.isnan(root_bound):
-            root_bound = value
         if value >= cut:
             continue
-        # keep the node's final state for its children (and its matched leaf)
+        if st == OPTIMAL:
+            _copy(active, node_active, n_act)
+            if np.isnan(root_bound):
+                root_bound = value
+        # keep the node's final state for its children (and its matched leaf), or for itself
         ms = -1
         if n_free > 0:
             n_free -= 1
@@ -283,7 +300,23 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
             ms = n_slots
             n_slots += 1
         if ms >= 0:
-            save(slots, ms, ws, w, iq, nea, cnt)
+            save(slots, ms, ws, w, iq, nea, cnt, value - offset)
+        if st == USER_LIMIT:  # deferred (a slot was free: qcap < cut)
+            if used + 1 > cap:
+                cap *= 2
+                tab = _grown(tab, used, cap)
+                guesses = _grown(guesses, used, cap)
+                prefix = tab[node]
+            for q in range(N + 1):
+                tab[used, q] = prefix[q]
+            tab[used, N + 1] = ms
+            tab[used, N + 2] = -1
+            sinfo[ms, 3] = 1
+            order += 1
+            heapq.heappush(heap, (value, -order, used))
+            used += 1
+            deferred += 1
+            continue
         guess = nodes >= guess_after and best_value == np.inf
         realizable = match(w, xt, Xw, k, N, allowed, A, B, c, reg_ptr, Ex, Eu, e, modes, x_buf, xn_buf)
         guess_mode = modes[k]
@@ -297,7 +330,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                 _copy(w, wk, n)
                 st, leaf_value, _, _, _, _, it = node_qp(seq, N, ms, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol,
                                                          scale, common, term, relax, region, gap, blk, rows, eqrow,
-                                                         w, node_active, n_act, active, ws, slots)
+                                                         w, node_active, n_act, active, ws, slots, cut - offset)
                 n_qp += 1
                 n_iter += it
                 if st == SOLVER_ERROR:
@@ -350,7 +383,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
     if code_out == OPTIMAL and best_value == np.inf:
         code_out = INFEASIBLE
     return code_out, best_seq, best_w, best_value, np.array([nodes, n_qp, child_pruned, root_bound, first_ub,
-                                                             n_iter])
+                                                             n_iter, deferred])
 
 
 # ----------------------------------------------------------------------------------------------
@@ -418,17 +451,19 @@ def _compile_search(args) -> None:
     _pin(gisteps._drop_constraint, (F2, F2, I1, F1, i, i))
     _pin(gisteps._full_step, (F2, F2, F1, F1, F1, F1, F1, I1, f, i, i))
     _pin(gisteps._add_row, (Cs, F1, F1, F1, F2, F2, F1, F1, F1, F1, I1, B1, B1, i, i, i, i, f, i, i))
-    _pin(gisteps._main_loop, (Cs, F1, F1, I1, i, B1, F1, F1, F2, F2, F1, F1, F1, F1, I1, B1, i, i, i, i))
+    _pin(gisteps._main_loop, (Cs, F1, F1, I1, i, B1, F1, F1, F2, F2, F1, F1, F1, F1, I1, B1, i, i, i, i, f, f))
     _pin(activeset._norms, (Cs, I1, i, i, F1, F1, F1, B1))
     _pin(activeset._finish, (H, F1, I1, F1, I1, I1, i, i, i, i))
-    _pin(activeset._solve_in, (H, J0, F1, Cs, F1, F1, I1, i, B1, F1, I1, i, I1, F2, F2, F1, F1, F1, F1, I1, B1, F1))
-    _pin(activeset.resume, (H, F1, Cs, F1, F1, I1, i, i, B1, F1, I1, F2, F2, F1, F1, F1, F1, I1, B1, F1, i, i))
+    _pin(activeset._loop_and_finish, (H, F1, Cs, F1, F1, I1, i, B1, F1, I1, F2, F2, F1, F1, F1, F1, I1, B1, F1, i, i,
+                                      i, i, f, f))
+    _pin(activeset._solve_in, (H, J0, F1, Cs, F1, F1, I1, i, B1, F1, I1, i, I1, F2, F2, F1, F1, F1, F1, I1, B1, F1, f))
+    _pin(activeset.resume, (H, F1, Cs, F1, F1, I1, i, i, B1, F1, I1, F2, F2, F1, F1, F1, F1, I1, B1, F1, i, i, f, f))
     ws = nbt.Tuple((F2, F2, F1, F1, F1, F1, I1, B1, F1))
-    slots = nbt.Tuple((F3, F3, F2, F2, I2, I2))
+    slots = nbt.Tuple((F3, F3, F2, F2, I2, I2, F1))
     _pin(nodes.slot_arrays, (i, i))
     _pin(nodes.grow_slots, (slots, i, i))
     _pin(nodes.release, (I2, i, I1, i))
     _pin(nodes.node_qp, (I1, i, i, i, H, J0, F1, Cs, F1, F1, T["blocks"], F1, T["ftol"], f,
                          T["common"], T["term"], T["relax"], T["region"], T["gap"], I1, I1, B1, F1, I1, i, I1, ws,
-                         slots))
+                         slots, f))
     _SEARCH.compile(sig)

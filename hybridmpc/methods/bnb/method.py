@@ -293,7 +293,9 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         number of allowed prefixes, every one popped at most once; :attr:`_Tree.node_bound`),
         ``regularization`` (``docs/bnb.md``), ``leaves``, ``qp_iterations`` (the Goldfarb-Idnani
         steps -- constraint additions and drops -- of the compiled search's QPs; None from the
-        Python engine, whose QPs DAQP solves), ``engine``.
+        Python engine, whose QPs DAQP solves), ``deferred`` (node QPs of the compiled search
+        stopped once their dual value passed the next node's bound and pushed back, resumed if
+        popped again; None from the Python engine), ``engine``.
 
     Raises
     ------
@@ -358,7 +360,7 @@ def _conclude(problem: HorizonProblem, tree: _Tree, theta: np.ndarray, out: "Out
     extra = {"nodes": out.nodes, "child_pruned": out.child_pruned, "lower_bound": out.root_bound,
              "qp_value": out.value, "incumbent_value": out.first_ub, "node_bound": tree.node_bound,
              "regularization": tree.tables.regularization,
-             "leaves": leaf_kind, "qp_iterations": out.iterations, "engine": engine}
+             "leaves": leaf_kind, "qp_iterations": out.iterations, "deferred": out.deferred, "engine": engine}
     try:
         sol = finish(problem, theta, out.inputs, out.sequence, method="bnb", solver=out.solver, status=out.status,
                      solve_time=elapsed, n_sequences=tree.n_sequences, n_qp=out.n_qp, extra=extra)
@@ -388,7 +390,7 @@ def _search_compiled(tree: _Tree, theta: np.ndarray, seeds: list, max_nodes: int
     code, seq, w, value, stats = kernel.search(*head, *tree.kernel_args)
     if code == SOLVER_ERROR or code == INFEASIBLE:
         return None  # the Python search decides
-    nodes, n_qp, child_pruned, root, first_ub, iterations = stats.tolist()
+    nodes, n_qp, child_pruned, root, first_ub, iterations, deferred = stats.tolist()
     root = None if root != root else root
     sequence = inputs = None
     solver = ACTIVESET
@@ -404,4 +406,4 @@ def _search_compiled(tree: _Tree, theta: np.ndarray, seeds: list, max_nodes: int
             n_qp += 1
             solver = f"{ACTIVESET}+{backend}"
     return _search().Outcome(NAMES[code], sequence, inputs, value, int(nodes), int(n_qp), int(child_pruned), root,
-                             first_ub, solver, int(iterations))
+                             first_ub, solver, int(iterations), int(deferred))

@@ -26,7 +26,7 @@ __all__ = ["node_qp", "save", "slot_arrays", "grow_slots", "release"]
 
 @njit(cache=True, fastmath=FASTMATH, _nrt=False)
 def node_qp(prefix, k, slot, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale, common, term, relax, region, gap,
-             blk, rows, eqrow, w, guess, n_guess, active, ws, slots):
+            blk, rows, eqrow, w, guess, n_guess, active, ws, slots, cap):
     """Solve the QP of the node ``prefix[:k]`` (a leaf when ``k == N``) over the rows of
     :func:`nested_blocks`: ``(status, value, n_active, n_rows, iq, nea, iterations)``.
 
@@ -35,6 +35,10 @@ def node_qp(prefix, k, slot, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
     unconstrained minimiser, ``guess[:n_guess]`` (global row ids, e.g. the parent's active set)
     taken as active first. The active inequalities of the optimum are written to ``active``;
     ``iq``, ``nea`` describe the final state left in ``ws`` (:func:`save`).
+
+    The solve stops with USER_LIMIT once its dual value reaches ``cap`` (``inf``: never), ``value``
+    then the lower bound it reached; the state left in ``ws`` is valid, and the QP goes on where it
+    stopped when resumed from a slot it was saved in (no new rows).
     """
     JT, R, dv, z, r, u, act, act_flag, norm = ws
     nb = nested_blocks(prefix, k, N, common, term, relax, region, gap, blk)
@@ -49,9 +53,9 @@ def node_qp(prefix, k, slot, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
             cnt += 1
     if slot < 0:
         st, value, it, n_act, iq, nea = activeset._solve_in(H, J0, f, Cs, d, tol, rows, cnt, eqrow, w, guess, n_guess,
-                                                           active, JT, R, dv, z, r, u, act, act_flag, norm)
+                                                           active, JT, R, dv, z, r, u, act, act_flag, norm, cap)
         return st, value, n_act, cnt, iq, nea, it
-    sJT, sR, sw, su, sact, sinfo = slots
+    sJT, sR, sw, su, sact, sinfo, sval = slots
     iq, nea, k_old = sinfo[slot, 0], sinfo[slot, 1], sinfo[slot, 2]
     n = w.shape[0]
     for i in range(n):
@@ -67,15 +71,15 @@ def node_qp(prefix, k, slot, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
         u[i] = 0.0
         act[i] = -1
     st, value, it, n_act, iq, nea = activeset.resume(H, f, Cs, d, tol, rows, k_old, cnt, eqrow, w, active, JT, R, dv,
-                                                    z, r, u, act, act_flag, norm, iq, nea)
+                                                    z, r, u, act, act_flag, norm, iq, nea, sval[slot], cap)
     return st, value, n_act, cnt, iq, nea, it
 
 
 @njit(cache=True, fastmath=FASTMATH, _nrt=False)
-def save(slots, slot, ws, w, iq, nea, cnt):
-    """Keep the final state of the last QP (``ws``, ``w``) in ``slots[slot]``."""
+def save(slots, slot, ws, w, iq, nea, cnt, value):
+    """Keep the final state of the last QP (``ws``, ``w``; its objective ``value``) in ``slots[slot]``."""
     JT, R, dv, z, r, u, act, act_flag, norm = ws
-    sJT, sR, sw, su, sact, sinfo = slots
+    sJT, sR, sw, su, sact, sinfo, sval = slots
     n = w.shape[0]
     for i in range(n):
         sw[slot, i] = w[i]
@@ -90,32 +94,37 @@ def save(slots, slot, ws, w, iq, nea, cnt):
     sinfo[slot, 1] = nea
     sinfo[slot, 2] = cnt
     sinfo[slot, 3] = 0  # children that will resume from it
+    sval[slot] = value
 
 
 @njit(cache=True, fastmath=FASTMATH)
 def slot_arrays(cap, n):
-    """``cap`` slots for the final states of node QPs with ``n`` variables."""
+    """``cap`` slots for the final states of node QPs with ``n`` variables: ``(JT, R, w, u, act,
+    info, value)``, ``info`` = [iq, nea, rows, children that will resume from it]."""
     return (np.empty((cap, n, n)), np.empty((cap, n, n)), np.empty((cap, n)), np.empty((cap, n + 1)),
-            np.empty((cap, n + 1), dtype=np.int64), np.zeros((cap, 4), dtype=np.int64))
+            np.empty((cap, n + 1), dtype=np.int64), np.zeros((cap, 4), dtype=np.int64), np.empty(cap))
 
 
 @njit(cache=True, fastmath=FASTMATH)
 def grow_slots(slots, cap, n):
-    """The slots with twice the capacity, the first ``cap`` copied."""
+    """The slots with twice the capacity, the first ``cap`` copied (their used parts)."""
     new = slot_arrays(2 * cap, n)
-    sJT, sR, sw, su, sact, sinfo = slots
-    nJT, nR, nw, nu_, nact, ninfo = new
+    sJT, sR, sw, su, sact, sinfo, sval = slots
+    nJT, nR, nw, nu_, nact, ninfo, nval = new
     for q in range(cap):
+        iq = sinfo[q, 0]
         for i in range(n):
             nw[q, i] = sw[q, i]
             for j in range(n):
                 nJT[q, i, j] = sJT[q, i, j]
-                nR[q, i, j] = sR[q, i, j]
-        for i in range(n + 1):
+        for i in range(iq):
             nu_[q, i] = su[q, i]
             nact[q, i] = sact[q, i]
+            for j in range(iq):
+                nR[q, i, j] = sR[q, i, j]
         for i in range(4):
             ninfo[q, i] = sinfo[q, i]
+        nval[q] = sval[q]
     return new
 
 

@@ -267,6 +267,7 @@ class Outcome:
     first_ub: float
     solver: str
     iterations: int | None = None  # the Goldfarb-Idnani steps of the compiled search's QPs
+    deferred: int | None = None  # its node QPs stopped at the next node's bound and pushed back
 
 
 def search_python(tree, step: Step, seeds: list, max_nodes: int | None, deadline: float | None, leaf_kind: str,
