@@ -290,6 +290,34 @@ def test_engines_choose_the_same_sequence(kind, kwargs):
                 assert problem.evaluate(x0, u_prev, co.inputs).cost == pytest.approx(py.cost, rel=1e-9, abs=1e-12)
 
 
+def test_deferred_node_qps_keep_the_nodes_and_the_answer():
+    """Node QPs stopped at the next key and pushed back (``extra['deferred']``): on
+    ``humanoid_walls`` at N = 10 (infeasible children in its dives) the compiled search defers,
+    pops the same nodes as the search without slots (nothing deferred there) and finds the same
+    optimum as it and as the Python engine (DAQP, every QP to the end)."""
+    from hybridmpc.bench.problems import make_problem, sample_instances
+    from hybridmpc.methods.bnb import kernel
+    from hybridmpc.methods.bnb.method import PRUNE_TOL, _tree
+
+    problem = make_problem("exact", 10, "humanoid_walls")
+    unit = problem.unit
+    tree = _tree(problem.working_at(unit))
+    deferred = 0
+    for inst in sample_instances(5, problem="humanoid_walls")[1:]:
+        co = problem.solve(inst.x0, inst.u_prev, method="bnb", engine="compiled")
+        py = problem.solve(inst.x0, inst.u_prev, method="bnb", engine="python")
+        assert co.extra["engine"] == "compiled" and co.cost == pytest.approx(py.cost, rel=1e-9)
+        assert co.extra["deferred"] >= 0 and py.extra["deferred"] is None
+        deferred += co.extra["deferred"]
+        theta = problem.theta(inst.x0, inst.u_prev) / unit
+        runs = [kernel.search(theta, tree.no_seeds, 0, 0.0, 1 << 62, PRUNE_TOL, kernel.CLOCK_ID, slot_bytes,
+                              *tree.kernel_args) for slot_bytes in (kernel.SLOT_BYTES, 0)]
+        (code_a, seq_a, _, value_a, stats_a), (code_b, seq_b, _, value_b, stats_b) = runs
+        assert code_a == code_b == 0 and np.array_equal(seq_a, seq_b) and value_a == pytest.approx(value_b, rel=1e-10)
+        assert stats_b[6] == 0 and stats_a[0] == stats_b[0] == co.extra["nodes"]  # the same nodes popped
+    assert deferred > 0
+
+
 def _patched_search(monkeypatch, make):
     from hybridmpc.methods.bnb import kernel
 
