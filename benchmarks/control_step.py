@@ -6,7 +6,8 @@ Run: python benchmarks/control_step.py --out benchmarks/control_step     (about 
 Closed loop: for each horizon N, ``BnBController(seron2005(N))`` with the compiled step (the
 default) and with ``compiled=False`` (every step through ``problem.solve``), from the same seeded
 states (``hybridmpc.bench.suites.sample_instances``, the harness's) for ``--steps`` steps each,
-the two controllers interleaved state by state (``--rounds`` rounds). A step's time is the wall
+the two controllers interleaved state by state (``--rounds`` rounds), after one warm-up call
+each (as the harness's closed loops, ``hybridmpc.bench.worker``). A step's time is the wall
 time of the controller call (state in, input out); ``method_us`` is the method's own share
 (``info['method_time']``: the compiled step's whole call, or 'bnb''s ``solve_time`` on the full
 path). Open loop: ``BnBSolver(problem)(x0, u_prev)`` (the persistent solver, compiled step)
@@ -37,6 +38,9 @@ from hybridmpc.methods.bnb import BnBSolver
 def closed_loop(N: int, states: int, steps: int, rounds: int) -> pd.DataFrame:
     problem = hm.examples.seron2005(N)
     controllers = {"compiled": BnBController(problem), "full": BnBController(problem, compiled=False)}
+    first = sample_instances(1)[0]
+    for ctrl in controllers.values():  # a warm-up call each, as the harness's closed loops have
+        ctrl(np.array(first.x0), first.u_prev)
     rows = []
     for rnd in range(rounds):
         for inst in sample_instances(states):
