@@ -35,7 +35,10 @@ __all__ = ["search", "HAS_CLOCK", "CLOCK_ID", "GUESS_AFTER", "SLOT_BYTES", "comp
 #: Under a time limit, guessed leaves (an early feasible answer) start at this node.
 GUESS_AFTER = 8
 #: A node's QP is deferred once its dual value passes the next node's bound by this fraction of it
-#: (``docs/bnb.md``, "Search"; 0 deferred some nodes 3-4 times on ``humanoid_walls``).
+#: (``docs/bnb.md``, "Search"). Measured on the first 5 harness states at N = 10 (``BnBSolver``):
+#: 0 deferred twice as often on ``humanoid_walls`` (62 against 31) and 9 times as often on
+#: ``saturation`` (909 against 98) for the same Goldfarb-Idnani steps; 1 saved fewer steps
+#: (365 against 352 on ``humanoid_walls``, 365 against 346 on the paper's problem at N = 20).
 DEFER_MARGIN = 0.25
 #: Memory the search may keep for the final states of node QPs (children resume from their
 #: parent's; beyond it a child is solved cold from its parent's active set).
