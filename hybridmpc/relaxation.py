@@ -12,6 +12,12 @@ model that every allowed transition satisfies, so that a QP over relaxed stages 
   rows free;
 * a stage with one allowed mode is that mode exactly.
 
+Where the allowed modes of a backlash stage exclude the dead zone (the paper's restricted
+problem), the band is still the hull, but every true transition lies on one of its two edges:
+``s_j = u_j - v_j / m`` is ``r`` or ``l``, never between. :attr:`StageRelaxation.two_valued`
+says so; the lifted cost of method 'bnb' adds ``mu_j (s_j - l)(r - s_j)``, zero on both edges and
+positive inside the band (``hybridmpc.methods.bnb.tables``).
+
 Relaxations depend only on the system and the set of allowed modes; :func:`relaxation` keeps them
 per problem in ``problem.cache``.
 """
@@ -42,6 +48,10 @@ class StageRelaxation:
     (``nv`` of them) and ``Gx x_j + Gu u_j + Gv v_j <= g``. Every true transition of an allowed
     mode is such a transition for some ``v_j``, and mode ``i`` is the relaxed transition with
     ``v_j = S (A_i x_j + B_i u_j + c_i)``.
+
+    ``two_valued``: ``(du, dv, lo, hi)`` where the scalar ``s = du'u_j + dv'v_j`` is ``lo`` or ``hi``
+    in every allowed mode and lies in ``[lo, hi]`` in the relaxation (a backlash stage without
+    its dead zone: ``s = u - v/m``, ``{l, r}``); None otherwise.
     """
 
     nv: int
@@ -55,6 +65,7 @@ class StageRelaxation:
     g: np.ndarray
     S: np.ndarray
     kind: str
+    two_valued: tuple[np.ndarray, np.ndarray, float, float] | None = None
 
 
 def stage_relaxation(system: PWASystem, modes: Sequence[int]) -> StageRelaxation:
@@ -62,7 +73,8 @@ def stage_relaxation(system: PWASystem, modes: Sequence[int]) -> StageRelaxation
 
     * One allowed mode: that mode exactly (its dynamics and region), ``nv = 0``.
     * :class:`~hybridmpc.BacklashSystem`: the band ``m(u - r) <= v <= m(u - l)`` with
-      ``z+ = v`` and ``xi+ = A xi + B v`` (``nv = 1``); every mode of (3) satisfies it.
+      ``z+ = v`` and ``xi+ = A xi + B v`` (``nv = 1``); every mode of (3) satisfies it. Without
+      the dead zone among ``modes`` every transition is on an edge of the band (``two_valued``).
     * Any other PWA system: the directions ``K`` in which every allowed mode's successor agrees
       (``K x+ = K (A_i x + B_i u + c_i)`` for all ``i``) are kept as equalities, the remaining
       state rows ``s`` are free variables ``v = x+_s``; no inequality (``nv = len(s)``).
@@ -80,8 +92,12 @@ def stage_relaxation(system: PWASystem, modes: Sequence[int]) -> StageRelaxation
         Ax[1:, 1:] = plant.A
         Bv = np.concatenate([[1.0], plant.B])[:, None]
         Gx = np.zeros((2, nx))
+        edges = None
+        if BacklashSystem.DEADZONE - 1 not in modes:   # right (v = m(u - r)) or left (v = m(u - l)) only
+            edges = (np.ones(1), np.array([-1.0 / mm]), float(l), float(r))
         return StageRelaxation(1, Ax, np.zeros((nx, 1)), Bv, np.zeros(nx), Gx, np.array([[-mm], [mm]]),
-                               np.array([[1.0], [-1.0]]), np.array([-mm * l, mm * r]), np.eye(nx)[:1], "band")
+                               np.array([[1.0], [-1.0]]), np.array([-mm * l, mm * r]), np.eye(nx)[:1], "band",
+                               edges)
     K, switched = agreeing_directions([system.modes[i] for i in modes])
     # x+ = Tinv [K (A x + B u + c); v] with T = [K; E_s]
     Tinv = np.linalg.inv(np.vstack([K, np.eye(nx)[switched]]))

@@ -401,3 +401,45 @@ def test_node_bound_is_the_tree_size_and_bounds_every_search():
         assert st.info["path"] == "compiled" and st.solution.extra["node_bound"] == 364
         assert st.info["nodes"] <= st.solution.extra["node_bound"]
         x, u = problem.system.step(x, st.u), st.u
+
+
+def test_edge_terms_vanish_on_the_edges_and_raise_the_band(monkeypatch):
+    """Without the dead zone a backlash stage's transitions lie on the edges of its band
+    (``s_j = u_j - v_j / m`` is ``l`` or ``r``): the lifted cost gains ``mu_j (s_j - l)(r - s_j)``,
+    the cost itself on the edges, more inside, with a Hessian >= (1 - EDGE_SHARE) of the plain one;
+    the search then pops fewer nodes for the same optimum."""
+    from hybridmpc.methods.bnb import tables
+
+    N = 6
+    plain, restricted = examples.seron2005(N), examples.seron2005(N, restricted=True)
+    last_only = examples.seron2005(N).restricted(no_deadzone=False)
+    L0, L = tables.Lifted(plain), tables.Lifted(restricted)
+    assert L0.edge_mu.size == 0 and tables.Lifted(last_only).edge_mu.size == 1
+    assert L.edge_mu.shape == (N,) and np.all(L.edge_mu > 0)
+    bl = restricted.system.backlash
+    rng = np.random.default_rng(7)
+
+    def cost(lifted, w, t):
+        return 0.5 * w @ lifted.H @ w + w @ lifted.Kf @ t + t @ lifted.Yhat @ t
+
+    for _ in range(20):
+        t = np.concatenate([rng.normal(size=L.nt), [1.0]])
+        u = rng.normal(size=N)
+        s_edge = np.where(rng.random(N) < 0.5, bl.left, bl.right)
+        s_in = rng.uniform(bl.left, bl.right, N)
+        for s in (s_edge, s_in):
+            w = np.concatenate([u, bl.slope * (u - s)])
+            gain = cost(L, w, t) - cost(L0, w, t)
+            assert gain == pytest.approx(np.sum(L.edge_mu * (s - bl.left) * (bl.right - s)), abs=1e-9)
+        assert abs(cost(L, np.concatenate([u, bl.slope * (u - s_edge)]), t)
+                   - cost(L0, np.concatenate([u, bl.slope * (u - s_edge)]), t)) <= 1e-9
+    assert np.linalg.eigvalsh(L.H - (1 - tables.EDGE_SHARE) * L0.H)[0] >= -1e-9 * np.abs(L0.H).max()
+
+    from hybridmpc.bench.suites import sample_instances
+    states = [(inst.x0, inst.u_prev) for inst in sample_instances(6)]
+    with_edges = [examples.seron2005(10, restricted=True).solve(x0, u, method="bnb") for x0, u in states]
+    monkeypatch.setattr(tables, "EDGE_SHARE", 0.0)
+    without = [examples.seron2005(10, restricted=True).solve(x0, u, method="bnb") for x0, u in states]
+    for a, b in zip(with_edges, without):
+        assert a.cost == pytest.approx(b.cost, rel=1e-9)
+    assert sum(a.extra["nodes"] for a in with_edges) < 0.7 * sum(b.extra["nodes"] for b in without)

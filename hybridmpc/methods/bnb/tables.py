@@ -13,6 +13,14 @@ node only selects row blocks ``G zeta <= 0`` / ``= 0``:
 * per relaxed stage: the relaxation's rows (``relax[j]``),
 * the terminal equality (12) (``term``).
 
+Where a relaxed stage's transitions all lie on two parallel faces of its relaxation (the band of
+a backlash stage without the dead zone, :attr:`~hybridmpc.relaxation.StageRelaxation.two_valued`:
+``s_j = u_j - v_j / m`` is ``l`` or ``r``), the quadratic gains ``mu_j (s_j - l)(r - s_j)``: zero on
+every true trajectory, so every leaf's value is its cost (13), and positive inside the band, so
+a node's bound rises (a convexified binary constraint as in quadratic convex reformulation,
+Hammer & Rubin 1970, Billionnet & Elloumi 2007). The terms are concave; :func:`edge_weights`
+keeps the Hessian at least ``1 - EDGE_SHARE`` of itself.
+
 :class:`Lifted` builds those maps and blocks; :class:`Tables` packs them into the flat arrays
 that both engines read (the compiled search of :mod:`.kernel` and the Python driver of
 :mod:`.search`): one global row table ``C w <= / = Rt t`` and one table of rows without
@@ -36,6 +44,9 @@ _ZERO_ROW_TOL = 1e-12
 #: Regularization added on the null space of a singular lifted Hessian, relative to the largest
 #: eigenvalue of the cost's quadratic form in ``w``.
 REG_EPS = 1e-10
+#: Share of the lifted Hessian that the edge terms may take (:func:`edge_weights`): the Hessian
+#: with them is at least ``1 - EDGE_SHARE`` times the one without.
+EDGE_SHARE = 0.99
 
 
 def split(rows: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -64,12 +75,34 @@ def independent(E: np.ndarray, n: int) -> np.ndarray:
     return R
 
 
+def edge_weights(Mww: np.ndarray, A: np.ndarray, share: float = EDGE_SHARE) -> np.ndarray:
+    """Weights ``mu_j >= 0`` of concave terms ``-mu_j (A_j w)^2`` that keep ``Mww`` positive definite.
+
+    With ``kappa_j = 1 / (A_j Mww^-1 A_j')`` (the largest weight of term ``j`` alone) and ``c`` the
+    largest factor with ``c sum_j kappa_j A_j'A_j <= Mww``, ``mu_j = share c kappa_j`` gives
+    ``Mww - sum_j mu_j A_j'A_j >= (1 - share) Mww``.
+
+    Parameters
+    ----------
+    Mww : (n, n) positive definite matrix
+    A : (k, n) rows ``A_j`` (none zero)
+    share : float in [0, 1)
+    """
+    Mi = np.linalg.inv(Mww)
+    kappa = 1.0 / np.einsum("ij,ij->i", A, A @ Mi)
+    L = np.linalg.cholesky(Mi)                       # Mi = L L'
+    S = (A @ L) * np.sqrt(kappa)[:, None]
+    c = 1.0 / np.linalg.eigvalsh(S @ S.T)[-1]        # lambda_max(Mww^-1 sum kappa A'A) = lambda_max(S S')
+    return share * c * kappa
+
+
 class Lifted:
     """Per-problem maps and row blocks in the lifted coordinates ``zeta = [u (N nu); v (V); s; theta; 1]``.
 
     ``X[j]`` (``(nx, D)``) gives ``x_j = X[j] zeta``. The cost (13) is ``zeta' M zeta``; ``H``
     (``n x n``) is its Hessian in ``w`` in the 1/2 form (``2 M_ww``, regularized where singular),
-    ``Kf t`` the linear term and ``t' Yhat t`` the constant. Row blocks are split triples
+    ``Kf t`` the linear term and ``t' Yhat t`` the constant, all three with the edge terms
+    ``mu_j (s_j - lo_j)(hi_j - s_j)`` of two-valued stages (``edge_mu``; empty without them). Row blocks are split triples
     (:func:`split`): ``common``, ``term``, ``relax[j]``, ``region[j][i]``, ``gap[j][i]``.
     """
 
@@ -135,6 +168,20 @@ class Lifted:
         if null.any():
             self.regularization = REG_EPS * max(1.0, lam[-1])
             Mww = Mww + self.regularization * (V[:, null] @ V[:, null].T)
+        # edge terms mu_j (s_j - lo)(hi - s_j) = mu_j (-s_j^2 + (lo + hi) s_j - lo hi), s_j = E_j zeta
+        edges = [(j, r.two_valued) for j, r in enumerate(rel) if r.two_valued is not None]
+        self.edge_mu = np.zeros(len(edges))
+        if edges:
+            E = np.zeros((len(edges), D))
+            mid2, lohi = np.zeros(len(edges)), np.zeros(len(edges))
+            for k, (j, (du, dv, lo, hi)) in enumerate(edges):
+                E[k, j * nu:(j + 1) * nu] = du
+                E[k, voff[j]:voff[j + 1]] = dv
+                mid2[k], lohi[k] = lo + hi, lo * hi
+            mu = self.edge_mu = edge_weights(Mww, E[:, :n], EDGE_SHARE)
+            lin = E.T @ (0.5 * mu * mid2)
+            M = M - (E.T * mu) @ E + np.outer(lin, one) + np.outer(one, lin) - (mu @ lohi) * np.outer(one, one)
+            Mww = Mww - (E[:, :n].T * mu) @ E[:, :n]
         self.H = np.ascontiguousarray(2.0 * Mww)               # 1/2 w'Hw
         self.Kf = np.ascontiguousarray(2.0 * M[:n, n:])        # + w'(Kf t)
         self.Yhat = np.ascontiguousarray(M[n:, n:])            # + t'Yhat t
