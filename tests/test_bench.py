@@ -409,3 +409,24 @@ def test_closed_loop_rows_split_the_step_into_the_call_and_the_method(quick_dir)
     traj = pd.read_csv(quick_dir / "closedloop_trajectories.csv")
     steps = traj[traj["method"] == "bnb"]
     assert (steps["method_time_s"] <= steps["solve_time_s"] * (1 + 1e-9)).all() and steps["nodes"].notna().all()
+
+
+def test_tasks_run_state_by_state():
+    """``run_order``: within a problem and horizon the tasks run instance by instance, every method
+    of a state back to back, stably; nothing is lost or repeated."""
+    from hybridmpc.bench.suites import default_spec, plan_suite, run_order
+
+    spec = default_spec("openloop", quick=True, problems=("seron2005", "dead_zone"))
+    wave = plan_suite(spec)[0]
+    order = run_order(wave)
+    assert sorted(map(id, order)) == sorted(map(id, wave)) and len(order) == len(wave)
+    groups = list(dict.fromkeys((t.problem, t.horizon) for t in wave))
+    assert list(dict.fromkeys((t.problem, t.horizon) for t in order)) == groups
+    for g in groups:
+        ran = [t for t in order if (t.problem, t.horizon) == g]
+        planned = [t for t in wave if (t.problem, t.horizon) == g]
+        assert [t.instance for t in ran] == sorted(t.instance for t in ran)
+        for i in {t.instance for t in ran}:  # the methods of one state in their planned order
+            assert [t for t in ran if t.instance == i] == [t for t in planned if t.instance == i]
+        first = [t for t in ran if t.instance == ran[0].instance]
+        assert ran[:len(first)] == first and len({(t.method, t.solver) for t in first}) > 1

@@ -6,8 +6,10 @@ For each suite, its waves (:func:`hybridmpc.bench.suites.plan_suite`) are run in
 wave, tasks whose row is already in the suite's CSV are dropped (resume); scaling tasks of a
 method that reached the time limit (status 'user_limit') at a smaller horizon become 'skipped'
 rows; the exact references the remaining tasks need and that ``references.csv`` does not hold
-yet are computed first; then the tasks run (:mod:`hybridmpc.bench.worker`, on a backend of
-:mod:`hybridmpc.bench.backends`), and each finished row gets its reference's ``exact_cost`` and
+yet are computed first; then the tasks run state by state, every method of an instance back
+to back (:func:`~hybridmpc.bench.suites.run_order`: a slow window of the shared machine then
+falls on every method of the same states, not on one method's rows; :mod:`hybridmpc.bench.worker`,
+on a backend of :mod:`hybridmpc.bench.backends`), and each finished row gets its reference's ``exact_cost`` and
 :func:`gap` and is appended to the CSV (:mod:`hybridmpc.bench.store`) and flushed at once. When
 a suite has finished, its CSV is rewritten (atomically) in the canonical task order, so that a
 run, a resumed run, a ``--jobs`` run and a Dask run give the same file up to the timing columns
@@ -33,7 +35,7 @@ from . import worker
 from .backends import backend as _make_backend
 from .store import (CLOSED_COLUMNS, KEY_COLUMNS, OPEN_COLUMNS, REF_COLUMNS, SUITE_COLUMNS, TIMING_COLUMNS,
                     TRAJ_COLUMNS, CsvStore, check_out, fmt, legacy_row, prepare_out, to_float)
-from .suites import EPS, PAPER, SuiteSpec, Task, plan_suite, reference_task
+from .suites import EPS, PAPER, SuiteSpec, Task, plan_suite, reference_task, run_order
 from .worker import row_base, run_task
 
 __all__ = [
@@ -269,7 +271,7 @@ def run_benchmark(out: str | os.PathLike, specs: Sequence[SuiteSpec], *, jobs: i
                         refs.append(res["ref"])
                         result.references += 1
                         bar.update(1)
-                for res in backend.imap(work, on_start):
+                for res in backend.imap(run_order(work), on_start):
                     task, row = res["task"], res["row"]
                     join_reference(row, refs.rows.get(_ref_key(refs, reference_task(task)), {}))
                     if traj is not None:

@@ -33,7 +33,8 @@ from .problems import (LEGACY_PROBLEM, PAPER, VARIANTS, Instance, is_backlash, m
 __all__ = [
     "EPS", "SETTLE_TOL", "VARIANTS", "SUITES", "EXTRA_SUITES", "SEQUENCE_CAP", "LEGACY_FORMULATION",
     "LEGACY_PROBLEM", "MethodConfig", "Instance", "Task", "SuiteSpec", "make_problem", "sample_instances",
-    "available_methods", "parse_methods", "default_spec", "plan_suite", "reference_task", "SOLVER_SWEEP",
+    "available_methods", "parse_methods", "default_spec", "plan_suite", "run_order", "reference_task",
+    "SOLVER_SWEEP",
     "check_solver", "pip_hint",
 ]
 
@@ -339,6 +340,22 @@ def plan_suite(spec: SuiteSpec) -> list[list[Task]]:
     if spec.name == "peers":
         return [[t for p in spec.problems for N in spec.horizons for t in _peer_tasks(spec, p, N, instances[p])]]
     raise ModelError(f"suite: expected one of {SUITES + EXTRA_SUITES}, got {spec.name!r}")
+
+
+def run_order(tasks: Sequence[Task]) -> list[Task]:
+    """``tasks`` in the order to run them: state by state, every method of one instance back to back.
+
+    Within a problem and horizon (in their first order of appearance) the tasks are sorted by
+    instance, stably, so that the methods of one state run one after the other. The machines
+    are shared and their speed drifts over seconds: run method by method, a slow window falls
+    on the rows of one method and biases the ratios between methods; run state by state, it
+    falls on every method of the same states. The CSV keeps the canonical order of
+    :func:`plan_suite` (the runner sorts it when a suite has finished).
+    """
+    groups: dict[tuple[str, int], int] = {}
+    for t in tasks:
+        groups.setdefault((t.problem, t.horizon), len(groups))
+    return sorted(tasks, key=lambda t: (groups[t.problem, t.horizon], t.instance))
 
 
 def reference_task(task: Task) -> Task:
