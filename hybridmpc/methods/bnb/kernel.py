@@ -29,11 +29,15 @@ from . import activeset, gisteps, nodes
 from .nodes import grow_slots, node_qp, release, save, slot_arrays
 from .tree import child_bounds, match
 
-__all__ = ["search", "HAS_CLOCK", "CLOCK_ID", "GUESS_AFTER", "SLOT_BYTES", "compile_search", "cache_dir",
+__all__ = ["search", "HAS_CLOCK", "CLOCK_ID", "GUESS_AFTER", "GUESS_SHARE", "SLOT_BYTES", "compile_search", "cache_dir",
            "COMPILE_SECONDS"]
 
-#: Under a time limit, guessed leaves (an early feasible answer) start at this node.
+#: Under a time limit, guessed leaves (an early feasible answer) start at this node ...
 GUESS_AFTER = 8
+#: ... once this share of the time limit has passed (a search that ends well within its limit
+#: does not pay for them: on ``humanoid_walls`` at N = 10 under the harness's 10 s limit they had
+#: taken the Goldfarb-Idnani steps of one solve from 75 to 203, most guessed leaves infeasible).
+GUESS_SHARE = 0.1
 #: A node's QP is deferred once its dual value passes the next node's bound by this fraction of it
 #: (``docs/bnb.md``, "Search"). Measured on the first 5 harness states at N = 10 (``BnBSolver``):
 #: 0 deferred twice as often on ``humanoid_walls`` (62 against 31) and 9 times as often on
@@ -124,7 +128,8 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
     means no node limit; ``time_limit`` seconds (<= 0: none), read from ``clock_gettime(clock_id)``
     (:data:`CLOCK_ID`) at every node; ``guess_after``: from this many nodes on, while no incumbent
     is known, solve the leaf that best matches each relaxed optimum (an early feasible answer
-    for a search that may be stopped).
+    for a search that may be stopped) -- under a time limit alone only once :data:`GUESS_SHARE`
+    of it has passed.
 
     Returns ``(code, best_sequence, best_w, best_value, stats)``: ``code`` OPTIMAL, USER_LIMIT,
     INFEASIBLE (no feasible sequence) or SOLVER_ERROR (:mod:`hybridmpc.status`); ``best_w`` the
@@ -166,6 +171,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
             xt[j, i] = acc
     stamp = np.zeros(2, dtype=np.int64)
     t_start = _seconds(clock_id, stamp) if time_limit > 0.0 else 0.0
+    elapsed = 0.0
     M = Rt.shape[0]
     blk = np.empty(3 * N + 2, dtype=np.int64)  # (nested_blocks)
     rows = np.empty(M, dtype=np.int64)
@@ -239,9 +245,11 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
         if max_nodes > 0 and nodes >= max_nodes:
             code_out = USER_LIMIT
             break
-        if time_limit > 0.0 and _seconds(clock_id, stamp) - t_start > time_limit:
-            code_out = USER_LIMIT
-            break
+        if time_limit > 0.0:
+            elapsed = _seconds(clock_id, stamp) - t_start
+            if elapsed > time_limit:
+                code_out = USER_LIMIT
+                break
         prefix = tab[node]  # (the prefix is its first k entries)
         k, ps, n_guess = prefix[N], prefix[N + 1], prefix[N + 2]
         new = n_guess >= 0  # (a deferred node, n_guess -1, was counted when first popped)
@@ -320,7 +328,8 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
             used += 1
             deferred += 1
             continue
-        guess = nodes >= guess_after and best_value == np.inf
+        guess = nodes >= guess_after and best_value == np.inf and (time_limit <= 0.0 or max_nodes > 0
+                                                                   or elapsed >= GUESS_SHARE * time_limit)
         realizable = match(w, xt, Xw, k, N, allowed, A, B, c, reg_ptr, Ex, Eu, e, modes, x_buf, xn_buf)
         guess_mode = modes[k]
         if realizable or guess:
