@@ -359,3 +359,39 @@ def test_readme_getting_started_runs_as_written(capsys):
     for block in blocks:
         exec(compile(block, "README.md (Getting started)", "exec"), namespace)
     assert capsys.readouterr().out.strip()
+
+
+def test_a_numba_cache_from_other_sources_is_purged(tmp_path):
+    """numba does not invalidate a cached caller when a callee in another file changes:
+    ``purge_stale_cache`` drops the cache files when the stamped sources differ (or are unknown)."""
+    from types import SimpleNamespace
+
+    from hybridmpc.methods._compile import STAMP_NAME, purge_stale_cache
+
+    pkg = tmp_path / "hybridmpc" / "methods" / "pkg"
+    pkg.mkdir(parents=True)
+    (tmp_path / "hybridmpc" / "status.py").write_text("OPTIMAL = 0\n")
+    (pkg / "kernel.py").write_text("def f(): pass\n")
+    (pkg / "step.py").write_text("def g(): pass\n")
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    dispatcher = SimpleNamespace(_cache=SimpleNamespace(_cache_path=str(cache)))
+
+    def files():
+        return sorted(p.name for p in cache.iterdir() if p.suffix in (".nbi", ".nbc"))
+
+    for name in ("step.g-1.py311.nbi", "step.g-1.py311.1.nbc"):
+        (cache / name).write_text("x")
+    assert purge_stale_cache(dispatcher, pkg / "kernel.py") and files() == []  # no stamp: unknown
+    assert (cache / STAMP_NAME).exists()
+    (cache / "step.g-1.py311.nbi").write_text("x")
+    assert not purge_stale_cache(dispatcher, pkg / "kernel.py") and files() == ["step.g-1.py311.nbi"]
+    (pkg / "kernel.py").write_text("def f(): return 1\n")  # a callee changed, the caller did not
+    assert purge_stale_cache(dispatcher, pkg / "kernel.py") and files() == []
+    (cache / "step.g-1.py311.nbi").write_text("x")
+    (tmp_path / "hybridmpc" / "status.py").write_text("OPTIMAL = 1\n")
+    assert purge_stale_cache(dispatcher, pkg / "kernel.py") and files() == []
+    # the library's own kernels stamp their cache directories when imported
+    from hybridmpc.methods.bnb import kernel
+
+    assert (Path(kernel.cache_dir()) / STAMP_NAME).exists()

@@ -6,9 +6,14 @@ only when a compiled method runs.
 
 from __future__ import annotations
 
+import hashlib
+from pathlib import Path
 from numba.core import event
 
-__all__ = ["watch_compilation", "FASTMATH"]
+__all__ = ["watch_compilation", "FASTMATH", "purge_stale_cache", "STAMP_NAME"]
+
+#: The file beside numba's cache files that records which sources they were compiled from.
+STAMP_NAME = "hybridmpc-sources.sha256"
 
 #: numba's ``fastmath`` flags of the branch and bound's QP code: reassociation (dot products
 #: vectorised) and fused multiply-adds. Not ``nnan``/``ninf``: the code tests for inf and nan.
@@ -47,3 +52,49 @@ class _OnFirstCompile(event.Listener):
 def watch_compilation(callback):
     """A context manager under which ``callback()`` runs before the first numba compilation."""
     return event.install_listener("numba:compile", _OnFirstCompile(callback))
+
+
+def purge_stale_cache(dispatcher, module_file: str | Path) -> bool:
+    """Delete numba's cache files of a compiled method unless they were written from its current sources.
+
+    numba invalidates a cached function when *its own* file changes, not when a function it
+    calls from another file does: after ``kernel.py`` changed, the cached compiled step of
+    ``step.py`` would still run the old kernel. So a hash of the sources the compiled functions
+    of ``module_file``'s directory depend on -- that directory's ``.py`` files, this module (the
+    fastmath flags) and ``hybridmpc/status.py`` (the status codes) -- is kept in
+    :data:`STAMP_NAME` in the directory where numba caches ``dispatcher`` (a function of that
+    directory); when it differs, or cache files exist without it, the ``.nbi``/``.nbc`` files
+    there are deleted and the next call compiles. Called when the module is imported, before
+    any of its functions runs. Returns whether a file was deleted; file-system errors (and a
+    numba without these internals) leave the cache as it is.
+    """
+    try:
+        cache = Path(dispatcher._cache._cache_path)
+    except AttributeError:  # pragma: no cover - another numba's internals
+        return False
+    here = Path(module_file).resolve().parent
+    digest = hashlib.sha256()
+    for f in sorted(here.glob("*.py")) + [Path(__file__).resolve(), here.parents[1] / "status.py"]:
+        digest.update(f.name.encode())
+        digest.update(f.read_bytes())
+    want = digest.hexdigest()
+    stamp = cache / STAMP_NAME
+    try:
+        have = stamp.read_text().strip()
+    except OSError:
+        have = None
+    if have == want:
+        return False
+    removed = False
+    for f in list(cache.glob("*.nbi")) + list(cache.glob("*.nbc")):
+        try:
+            f.unlink()
+            removed = True
+        except OSError:
+            pass
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(want + "\n")
+    except OSError:
+        pass
+    return removed

@@ -22,7 +22,7 @@ import time
 import numpy as np
 from numba import njit, typeof
 from numba import types as nbt
-from .._compile import watch_compilation
+from .._compile import purge_stale_cache, watch_compilation
 
 from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 from . import activeset, gisteps, nodes
@@ -479,3 +479,7 @@ def _compile_search(args) -> None:
                          T["common"], T["term"], T["relax"], T["region"], T["gap"], I1, I1, B1, F1, I1, i, I1, ws,
                          slots, f))
     _SEARCH.compile(sig)
+
+
+# numba does not see a change in another file that this directory's compiled functions call
+purge_stale_cache(_SEARCH, __file__)

@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
-from .._compile import watch_compilation
+from .._compile import purge_stale_cache, watch_compilation
 
 from ...status import INFEASIBLE, OPTIMAL
 from .centres import EVALUATED, FAILED, NOT_ADMISSIBLE, _analytic, _project, _strict, _tightened, _workspace
@@ -367,3 +367,7 @@ def cache_dir() -> str:
         import os
 
         return os.environ.get("NUMBA_CACHE_DIR") or "numba's cache"
+
+
+# numba does not see a change in another file that this directory's compiled functions call
+purge_stale_cache(solve_group, __file__)
