@@ -412,11 +412,14 @@ def test_closed_loop_rows_split_the_step_into_the_call_and_the_method(quick_dir)
 
 
 def test_tasks_run_state_by_state():
-    """``run_order``: within a problem and horizon the tasks run instance by instance, every method
-    of a state back to back, stably; nothing is lost or repeated."""
+    """``run_order``: with repeated timed solves, within a problem and horizon the tasks run
+    instance by instance, every method of a state back to back, stably; nothing is lost or
+    repeated. Single timed solves keep the plan's order."""
     from hybridmpc.bench.suites import default_spec, plan_suite, run_order
 
-    spec = default_spec("openloop", quick=True, problems=("seron2005", "dead_zone"))
+    single = plan_suite(default_spec("openloop", quick=True, problems=("seron2005", "dead_zone")))[0]
+    assert run_order(single) == single
+    spec = default_spec("openloop", quick=True, problems=("seron2005", "dead_zone"), repeat=3)
     wave = plan_suite(spec)[0]
     order = run_order(wave)
     assert sorted(map(id, order)) == sorted(map(id, wave)) and len(order) == len(wave)

@@ -6,10 +6,11 @@ For each suite, its waves (:func:`hybridmpc.bench.suites.plan_suite`) are run in
 wave, tasks whose row is already in the suite's CSV are dropped (resume); scaling tasks of a
 method that reached the time limit (status 'user_limit') at a smaller horizon become 'skipped'
 rows; the exact references the remaining tasks need and that ``references.csv`` does not hold
-yet are computed first; then the tasks run state by state, every method of an instance back
-to back (:func:`~hybridmpc.bench.suites.run_order`: a slow window of the shared machine then
-falls on every method of the same states, not on one method's rows; :mod:`hybridmpc.bench.worker`,
-on a backend of :mod:`hybridmpc.bench.backends`), and each finished row gets its reference's ``exact_cost`` and
+yet are computed first; then the tasks run -- where they repeat their timed solve, state by
+state, every method of an instance back to back (:func:`~hybridmpc.bench.suites.run_order`: a
+slow window of the shared machine then falls on every method of the same states, not on one
+method's rows) -- by :mod:`hybridmpc.bench.worker`, on a backend of
+:mod:`hybridmpc.bench.backends`, and each finished row gets its reference's ``exact_cost`` and
 :func:`gap` and is appended to the CSV (:mod:`hybridmpc.bench.store`) and flushed at once. When
 a suite has finished, its CSV is rewritten (atomically) in the canonical task order, so that a
 run, a resumed run, a ``--jobs`` run and a Dask run give the same file up to the timing columns

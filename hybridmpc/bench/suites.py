@@ -343,15 +343,22 @@ def plan_suite(spec: SuiteSpec) -> list[list[Task]]:
 
 
 def run_order(tasks: Sequence[Task]) -> list[Task]:
-    """``tasks`` in the order to run them: state by state, every method of one instance back to back.
+    """``tasks`` in the order to run them: where every task repeats its timed solve, state by state.
 
-    Within a problem and horizon (in their first order of appearance) the tasks are sorted by
-    instance, stably, so that the methods of one state run one after the other. The machines
-    are shared and their speed drifts over seconds: run method by method, a slow window falls
-    on the rows of one method and biases the ratios between methods; run state by state, it
-    falls on every method of the same states. The CSV keeps the canonical order of
-    :func:`plan_suite` (the runner sorts it when a suite has finished).
+    Within a problem and horizon (in their first order of appearance) tasks that repeat their
+    timed solve (``repeat`` > 1, the row keeping the median) are sorted by instance, stably, so
+    that the methods of one state run one after the other. The machines are shared and their
+    speed drifts over seconds: run method by method, a slow window falls on the rows of one
+    method and biases the ratios between methods (the peers suite on commit 284c24e: ``bnb``
+    1.6-1.8x slower per state at the same nodes, 270x gurobipy at N = 10 against 436x the run
+    before); run state by state, it falls on every method of the same states, and the median
+    drops the first, cold call after another method's. A single timed solve would pay that cold
+    start itself (the problem-set run state by state: ``bnb``'s single solves 1.0-3.5x those of
+    the run before, the slower methods' 0.7-1.9x), so single-shot suites keep the plan's order.
+    The CSV keeps the canonical order of :func:`plan_suite` either way.
     """
+    if not tasks or min(t.repeat for t in tasks) <= 1:
+        return list(tasks)
     groups: dict[tuple[str, int], int] = {}
     for t in tasks:
         groups.setdefault((t.problem, t.horizon), len(groups))
