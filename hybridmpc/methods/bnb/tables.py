@@ -102,8 +102,9 @@ class Lifted:
     ``X[j]`` (``(nx, D)``) gives ``x_j = X[j] zeta``. The cost (13) is ``zeta' M zeta``; ``H``
     (``n x n``) is its Hessian in ``w`` in the 1/2 form (``2 M_ww``, regularized where singular),
     ``Kf t`` the linear term and ``t' Yhat t`` the constant, all three with the edge terms
-    ``mu_j (s_j - lo_j)(hi_j - s_j)`` of two-valued stages (``edge_mu``; empty without them). Row blocks are split triples
-    (:func:`split`): ``common``, ``term``, ``relax[j]``, ``region[j][i]``, ``gap[j][i]``.
+    ``mu_j (s_j - lo_j)(hi_j - s_j)`` of two-valued stages (``edge_mu``; empty without them). Row
+    blocks are split triples (:func:`split`): ``common``, ``term``, ``relax[j]``, ``region[j][i]``,
+    ``gap[j][i]``.
     """
 
     def __init__(self, problem: HorizonProblem) -> None:
