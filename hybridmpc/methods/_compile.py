@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 from pathlib import Path
+
 from numba.core import event
 
 __all__ = ["watch_compilation", "FASTMATH", "purge_stale_cache", "STAMP_NAME"]
