@@ -443,3 +443,54 @@ def test_edge_terms_vanish_on_the_edges_and_raise_the_band(monkeypatch):
     for a, b in zip(with_edges, without):
         assert a.cost == pytest.approx(b.cost, rel=1e-9)
     assert sum(a.extra["nodes"] for a in with_edges) < 0.7 * sum(b.extra["nodes"] for b in without)
+
+
+@pytest.mark.parametrize("l, r, m, step", [(-0.3, 0.3, 1.0, 1.0), (-0.2, 0.5, 2.0, 0.5), (-0.4, 0.1, 0.5, 0.1)])
+def test_play_hull_holds_on_true_transitions_and_cuts_the_band(l, r, m, step):
+    """The facets of :func:`play_hull` hold on every true transition of the allowed modes from a
+    ``z_j`` in the band of ``u_{j-1}`` within ``|du| <= step``, each is tight on some transition, and
+    each cuts points that the band alone allows."""
+    from hybridmpc.relaxation import play_hull
+
+    bl = hybridmpc.Backlash(m, r, l)
+    rng = np.random.default_rng(5)
+    k = 20000
+    up = rng.uniform(-2.0, 2.0, k)
+    z = m * (up - rng.uniform(l, r, k))
+    z[: k // 4] = m * (up[: k // 4] - rng.choice([l, r], k // 4))       # on the band's edges too
+    du = rng.uniform(-step, step, k)
+    du[k // 4: k // 2] = rng.choice([-step, 0.0, step], k // 4)
+    u = up + du
+    v = np.array([bl(a, b) for a, b in zip(z, u)])
+    region = np.array([bl.region(a, b) for a, b in zip(z, u)])
+    y = np.column_stack([du, u - z / m, (v - z) / m])
+    for modes in [(0, 1, 2), (0, 2)]:
+        F, f = play_hull(l, r, step, modes)
+        assert F.shape == (len(f), 3) and len(f) >= 2
+        assert np.all(np.abs(F[:, 0]) > 0) and np.all(np.abs(F[:, 2]) > 0)
+        true = np.isin(region - 1, modes) & ((region != 2) | (np.abs(v - z) <= 1e-12))
+        slack = f[:, None] - F @ y[true].T
+        assert slack.min() >= -1e-9
+        assert np.all(slack.min(axis=1) <= 1e-3 * max(1.0, step))        # every facet nearly touched
+        # points of the band (m(u - r) <= v <= m(u - l)) with a z in the band of u_prev: some violate each facet
+        vb = m * (u - rng.uniform(l, r, k))
+        yb = np.column_stack([du, u - z / m, (vb - z) / m])
+        assert np.all((F @ yb.T - f[:, None]).max(axis=1) > 1e-3 * step)
+
+
+def test_play_hull_cuts_keep_the_optimum_and_save_nodes(monkeypatch):
+    """With the play hull's cuts from the second stage on, 'bnb' finds the optima of the band alone
+    (the enumeration's, checked elsewhere) with fewer nodes: on the paper's problem at N = 5 and on
+    a backlash whose rate limit is below its dead-zone width."""
+    from hybridmpc import relaxation
+    from hybridmpc.bench.suites import sample_instances
+
+    states = [(inst.x0, inst.u_prev) for inst in sample_instances(12)]
+    kinds = [dict(), dict(rate_limit=0.4, input_bounds=(-1.5, 1.5))]
+    cut = [[examples.seron2005(5, **kw).solve(x0, u, method="bnb") for x0, u in states] for kw in kinds]
+    monkeypatch.setattr(relaxation, "play_hull", lambda *a: (np.zeros((0, 3)), np.zeros(0)))
+    band = [[examples.seron2005(5, **kw).solve(x0, u, method="bnb") for x0, u in states] for kw in kinds]
+    for with_cuts, without in zip(cut, band):
+        for a, b in zip(with_cuts, without):
+            assert a.cost == pytest.approx(b.cost, rel=1e-9)
+        assert sum(a.extra["nodes"] for a in with_cuts) < 0.9 * sum(b.extra["nodes"] for b in without)

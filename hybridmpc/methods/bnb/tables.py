@@ -134,7 +134,8 @@ class Lifted:
             ex, eu = X[j] - reference_map(problem, n, D, "x", j), Uj - reference_map(problem, n, D, "u", j)
             M += ex.T @ problem.Q @ ex + eu.T @ problem.Rm @ eu
             X[j + 1] = r.Ax @ X[j] + r.Bu @ Uj + r.Bv @ Vj + np.outer(r.c, one)
-            relax.append(r.Gx @ X[j] + r.Gu @ Uj + r.Gv @ Vj - np.outer(r.g, one))
+            Up = eye[(j - 1) * nu:j * nu] if j else eye[n:n + nu]       # u_{j-1} (u_{-1}: in theta)
+            relax.append(r.Gx @ X[j] + r.Gu @ Uj + r.Gp @ Up + r.Gv @ Vj - np.outer(r.g, one))
             reg, gp = {}, {}
             for i in self.allowed[j]:
                 mode = sys.modes[i]
