@@ -7,12 +7,19 @@ Closed loop: for each horizon N, ``BnBController(seron2005(N))`` with the compil
 default) and with ``compiled=False`` (every step through ``problem.solve``), from the same seeded
 states (``hybridmpc.bench.suites.sample_instances``, the harness's) for ``--steps`` steps each,
 the two controllers interleaved state by state (``--rounds`` rounds), after one warm-up call
-each (as the harness's closed loops, ``hybridmpc.bench.worker``). A step's time is the wall
+each; as in the harness's closed loops, every loop starts after one untimed call at the origin
+and a reset (``hybridmpc.bench.worker.warm_loop``). A step's time is the wall
 time of the controller call (state in, input out); ``method_us`` is the method's own share
 (``info['method_time']``: the compiled step's whole call, or 'bnb''s ``solve_time`` on the full
 path). Open loop: ``BnBSolver(problem)(x0, u_prev)`` (the persistent solver, compiled step)
 against ``problem.solve(x0, u_prev, method='bnb')`` at the same states, each timed ``--repeat``
 times (the median kept).
+
+The machine's own spread: ``probe`` times, as many times as the closed loops have steps, one
+call whose work never changes -- the compiled solve of one fixed state (the same nodes and
+iterations every time) and, outside the library, ``numpy.sum`` of 20 000 zeros. Their max over
+median is what the machine adds to any step; a closed-loop max below the probe's max cannot be
+measured here.
 
 Both paths must give the same inputs (checked, 1e-9 relative) and the compiled one must stay on
 its path (``info['path'] == 'compiled'``, counted). Writes ``steps.csv`` (one row per step),
@@ -31,6 +38,7 @@ import pandas as pd
 
 import hybridmpc as hm
 from hybridmpc.bench.suites import sample_instances
+from hybridmpc.bench.worker import warm_loop
 from hybridmpc.control import BnBController
 from hybridmpc.methods.bnb import BnBSolver
 
@@ -46,7 +54,7 @@ def closed_loop(N: int, states: int, steps: int, rounds: int) -> pd.DataFrame:
         for inst in sample_instances(states):
             plans = {}
             for name, ctrl in controllers.items():
-                ctrl.reset()
+                warm_loop(ctrl, problem)  # as the harness's loops: a call at the origin, then reset
                 x, u, us = np.array(inst.x0), inst.u_prev, []
                 for k in range(steps):
                     t0 = time.perf_counter()
@@ -81,7 +89,25 @@ def open_loop(N: int, states: int, repeat: int) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def summarize(closed: pd.DataFrame, opened: pd.DataFrame) -> pd.DataFrame:
+def probe(N: int, calls: int) -> pd.DataFrame:
+    """``calls`` timings each of two fixed-work calls (see the module docstring)."""
+    inst = sample_instances(1)[0]
+    solver = BnBSolver(hm.examples.seron2005(N))
+    x, u = np.array(inst.x0), inst.u_prev
+    zeros = np.zeros(20000)
+    work = {"same solve": lambda: solver(x, u), "numpy sum": lambda: np.sum(zeros)}
+    for fn in work.values():
+        fn()
+    rows = []
+    for name, fn in work.items():
+        for _ in range(calls):
+            t0 = time.perf_counter()
+            fn()
+            rows.append(dict(horizon=N, path=name, call_us=(time.perf_counter() - t0) * 1e6))
+    return pd.DataFrame(rows)
+
+
+def summarize(closed: pd.DataFrame, opened: pd.DataFrame, probed: pd.DataFrame) -> pd.DataFrame:
     out = []
     for (N, path), g in closed.groupby(["horizon", "path"]):
         s = g["step_us"]
@@ -93,8 +119,12 @@ def summarize(closed: pd.DataFrame, opened: pd.DataFrame) -> pd.DataFrame:
         s = g["solve_us"]
         out.append(dict(horizon=N, kind="open-loop solve", path=path, median_us=s.median(),
                         p99_us=s.quantile(0.99), max_us=s.max()))
+    for (N, path), g in probed.groupby(["horizon", "path"]):
+        s = g["call_us"]
+        out.append(dict(horizon=N, kind="fixed-work probe", path=path, median_us=s.median(),
+                        p99_us=s.quantile(0.99), max_us=s.max()))
     table = pd.DataFrame(out)
-    for (N, kind), g in table.groupby(["horizon", "kind"]):
+    for (N, kind), g in table[table["kind"] != "fixed-work probe"].groupby(["horizon", "kind"]):
         full = g.loc[g["path"] == "full", "median_us"].iloc[0]
         table.loc[g.index, "full_over_this"] = full / g["median_us"]
     return table
@@ -112,7 +142,8 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     closed = pd.concat([closed_loop(N, args.states, args.steps, args.rounds) for N in args.horizons])
     opened = pd.concat([open_loop(N, args.states, args.repeat) for N in args.horizons])
-    table = summarize(closed, opened)
+    probed = pd.concat([probe(N, args.states * args.steps) for N in args.horizons])
+    table = summarize(closed, opened, probed)
     with pd.option_context("display.width", 200, "display.max_columns", 20):
         print(table.round(2).to_string(index=False))
     print(f"({time.perf_counter() - t0:.0f} s)")

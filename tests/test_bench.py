@@ -433,3 +433,67 @@ def test_tasks_run_state_by_state():
             assert [t for t in ran if t.instance == i] == [t for t in planned if t.instance == i]
         first = [t for t in ran if t.instance == ran[0].instance]
         assert ran[:len(first)] == first and len({(t.method, t.solver) for t in first}) > 1
+
+
+def test_every_closed_loop_starts_after_a_call_at_the_origin(monkeypatch):
+    """``warm_loop``: before each closed loop its controller is called once, untimed, at the origin
+    (not the loop's own first state) and reset; a failing call is ignored."""
+    from hybridmpc import examples
+    from hybridmpc.bench import worker
+    from hybridmpc.bench.suites import plan_suite
+
+    calls = []
+
+    class Recorder:
+        def __init__(self, fail=False):
+            self.fail = fail
+
+        def __call__(self, x, u_prev):
+            calls.append(("call", np.asarray(x).tolist(), u_prev))
+            if self.fail:
+                raise RuntimeError("outside the problem's reach")
+
+        def reset(self):
+            calls.append(("reset",))
+
+    for fail in (False, True):
+        calls.clear()
+        worker.warm_loop(Recorder(fail), examples.seron2005(3))
+        assert calls == [("call", [0.0, 0.0, 0.0], 0.0), ("reset",)]
+
+    seen = []
+    real = worker.warm_loop
+    monkeypatch.setattr(worker, "warm_loop", lambda ctrl, problem: (seen.append(type(ctrl).__name__), real(ctrl, problem)))
+    spec = default_spec("closedloop", quick=True, horizons=[2], instances=2, steps=3, methods=["bnb"], variants=["exact"],
+                        problems=("seron2005",))
+    tasks = [t for wave in plan_suite(spec) for t in wave if t.kind == "closedloop"]
+    assert len(tasks) == 2
+    for task in tasks:
+        out = worker.run_task(task)
+        assert out["row"]["status"] == "completed" and len(out["trajectory"]) == 3
+        assert np.allclose(out["trajectory"][0]["x"], task.x0) and np.any(task.x0)   # its own first state
+    assert seen == ["BnBController", "BnBController"]
+
+
+def test_control_step_script_on_a_tiny_case(tmp_path):
+    """``benchmarks/control_step.py`` on N = 2, two states: both paths give the same inputs (the
+    script checks), the compiled controller stays compiled, and the summary holds the closed-loop,
+    open-loop and fixed-work probe rows with ordered statistics."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "control_step.py"
+    spec = importlib.util.spec_from_file_location("control_step_script", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    assert script.main(["--horizons", "2", "--states", "2", "--steps", "3", "--rounds", "1", "--repeat", "2",
+                        "--out", str(tmp_path)]) == 0
+    summary = pd.read_csv(tmp_path / "summary.csv", comment="#")
+    assert set(summary["kind"]) == {"closed-loop step", "open-loop solve", "fixed-work probe"}
+    assert set(summary.loc[summary["kind"] == "fixed-work probe", "path"]) == {"same solve", "numpy sum"}
+    assert (summary["median_us"] <= summary["max_us"]).all() and (summary["median_us"] > 0).all()
+    closed = summary[summary["kind"] == "closed-loop step"].set_index("path")
+    assert closed.loc["compiled", "on_compiled_path"] == 1.0 and closed.loc["full", "on_compiled_path"] == 0.0
+    steps = pd.read_csv(tmp_path / "steps.csv", comment="#")
+    assert len(steps) == 2 * 2 * 3 and (steps["method_us"] <= steps["step_us"] * (1 + 1e-9)).all()
+    assert json.loads((tmp_path / "machine.json").read_text())["command"].startswith("python benchmarks/control_step.py")

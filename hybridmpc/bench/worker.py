@@ -41,7 +41,7 @@ from ..methods import REGISTRY
 from ..status import COMPLETED, ERROR, FAILED, INFEASIBLE, NAMES, OPTIMAL, SKIPPED, SOLVER_ERROR, USER_LIMIT
 from .suites import REPEAT_BUDGET_S, SETTLE_TOL, Task, make_problem
 
-__all__ = ["run_task", "row_base", "init_worker", "set_quiet"]
+__all__ = ["run_task", "row_base", "init_worker", "set_quiet", "warm_loop"]
 
 _MAX_PROBLEMS = 8
 _STATE: dict[str, Any] = {"problems": OrderedDict(), "build": {}, "warm": {}, "prepare_failed": {}, "quiet": True}
@@ -362,6 +362,25 @@ def _numeric(column: Any) -> np.ndarray:
     return pd.to_numeric(column, errors="coerce").to_numpy(dtype=float)
 
 
+def warm_loop(ctrl: Any, problem: Any) -> None:
+    """One untimed call of a loop's controller at the nominal state, then ``ctrl.reset()``.
+
+    Every closed loop builds its controller afresh (new arrays) after the harness's own work (the
+    previous loop's tables, other controllers), so its first timed step would pay for cold memory
+    -- not what a controller running at its sampling rate sees. The call is made at the origin
+    (``x = 0``, ``u_{-1} = 0``), not at the loop's first state, so the first timed step still
+    searches from scratch on a path the call did not take; ``reset`` forgets the call's plan. A
+    failing call (a state outside the problem's reach) is ignored: the loop reports its own.
+    """
+    u0 = 0.0 if problem.nu == 1 else np.zeros(problem.nu)
+    with _captured([]):
+        try:
+            ctrl(np.zeros(problem.nx), u0)
+        except Exception:
+            pass
+    ctrl.reset()
+
+
 def _run_closedloop(task: Task) -> dict:
     from ..simulate import SimulationError, simulate
 
@@ -386,7 +405,7 @@ def _run_closedloop(task: Task) -> dict:
     key = ("closedloop", task.problem, variant, task.horizon, task.method, task.solver_arg, task.formulation,
            task.controller)
     warm = _warm(key, once)
-    ctrl.reset()
+    warm_loop(ctrl, problem)
     status = NAMES[COMPLETED]
     with _captured(messages):
         t0 = time.perf_counter()
