@@ -1,6 +1,6 @@
 """Regenerate every benchmark directory behind README "## Performance", one run after the other.
 
-Run: python benchmarks/regenerate.py                      (all runs, about 23 min on 2 shared cores)
+Run: python benchmarks/regenerate.py                      (all runs, about 22 min on 2 shared cores)
      python benchmarks/regenerate.py --only peers control_step
      python benchmarks/regenerate.py --dry-run            (print the commands, run nothing)
 
@@ -10,16 +10,16 @@ after the last run (so that every run sees the same work tree: ``machine.json`` 
 ``dirty``); a failed or interrupted run leaves the committed directory as it was and its partial
 output in the temporary directory (the same command on it finishes the rest). Every directory
 gets the ``machine.json`` its command writes. Run it on a clean work tree. The times are those
-of the runs of commit bab7224 (23.3 min in all) with a warm numba cache (a cold one adds about 30 s
+of the runs of commit 3e39b8c (22.3 min in all) with a warm numba cache (a cold one adds about 30 s
 to each).
 
 | name | command (``--out DIR --no-progress`` added) | about | feeds in README "## Performance" |
 | --- | --- | --- | --- |
-| results | ``hybridmpc bench --suite all --repeat 5`` | 8.9 min | the full comparison: open loop, closed loop (step median/p99/max), scaling to N = 20, restricted N = 16 |
+| results | ``hybridmpc bench --suite all --repeat 5`` | 7.9 min | the full comparison: open loop, closed loop (step median/p99/max), scaling to N = 20, restricted N = 16 |
 | fast_exact | ``hybridmpc bench --suite openloop scaling --horizons 5 10 15 --methods bnb miqp:SCIP miqp:GUROBI:bigm enumerate:daqp --variants exact --instances 15 --time-limit 30 --repeat 5`` | 1.9 min | fast exact control: bnb against CVXPY + Gurobi / SCIP and DAQP enumeration |
 | peers | ``hybridmpc bench --suite peers --horizons 5 10`` | 3.2 min | native peers on the paper's problem (gurobipy, DAQP's branch and bound), max/median at N = 10 |
-| peers_set | ``hybridmpc bench --suite peers --problem all --horizons 5 10 --instances 5`` | 7.6 min | native peers on the problem set |
-| problem_set | ``hybridmpc bench --suite scaling --problem all --horizons 3 5 8 --instances 5 --methods enumerate:daqp bnb miqp:SCIP --time-limit 10`` | 1.6 min | the problem-set table |
+| peers_set | ``hybridmpc bench --suite peers --problem all --horizons 5 10 --instances 5`` | 7.7 min | native peers on the problem set |
+| problem_set | ``hybridmpc bench --suite scaling --problem all --horizons 3 5 8 --instances 5 --methods enumerate:daqp bnb miqp:SCIP --time-limit 10`` | 1.5 min | the problem-set table |
 | long_horizon | ``hybridmpc bench --suite openloop --horizons 30 --methods bnb --variants exact --instances 20 --repeat 5`` | 5 s | exact N = 30 |
 | control_step | ``python benchmarks/control_step.py`` | 5 s | the compiled control step against the full path |
 
