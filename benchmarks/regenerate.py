@@ -21,7 +21,7 @@ to each).
 | peers_set | ``hybridmpc bench --suite peers --problem all --horizons 5 10 --instances 5`` | 7.7 min | native peers on the problem set |
 | problem_set | ``hybridmpc bench --suite scaling --problem all --horizons 3 5 8 --instances 5 --methods enumerate:daqp bnb miqp:SCIP --time-limit 10`` | 1.5 min | the problem-set table |
 | long_horizon | ``hybridmpc bench --suite openloop --horizons 30 --methods bnb --variants exact --instances 20 --repeat 5`` | 5 s | exact N = 30 |
-| control_step | ``python benchmarks/control_step.py`` | 5 s | the compiled control step against the full path |
+| control_step | ``python benchmarks/control_step.py`` | 5 s | the compiled control step against the full path, and the fixed-work probe (the machine's own max) |
 
 Gurobi: when ``gurobipy`` does not import, the ``miqp:GUROBI...`` method specs are dropped (with
 a note); the runs that discover their solvers (results, peers, peers_set) then have no CVXPY +
