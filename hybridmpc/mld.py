@@ -175,6 +175,9 @@ class MLDModel:
         DPP problem with parameters ``x0``, ``u_prev`` and the big-M constants or boxes.
     u, x, delta : cp.Variable
         Inputs, states and the binary mode indicators of :attr:`problem`.
+    cost_scale : cp.Parameter or None
+        A factor (default 1) on the cost of :attr:`problem`; None on a tracking problem (its cost
+        holds the reference parameters).
     relaxation : cp.Problem
         The continuous relaxation of the same model (``delta`` in [0, 1]), sharing the
         parameters; built on first use.
@@ -189,6 +192,9 @@ class MLDModel:
         # references to track (hp.tracking): parameters, so the model is compiled once (DPP)
         self.x_ref = cp.Parameter((N + 1, nx), name="x_ref") if hp.tracking else None
         self.u_ref = cp.Parameter((N, nu), name="u_ref") if hp.tracking else None
+        # a factor on the cost (13), 1 unless a re-solve needs the cost at another scale (method
+        # 'miqp'); a parameter only where the cost has none (a product of two would not be DPP)
+        self.cost_scale = None if hp.tracking else cp.Parameter(nonneg=True, value=1.0, name="cost_scale")
         if self.formulation in _BIGM:
             self.M_region = [cp.Parameter((N, m.e.size), nonneg=True, name=f"Mreg{i + 1}")
                              for i, m in enumerate(sys.modes)]
@@ -271,7 +277,7 @@ class MLDModel:
             cost = cost + cp.sum_squares(Fp @ ex[N])
         if s is not None:  # the exact l1 penalty of the soft state bounds, plus its quadratic term
             cost = cost + cp.sum(s) + hp.soft_rho * cp.sum_squares(s @ np.diag(1.0 / hp.soft_w[soft]))
-        return cp.Problem(cp.Minimize(cost), cons), (u, x, d)
+        return cp.Problem(cp.Minimize(cost if self.cost_scale is None else self.cost_scale * cost), cons), (u, x, d)
 
     def _bigm(self, u, x, d) -> list:
         sys, s = self.hp.system, self.switched

@@ -166,7 +166,8 @@ class HorizonProblem:
         self._soft_quadratic_arg = quadratic
         if quadratic is None:
             lam = float(np.linalg.eigvalsh(self.Q).max()) if self.nx else 0.0
-            quadratic = 1e-2 * lam if lam > 0 else 1e-2
+            # (a Q of denormal size: 1e-2 lam would underflow to 0, the smallest normal float instead)
+            quadratic = max(1e-2 * lam, np.finfo(float).tiny) if lam > 0 else 1e-2
         self.soft_rho = as_scalar(quadratic, "soft_quadratic", positive=True)
         #: the hard part of the state bounds (soft components unbounded)
         self.hard_x_lo = np.where(soft, -np.inf, self.x_lo)

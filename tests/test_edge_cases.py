@@ -176,12 +176,18 @@ CASES = {
     "z0 on the boundary of region 3": (lambda: seron2005(2), np.array([0.2, 1.0, 1.0]), 0.5),
     "input bounds = {l}": (lambda: seron2005(3, input_bounds=(-0.3, -0.3)), X0, -0.3),
     "large scale 1e5 (all units)": (lambda: scaled(1e5), X0 * 1e5, 0.05 * 1e5),
+    # an optimum of 0 next to one of 1e-8 (found by the slow profile of tests/test_properties.py)
+    "costs 1e-8: Q = 0, r = 1e-3, u_prev on the rate limit": (
+        lambda: backlash_problem(N=2, r=1e-3, l=-1.0, Q=np.zeros((3, 3)),
+                                 plant=hm.LinearPlant(np.zeros((2, 2)), [1.0, 0.0])), np.zeros(3), 1.0),
 }
-MIQP_CASES = {"states 1e3", "R = 1e2", "width 2e-9", "Q = 1e4 I, R = 1e-6"}
+MIQP_CASES = {"states 1e3", "R = 1e2", "width 2e-9", "Q = 1e4 I, R = 1e-6",
+              "costs 1e-8: Q = 0, r = 1e-3, u_prev on the rate limit"}
 
 
 #: cases the library gets wrong (strict xfail, with the reason); none at the moment: the bnb
-#: all-dead-zone bug of the near-rest case was fixed in ba79ab9
+#: all-dead-zone bug of the near-rest case was fixed in ba79ab9, SCIP's 'optimal' at cost 1e-8
+#: where 0 is reachable ("costs 1e-8") by 'miqp''s re-solve at the cost's scale (RESCALE_BELOW)
 XFAIL_CASES: dict[str, str] = {}
 
 
@@ -380,3 +386,19 @@ def test_no_runtime_warning_in_a_batch_of_ill_conditioned_solves():
                 except hm.InfeasibleError:
                     pass
     assert not [w for w in caught if issubclass(w.category, RuntimeWarning)], [str(w.message) for w in caught]
+
+
+def test_miqp_solves_again_at_the_scale_of_a_tiny_cost():
+    """Below RESCALE_BELOW 'miqp' solves the MIQP again with its cost scaled to 1 at its answer
+    (SCIP's absolute tolerances had left it at 1e-8 on the "costs 1e-8" case, where 0 is
+    reachable); above it, one solve."""
+    from hybridmpc.methods import miqp
+
+    make, x0, u_prev = CASES["costs 1e-8: Q = 0, r = 1e-3, u_prev on the rate limit"]
+    sol = make().solve(x0, u_prev, method="miqp")
+    assert sol.cost == 0.0 and sol.modes.tolist() == [2, 2] and sol.extra["rescaled"]
+    small = seron2005(3).solve(np.array([0.0, 1e-3, 1e-3]), 0.0, method="miqp")
+    assert small.cost < miqp.RESCALE_BELOW and small.extra["rescaled"]
+    assert small.cost == pytest.approx(seron2005(3).solve(np.array([0.0, 1e-3, 1e-3]), 0.0,
+                                                          method="enumerate").cost, rel=1e-9)
+    assert not seron2005(3).solve(X0, 0.0, method="miqp").extra["rescaled"]

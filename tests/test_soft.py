@@ -145,3 +145,13 @@ def test_svd_says_it_takes_no_soft_bounds():
         p.solve(examples.SERON2005_X0, examples.SERON2005_U_PREV, method="svd")
     assert "soft_weight=[1, 1, 1]" in repr(p)
     assert p.replace(horizon=4).soft_weight.tolist() == [1.0, 1.0, 1.0]
+
+
+def test_default_soft_quadratic_of_a_tiny_q_is_positive():
+    """The default ``soft_quadratic`` is 1e-2 lambda_max(Q); a Q of denormal size must not make it
+    underflow to 0 (hypothesis found Q = diag(5e-324, 0, 0) refused with an error about an argument
+    the user never gave)."""
+    p = examples.seron2005(2, Q=np.diag([5e-324, 0.0, 0.0]))
+    assert p.soft_rho > 0
+    assert examples.seron2005(2, Q=np.zeros((3, 3))).soft_rho == 1e-2
+    assert examples.seron2005(2, Q=np.eye(3)).soft_rho == pytest.approx(1e-2)

@@ -251,7 +251,8 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
     -----
     ``extra`` carries the formulation, the big-M constants and boxes used
     (:class:`hybridmpc.bounds.BigM`), the native status, the solver's own objective value,
-    ``nodes`` (:func:`node_count`: SCIP and Gurobi; NaN for the others) and, with ``root``,
+    ``nodes`` (:func:`node_count`: SCIP and Gurobi; NaN for the others), ``rescaled`` (whether
+    the MIQP was solved again with its cost scaled to 1, below :data:`RESCALE_BELOW`) and, with ``root``,
     ``root_value`` and ``root_gap = (cost - root_value) / max(|cost|, 1e-12)`` of the returned
     cost (:func:`root_gap`).
     """
@@ -307,10 +308,15 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
                               f"solver's tolerance at theta = {theta.tolist()}: {excluded}")
         sequence, inputs, objective = _resolve_without(mld, excluded, name, opts, problem, theta)
         polished = _polish(problem, theta, sequence)
+    rescaled = None
+    if polish and out_status == NAMES[OPTIMAL] and mld.cost_scale is not None and 0.0 < objective < RESCALE_BELOW:
+        rescaled = _rescaled(mld, name, opts, problem, theta, objective)
+        if rescaled is not None and rescaled[2] < _cost(problem, theta, inputs if polished is None else polished):
+            sequence, polished, _, objective = rescaled
     elapsed += time.perf_counter() - t1
     extra = {"formulation": formulation, "big_m": bigm, "native_status": status, "objective": objective,
              "nodes": nodes, "polished": polished is not None, "unpolished_inputs": inputs,
-             "excluded_sequences": excluded}
+             "excluded_sequences": excluded, "rescaled": rescaled is not None}
     sol = finish(problem, theta, inputs if polished is None else polished, sequence, method="miqp", solver=name,
                  status=out_status, solve_time=elapsed, n_sequences=problem.n_sequences, extra=extra)
     if root:
@@ -358,6 +364,45 @@ def _strictly_feasible(problem: HorizonProblem, theta: np.ndarray, inputs: np.nd
     relative to the data's scale), the accuracy at which the other methods decide feasibility."""
     ev = problem.evaluate_theta(theta, inputs)
     return ev.violation <= 1e-3 * problem.feasibility_tol(theta[1:], theta[0])
+
+
+#: Below this optimal cost (13) (in the working unit) the MIQP is solved again with its cost
+#: scaled to 1 at the answer (:func:`_rescaled`): the solvers' absolute tolerances (SCIP's
+#: feasibility tolerance 1e-7 holds on CVXPY's epigraph of the cost too) are then relative to the
+#: cost. Measured: Q = 0, r = 1e-3, u_(-1) on the rate limit (tests/test_edge_cases.py): SCIP
+#: 'optimal' at 1e-8 where 0 is reachable; with the cost times 1e2 or more it finds 0.
+RESCALE_BELOW = 1e-4
+
+
+def _cost(problem: HorizonProblem, theta: np.ndarray, inputs: np.ndarray) -> float:
+    """The cost (13) of ``inputs`` at ``theta``, re-simulated through the true system."""
+    return float(problem.evaluate_theta(theta, inputs).cost)
+
+
+def _rescaled(mld: MLDModel, name: str, opts: dict, problem: HorizonProblem, theta: np.ndarray,
+              objective: float) -> tuple[np.ndarray, np.ndarray, float, float] | None:
+    """The MIQP solved again with its cost times ``1 / objective`` (the first answer's cost then 1).
+
+    Returns the new answer's sequence, its polished inputs, their cost (13) and the solver's
+    objective in the cost's own scale, or None where the re-solve gives no polished answer (the
+    first one stands).
+    """
+    mld.cost_scale.value = 1.0 / objective
+    try:
+        mld.problem.solve(solver=name, **opts)
+    except cp.error.SolverError as exc:
+        _raise_if_interrupted(name, exc)
+        return None
+    finally:
+        mld.cost_scale.value = 1.0
+    _raise_if_interrupted(name, mld.problem)
+    if mld.problem.status != cp.OPTIMAL or mld.delta.value is None:
+        return None
+    sequence = np.argmax(mld.delta.value, axis=1)
+    polished = _polish(problem, theta, sequence)
+    if polished is None:
+        return None
+    return sequence, polished, _cost(problem, theta, polished), float(mld.problem.value) * objective
 
 
 def _resolve_without(mld: MLDModel, excluded: list[tuple[int, ...]], name: str, opts: dict,
