@@ -402,3 +402,25 @@ def test_miqp_solves_again_at_the_scale_of_a_tiny_cost():
     assert small.cost == pytest.approx(seron2005(3).solve(np.array([0.0, 1e-3, 1e-3]), 0.0,
                                                           method="enumerate").cost, rel=1e-9)
     assert not seron2005(3).solve(X0, 0.0, method="miqp").extra["rescaled"]
+
+
+def test_a_failed_rescaled_miqp_is_an_error_unless_the_cost_is_trusted(monkeypatch):
+    """Where the re-solve at the cost's scale gives no answer (here: its sequence without a QP),
+    'miqp' raises SolverError when the first answer's cost is not below RESCALE_TRUST, and keeps
+    the first answer when it is."""
+    from hybridmpc.methods import miqp
+
+    make, x0, u_prev = CASES["costs 1e-8: Q = 0, r = 1e-3, u_prev on the rate limit"]
+    real, calls = miqp._polish, []
+
+    def polish_once(*args):
+        calls.append(1)
+        return real(*args) if len(calls) == 1 else None
+
+    monkeypatch.setattr(miqp, "_polish", polish_once)
+    with pytest.raises(hm.SolverError, match=r"re-solve with the cost times 1e\+08 failed \(its mode sequence"):
+        make().solve(x0, u_prev, method="miqp")
+    calls.clear()
+    monkeypatch.setattr(miqp, "RESCALE_TRUST", 1e-6)
+    sol = make().solve(x0, u_prev, method="miqp")
+    assert sol.cost == pytest.approx(1e-8, rel=1e-6) and not sol.extra["rescaled"]

@@ -372,6 +372,13 @@ def _strictly_feasible(problem: HorizonProblem, theta: np.ndarray, inputs: np.nd
 #: cost. Measured: Q = 0, r = 1e-3, u_(-1) on the rate limit (tests/test_edge_cases.py): SCIP
 #: 'optimal' at 1e-8 where 0 is reachable; with the cost times 1e2 or more it finds 0.
 RESCALE_BELOW = 1e-4
+#: The largest factor of that re-solve (SCIP refuses the data of a cost times 1e17: 'error in
+#: input data'); a first answer below ``RESCALE_BELOW / MAX_RESCALE`` (1e-12) is scaled to
+#: ``objective * MAX_RESCALE`` rather than 1.
+MAX_RESCALE = 1e8
+#: Where the re-solve fails, the first answer stands only if its cost is below this (the
+#: optimum is >= 0, so the answer is that close to it); above, a SolverError.
+RESCALE_TRUST = 1e-9
 
 
 def _cost(problem: HorizonProblem, theta: np.ndarray, inputs: np.ndarray) -> float:
@@ -381,28 +388,46 @@ def _cost(problem: HorizonProblem, theta: np.ndarray, inputs: np.ndarray) -> flo
 
 def _rescaled(mld: MLDModel, name: str, opts: dict, problem: HorizonProblem, theta: np.ndarray,
               objective: float) -> tuple[np.ndarray, np.ndarray, float, float] | None:
-    """The MIQP solved again with its cost times ``1 / objective`` (the first answer's cost then 1).
+    """The MIQP solved again with its cost times ``min(1 / objective, MAX_RESCALE)`` (the first
+    answer's cost then 1).
 
     Returns the new answer's sequence, its polished inputs, their cost (13) and the solver's
-    objective in the cost's own scale, or None where the re-solve gives no polished answer (the
-    first one stands).
+    objective in the cost's own scale, or None where the re-solve fails (an error, another status,
+    or a sequence without a feasible QP) and the first answer's cost is below
+    :data:`RESCALE_TRUST` (it stands).
+
+    Raises
+    ------
+    SolverError
+        Where the re-solve fails and the first answer's cost is not below :data:`RESCALE_TRUST`.
     """
-    mld.cost_scale.value = 1.0 / objective
+    scale = min(1.0 / objective, MAX_RESCALE)
+    mld.cost_scale.value = scale
+    failure = None
     try:
         mld.problem.solve(solver=name, **opts)
-    except cp.error.SolverError as exc:
+    except Exception as exc:  # a solver's own errors too (SCIP: 'error in input data')
         _raise_if_interrupted(name, exc)
-        return None
+        failure = f"{type(exc).__name__}: {exc}"
     finally:
         mld.cost_scale.value = 1.0
-    _raise_if_interrupted(name, mld.problem)
-    if mld.problem.status != cp.OPTIMAL or mld.delta.value is None:
-        return None
-    sequence = np.argmax(mld.delta.value, axis=1)
-    polished = _polish(problem, theta, sequence)
-    if polished is None:
-        return None
-    return sequence, polished, _cost(problem, theta, polished), float(mld.problem.value) * objective
+    sequence = polished = None
+    if failure is None:
+        _raise_if_interrupted(name, mld.problem)
+        if mld.problem.status != cp.OPTIMAL or mld.delta.value is None:
+            failure = f"status {mld.problem.status!r}"
+        else:
+            sequence = np.argmax(mld.delta.value, axis=1)
+            polished = _polish(problem, theta, sequence)
+            if polished is None:
+                failure = f"its mode sequence {(sequence + 1).tolist()} has no feasible QP"
+    if failure is not None:
+        if objective < RESCALE_TRUST:
+            return None
+        raise SolverError(f"{name}: the MIQP's optimal cost {objective:.3g} is small enough for the solver's "
+                          f"absolute tolerances, and its re-solve with the cost times {scale:.3g} failed "
+                          f"({failure}) at theta = {theta.tolist()}; use 'enumerate' or 'bnb'")
+    return sequence, polished, _cost(problem, theta, polished), float(mld.problem.value) / scale
 
 
 def _resolve_without(mld: MLDModel, excluded: list[tuple[int, ...]], name: str, opts: dict,
