@@ -424,3 +424,25 @@ def test_a_failed_rescaled_miqp_is_an_error_unless_the_cost_is_trusted(monkeypat
     monkeypatch.setattr(miqp, "RESCALE_TRUST", 1e-6)
     sol = make().solve(x0, u_prev, method="miqp")
     assert sol.cost == pytest.approx(1e-8, rel=1e-6) and not sol.extra["rescaled"]
+
+
+def test_a_rescaled_miqp_keeps_to_the_time_limit(monkeypatch):
+    """Under a time limit the re-solve at the cost's scale gets what is left of it; where nothing is
+    left, the first answer is not vouched for: status 'user_limit', not 'optimal'."""
+    from hybridmpc.methods import miqp
+
+    make, x0, u_prev = CASES["costs 1e-8: Q = 0, r = 1e-3, u_prev on the rate limit"]
+    sol = make().solve(x0, u_prev, method="miqp", time_limit=60.0)
+    assert sol.status == "optimal" and sol.cost == 0.0 and sol.extra["rescaled"]
+    import time
+    from types import SimpleNamespace
+
+    calls = []
+
+    def clock():  # miqp's clock: from its third reading on, the first solve took 10 minutes
+        calls.append(1)
+        return time.perf_counter() + (600.0 if len(calls) > 2 else 0.0)
+
+    monkeypatch.setattr(miqp, "time", SimpleNamespace(perf_counter=clock))
+    sol = make().solve(x0, u_prev, method="miqp", time_limit=60.0)
+    assert sol.status == "user_limit" and not sol.extra["rescaled"] and sol.cost == pytest.approx(1e-8, rel=1e-6)

@@ -310,8 +310,15 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
         polished = _polish(problem, theta, sequence)
     rescaled = None
     if polish and out_status == NAMES[OPTIMAL] and mld.cost_scale is not None and 0.0 < objective < RESCALE_BELOW:
-        rescaled = _rescaled(mld, name, opts, problem, theta, objective)
-        if rescaled is not None and rescaled[2] < _cost(problem, theta, inputs if polished is None else polished):
+        left = None if time_limit is None else float(time_limit) - (time.perf_counter() - t0)
+        if left is not None and left <= 0.0:
+            out_status = NAMES[USER_LIMIT]  # no time left to vouch for a cost this small
+        else:
+            again = opts if left is None else _merge(opts, _TIME_LIMIT[name](left))
+            rescaled = _rescaled(mld, name, again, problem, theta, objective, timed=left is not None)
+        if rescaled == "user_limit":
+            out_status, rescaled = NAMES[USER_LIMIT], None
+        elif rescaled is not None and rescaled[2] < _cost(problem, theta, inputs if polished is None else polished):
             sequence, polished, _, objective = rescaled
     elapsed += time.perf_counter() - t1
     extra = {"formulation": formulation, "big_m": bigm, "native_status": status, "objective": objective,
@@ -387,14 +394,16 @@ def _cost(problem: HorizonProblem, theta: np.ndarray, inputs: np.ndarray) -> flo
 
 
 def _rescaled(mld: MLDModel, name: str, opts: dict, problem: HorizonProblem, theta: np.ndarray,
-              objective: float) -> tuple[np.ndarray, np.ndarray, float, float] | None:
+              objective: float, timed: bool = False) -> tuple[np.ndarray, np.ndarray, float, float] | str | None:
     """The MIQP solved again with its cost times ``min(1 / objective, MAX_RESCALE)`` (the first
     answer's cost then 1).
 
     Returns the new answer's sequence, its polished inputs, their cost (13) and the solver's
     objective in the cost's own scale, or None where the re-solve fails (an error, another status,
     or a sequence without a feasible QP) and the first answer's cost is below
-    :data:`RESCALE_TRUST` (it stands).
+    :data:`RESCALE_TRUST` (it stands), or ``'user_limit'`` where a ``timed`` re-solve (``opts``
+    holding what is left of the time limit) stopped without a proven optimum (the first answer
+    then stands as 'user_limit').
 
     Raises
     ------
@@ -424,6 +433,8 @@ def _rescaled(mld: MLDModel, name: str, opts: dict, problem: HorizonProblem, the
     if failure is not None:
         if objective < RESCALE_TRUST:
             return None
+        if timed and mld.problem.status in (cp.USER_LIMIT, cp.OPTIMAL_INACCURATE):
+            return "user_limit"
         raise SolverError(f"{name}: the MIQP's optimal cost {objective:.3g} is small enough for the solver's "
                           f"absolute tolerances, and its re-solve with the cost times {scale:.3g} failed "
                           f"({failure}) at theta = {theta.tolist()}; use 'enumerate' or 'bnb'")
