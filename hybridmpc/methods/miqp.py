@@ -380,8 +380,8 @@ def _strictly_feasible(problem: HorizonProblem, theta: np.ndarray, inputs: np.nd
 #: 'optimal' at 1e-8 where 0 is reachable; with the cost times 1e2 or more it finds 0.
 RESCALE_BELOW = 1e-4
 #: The largest factor of that re-solve (SCIP refuses the data of a cost times 1e17: 'error in
-#: input data'); a first answer below ``RESCALE_BELOW / MAX_RESCALE`` (1e-12) is scaled to
-#: ``objective * MAX_RESCALE`` rather than 1.
+#: input data'); a first answer below ``1 / MAX_RESCALE`` (1e-8) is scaled to
+#: ``objective * MAX_RESCALE`` (below 1) rather than to 1.
 MAX_RESCALE = 1e8
 #: Where the re-solve fails, the first answer stands only if its cost is below this (the
 #: optimum is >= 0, so the answer is that close to it); above, a SolverError.
