@@ -55,10 +55,9 @@ def as_vector(value, name: str, length: int | None = None, *, allow_inf: bool = 
     except (TypeError, ValueError) as exc:
         raise ModelError(f"{name}: expected a numeric vector, got {value!r}") from exc
     arr = np.atleast_1d(arr)
-    if arr.ndim == 2 and 1 in arr.shape:
-        arr = arr.ravel()
     if arr.ndim != 1:
-        raise ModelError(f"{name}: expected a vector, got an array of shape {arr.shape}")
+        expected = f"shape ({length},)" if length is not None else "a 1-D vector"
+        raise ModelError(f"{name}: expected {expected}, got an array of shape {arr.shape}")
     if length is not None and arr.shape != (length,):
         raise ModelError(f"{name}: expected shape ({length},), got {arr.shape}")
     bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)

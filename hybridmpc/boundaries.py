@@ -16,7 +16,7 @@ import numpy as np
 
 from ._validate import as_scalar
 from .errors import ModelWarning
-from .systems import BOUNDARY_MARGIN, REGION_TOL, PWAMode, PWASystem
+from .systems import BOUNDARY_MARGIN, REGION_TOL, BacklashSystem, PWAMode, PWASystem
 
 __all__ = ["StrictSystem", "strict", "overlaps"]
 
@@ -140,7 +140,18 @@ def overlaps(system: PWASystem, x_lo: np.ndarray, x_hi: np.ndarray, u_lo: np.nda
 
 def check_overlaps(system: PWASystem, x_lo, x_hi, u_lo, u_hi) -> None:
     """Warn (:class:`ModelWarning`) of the first overlap of :func:`overlaps`, with its point: the
-    methods may plan either mode there, the true system takes the first."""
+    methods may plan either mode there, the true system takes the first.
+
+    Checked once per system and bounds (the result is cached on the system); a system with one
+    mode, a backlash (its regions (6) partition the plane) and a tightened system need no check.
+    """
+    if system.n_modes < 2 or isinstance(system, (StrictSystem, BacklashSystem)):
+        return
+    key = tuple(np.concatenate([x_lo, x_hi, u_lo, u_hi]).tolist())
+    checked = system.__dict__.setdefault("_checked_bounds", set())
+    if key in checked:
+        return
+    checked.add(key)
     found = overlaps(system, x_lo, x_hi, u_lo, u_hi)
     if found:
         i, j, z = found[0]

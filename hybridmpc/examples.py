@@ -59,7 +59,7 @@ def two_mode_pwa(horizon: int = 4, **overrides) -> HorizonProblem:
     """A two-mode PWA plant (Bemporad & Morari, Automatica 1999, Example 4.1, with |u| <= 1).
 
     ``x+ = 0.8 R(+-pi/3) x + [0, 1] u``: the rotation turns one way when ``x1 >= 0`` and the
-    other way when ``x1 <= 0``. Q = I, R = 0.1, Delta = 1, no terminal constraint.
+    other way when ``x1 <= 0``. Q = I, R = 0.1, Delta = 1, no terminal weight (``P = 0``) or constraint.
     """
     def rot(a):
         return 0.8 * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
@@ -69,7 +69,7 @@ def two_mode_pwa(horizon: int = 4, **overrides) -> HorizonProblem:
         PWAMode(rot(np.pi / 3), B, np.zeros(2), [[-1.0, 0.0]], [0.0], [0.0], "x1 >= 0"),
         PWAMode(rot(-np.pi / 3), B, np.zeros(2), [[1.0, 0.0]], [0.0], [0.0], "x1 <= 0"),
     ]
-    args = dict(Q=np.eye(2), R=0.1, rate_limit=1.0, input_bounds=(-1.0, 1.0))
+    args = dict(Q=np.eye(2), R=0.1, rate_limit=1.0, input_bounds=(-1.0, 1.0), P=0.0)
     args.update(overrides)
     return HorizonProblem(PWASystem(modes), horizon, **args)
 
@@ -127,7 +127,7 @@ def bemporad_morari1999(horizon: int = 4, **overrides) -> HorizonProblem:
     and ``|u| <= 1``. The constraints and the weights Q = I, R = 1 are those of the MPT toolbox's
     model of this example (kvasnica/mpt2, ``examples/models/pwa_sincos.m``: ymin/ymax = -+10 with
     C = I, umin/umax = -+1, no slew-rate limit, probStruct.Q = I, R = 1). Our choice: no rate limit,
-    no terminal weight or constraint (that model has N = Inf). :func:`two_mode_pwa` is the same
+    no terminal weight (``P = 0``) or constraint (that model has N = Inf). :func:`two_mode_pwa` is the same
     plant with R = 0.1, Delta = 1 and no state bounds.
     """
     def rot(a):
@@ -139,7 +139,7 @@ def bemporad_morari1999(horizon: int = 4, **overrides) -> HorizonProblem:
         PWAMode(rot(-np.pi / 3), B, np.zeros(2), [[1.0, 0.0]], [0.0], [0.0], "x1 <= 0: a = -pi/3"),
     ]
     args = dict(Q=np.eye(2), R=1.0, rate_limit=None, input_bounds=(-1.0, 1.0), state_bounds=(-10.0, 10.0),
-                terminal=None)
+                P=0.0, terminal=None)
     args.update(overrides)
     return HorizonProblem(PWASystem(modes), horizon, **args)
 

@@ -1,5 +1,6 @@
-"""Systems layer: :class:`LinearPlant`, the stable linear plant (1) of the paper,
-``xi+ = A xi + B v``, ``y = C xi`` (re-exported by :mod:`hybridmpc.systems`)."""
+"""Systems layer: :class:`LinearPlant`, the linear plant (1) of the paper, ``xi+ = A xi + B v``,
+``y = C xi`` (re-exported by :mod:`hybridmpc.systems`): stable as in the paper, or marginally
+stable (an integrator: a position servo) or unstable, as long as ``(A, B)`` is stabilisable."""
 
 from __future__ import annotations
 
@@ -14,23 +15,36 @@ from .errors import ModelError
 __all__ = ["LinearPlant"]
 
 
+def _column(value, name: str, n: int, matrix_shape: tuple[int, int]) -> np.ndarray:
+    """An (n,) vector, also given as the (n, 1) column or (1, n) row of state-space notation
+    (``matrix_shape``); every other shape is an error naming the expected ones."""
+    if np.ndim(value) == 2 and np.shape(value) == matrix_shape:
+        value = np.asarray(value).reshape(n)
+    elif np.ndim(value) == 2:
+        raise ModelError(f"{name}: expected shape ({n},) or {matrix_shape}, got {np.shape(value)}")
+    return as_vector(value, name, n)
+
+
 @dataclass(frozen=True)
 class LinearPlant:
-    """Stable single-input linear plant (1): ``xi_{k+1} = A xi_k + B v_k``, ``y_k = C xi_k``.
+    """Single-input linear plant (1): ``xi_{k+1} = A xi_k + B v_k``, ``y_k = C xi_k``.
 
     Parameters
     ----------
     A : (n, n) array_like
-        State matrix; must be Schur stable (the terminal weight (14) needs it).
-    B : (n,) array_like
+        State matrix. The paper's plant is Schur stable, which its terminal weight (14) needs
+        (:meth:`terminal_weight`); a marginally stable or unstable ``A`` is accepted when
+        ``(A, B)`` is stabilisable, and a problem on it takes ``P="lqr"`` or the user's ``P``.
+    B : (n,) array_like, or an (n, 1) column
         Input vector.
-    C : (n,) array_like, optional
+    C : (n,) array_like, or a (1, n) row, optional
         Output vector; defaults to the first state, ``[1, 0, ..., 0]``.
 
     Raises
     ------
     ModelError
-        If a matrix has the wrong shape, a non-finite entry, or ``A`` is not Schur stable.
+        If a matrix has the wrong shape or a non-finite entry, or ``(A, B)`` is not
+        stabilisable (an eigenvalue ``|lambda| >= 1`` that ``B`` cannot move).
     """
 
     A: np.ndarray
@@ -42,14 +56,15 @@ class LinearPlant:
         if A.shape[0] != A.shape[1]:
             raise ModelError(f"A: expected a square matrix, got shape {A.shape}")
         n = A.shape[0]
-        B = as_vector(self.B, "B", n)
-        C = np.eye(n)[0] if self.C is None else as_vector(self.C, "C", n)
-        rho = float(np.max(np.abs(np.linalg.eigvals(A))))
-        if not rho < 1.0:
-            raise ModelError(
-                f"A: expected a Schur stable matrix (all eigenvalues inside the unit circle, "
-                f"needed by the terminal weight (14)), got spectral radius {rho:.4g}"
-            )
+        B = _column(self.B, "B", n, (n, 1))
+        C = np.eye(n)[0] if self.C is None else _column(self.C, "C", n, (1, n))
+        for lam in np.linalg.eigvals(A):
+            if abs(lam) >= 1.0 - 1e-9 and np.linalg.matrix_rank(np.column_stack([A - lam * np.eye(n), B]),
+                                                                 tol=1e-9 * max(1.0, np.abs(A).max())) < n:
+                raise ModelError(
+                    f"A, B: expected a stabilisable pair, but the eigenvalue {lam:.6g} of A (|lambda| = "
+                    f"{abs(lam):.6g} >= 1) cannot be moved by B (rank [A - lambda I, B] < {n}): no input "
+                    f"can stabilise the plant")
         object.__setattr__(self, "A", A)
         object.__setattr__(self, "B", B)
         object.__setattr__(self, "C", C)
@@ -59,6 +74,17 @@ class LinearPlant:
     def n(self) -> int:
         """Number of plant states."""
         return self.A.shape[0]
+
+    @property
+    def spectral_radius(self) -> float:
+        """``max |lambda_i(A)|``: below 1 for a Schur stable plant, 1 for an integrator."""
+        return float(np.max(np.abs(np.linalg.eigvals(self.A))))
+
+    @property
+    def stable(self) -> bool:
+        """Whether ``A`` is Schur stable (every eigenvalue strictly inside the unit circle), the
+        condition of the terminal weight (14)."""
+        return self.spectral_radius < 1.0
 
     @classmethod
     def from_statespace(cls, sys) -> "LinearPlant":
@@ -96,6 +122,16 @@ class LinearPlant:
         return out
 
     def terminal_weight(self, Q_xi: np.ndarray) -> np.ndarray:
-        """``Pbar`` solving the Lyapunov equation ``Pbar = A' Pbar A + Q_xi`` of (14)."""
+        """``Pbar`` solving the Lyapunov equation ``Pbar = A' Pbar A + Q_xi`` of (14).
+
+        Raises
+        ------
+        ModelError
+            If ``A`` is not Schur stable: (14) has no (positive semidefinite) solution then; a
+            problem takes ``P="lqr"`` (:func:`hybridmpc.terminal.lqr_weight`) instead.
+        """
+        if not self.stable:
+            raise ModelError(f"A: the terminal weight (14) needs a Schur stable plant, got spectral radius "
+                             f"{self.spectral_radius:.6g}; use P='lqr' (the Riccati weight) or give P")
         P = scipy.linalg.solve_discrete_lyapunov(self.A.T, Q_xi)
         return 0.5 * (P + P.T)

@@ -18,8 +18,9 @@ import scipy.linalg
 from ._validate import as_bounds, as_limits, as_psd, as_scalar, as_vector
 from .errors import InfeasibleError, ModelError
 from .solution import STATUSES, Evaluation, Solution
-from .boundaries import StrictSystem, check_overlaps, strict
+from .boundaries import check_overlaps, strict
 from .systems import BOUNDARY_MARGIN, BacklashSystem, PWASystem
+from .terminal import resolve_terminal_weight
 
 __all__ = ["HorizonProblem", "Solution", "Evaluation", "STATUSES"]
 
@@ -67,8 +68,12 @@ class HorizonProblem:
     soft_quadratic : float > 0, optional
         ``rho`` above, which keeps the QPs strictly convex in the slacks (it has no effect where
         the slack is zero). Default: ``1e-2`` times the largest eigenvalue of Q (1e-2 if Q = 0).
-    P : (nx, nx) matrix, optional
-        Terminal weight. Default: the system's, ``blkdiag(0, Pbar)`` of (14) for the backlash.
+    P : (nx, nx) matrix, "lqr" or None
+        Terminal weight (:func:`hybridmpc.terminal.resolve_terminal_weight`). None (default):
+        the system's, ``blkdiag(0, Pbar)`` of (14) for a backlash on a Schur stable plant (an
+        error for another plant, which takes "lqr"); 0 with a :class:`~hybridmpc.ModelWarning`
+        for a PWA system that has no default. "lqr": the Riccati weight of the linear part
+        (the plant; for a PWA system the mode that holds the origin).
     terminal : (k, nx) matrix, None or "system"
         Terminal equality ``T x_N = 0``; "system" (default) takes the system's, (12) for the
         backlash; None drops it.
@@ -126,7 +131,7 @@ class HorizonProblem:
         self.rate = as_limits(rate_limit, "rate_limit", nu)
         self.u_lo, self.u_hi = as_bounds(input_bounds, "input_bounds", nu)
         self.x_lo, self.x_hi = as_bounds(state_bounds, "state_bounds", nx)
-        _check_regions(system, self.x_lo, self.x_hi, self.u_lo, self.u_hi)
+        check_overlaps(system, self.x_lo, self.x_hi, self.u_lo, self.u_hi)
         self._soft_state(soft_weight, soft_quadratic)
         if isinstance(system, BacklashSystem) and terminal is not None:
             bl, lo, hi = system.backlash, float(self.u_lo[0]), float(self.u_hi[0])
@@ -134,9 +139,6 @@ class HorizonProblem:
                 raise ModelError(
                     f"input_bounds: ({lo}, {hi}) excludes [l, r] = [{bl.left}, {bl.right}], where u_(N-1) "
                     f"must lie for z_N = 0 (12); the terminal constraint could never be met")
-        if P is None:
-            P = system.terminal_weight(self.Q)
-        self.P = np.zeros((nx, nx)) if P is None else as_psd(P, "P", nx)
         if isinstance(terminal, str):
             if terminal != "system":
                 raise ModelError(f"terminal: expected 'system', None or a matrix, got {terminal!r}")
@@ -147,6 +149,7 @@ class HorizonProblem:
                 raise ModelError(f"terminal: expected a finite (k, {nx}) matrix, got shape {T.shape}")
             terminal = T
         self.terminal = terminal
+        self.P = resolve_terminal_weight(system, P, self.Q, self.Rm, terminal)
         self.exclude_modes = self._mode_set(exclude_modes, "exclude_modes")
         self.exclude_last_modes = self._mode_set(exclude_last_modes, "exclude_last_modes")
         for j in (0, self.horizon - 1):
@@ -571,18 +574,6 @@ class HorizonProblem:
         soft = f", soft_weight={_fmt(self.soft_weight)}" if self.soft.any() else ""
         return (f"HorizonProblem({self.system!r}, horizon={self.horizon}, nu={self.nu}, R={R}, "
                 f"rate_limit={_fmt(self.rate_limit)}{soft}, n_sequences={self.n_sequences})")
-
-
-def _check_regions(system: PWASystem, x_lo, x_hi, u_lo, u_hi) -> None:
-    """:func:`hybridmpc.boundaries.check_overlaps` once per system and bounds (the result cached
-    on the system); the backlash's regions (6) and a system already tightened need no check."""
-    if system.n_modes < 2 or isinstance(system, (BacklashSystem, StrictSystem)):
-        return
-    key = tuple(np.concatenate([x_lo, x_hi, u_lo, u_hi]).tolist())
-    checked = system.__dict__.setdefault("_checked_bounds", set())
-    if key not in checked:
-        check_overlaps(system, x_lo, x_hi, u_lo, u_hi)
-        checked.add(key)
 
 
 def _power_of_two_unit(scale: float) -> float:

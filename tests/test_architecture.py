@@ -17,7 +17,7 @@ HEAVY = ("cvxpy", "pyscipopt", "numba", "gurobipy", "highspy", "dask")
 #: or a lower one; a package's modules share the layer of the package.
 LAYERS = {
     "base": ("errors", "status", "_validate"),
-    "systems": ("systems", "plant", "boundaries"),
+    "systems": ("systems", "plant", "boundaries", "terminal"),
     "problem": ("solution", "problem", "examples"),
     "formulations": ("stages", "condense", "mld", "bounds", "relaxation"),
     "backends": ("qp",),

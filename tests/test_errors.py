@@ -29,7 +29,13 @@ CATALOGUE = [
     ("C wrong length", lambda: hm.LinearPlant(np.eye(2) * 0.5, [1.0, 0], [1.0]), r"C: expected shape \(2,\)"),
     ("A with NaN", lambda: hm.LinearPlant([[np.nan, 0], [0, 0.5]], [1.0, 0]), "A: every entry must be finite"),
     ("B with inf", lambda: hm.LinearPlant(np.eye(2) * 0.5, [np.inf, 0]), "B: every entry must be finite"),
-    ("A unstable", lambda: hm.LinearPlant([[1.0, 0.0], [0.0, 0.5]], [1.0, 0]), "A: expected a Schur stable"),
+    ("A, B not stabilisable", lambda: hm.LinearPlant([[1.0, 0.0], [0.0, 0.5]], [0.0, 1.0]),
+     "A, B: expected a stabilisable pair"),
+    ("integrator without P", lambda: hm.HorizonProblem(
+        hm.BacklashSystem(hm.LinearPlant([[1.0, 0.1], [0.0, 0.9]], [0.005, 0.1]), hm.Backlash(1.0, 0.1, -0.1)),
+        3, 1.0, 0.1, 0.5), r"the default terminal weight \(14\).*spectral radius 1; give P='lqr'"),
+    ("P unknown string", lambda: hm.HorizonProblem(hm.examples.seron2005(3).system, 3, 1.0, 0.1, 0.5, P="dare"),
+     "P: expected None, 'lqr' or a matrix, got 'dare'"),
     # Backlash
     ("slope 0", lambda: hm.Backlash(0.0, 0.3, -0.3), "slope: expected a number > 0"),
     ("slope negative", lambda: hm.Backlash(-1.0, 0.3, -0.3), "slope: expected a number > 0"),

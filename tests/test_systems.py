@@ -78,7 +78,9 @@ def test_linear_plant_defaults_and_statespace():
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    (dict(A=[[1.1, 0], [0, 0.5]], B=[1, 0]), "A: expected a Schur stable"),
+    (dict(A=[[1.1, 0], [0, 0.5]], B=[0, 1]), "A, B: expected a stabilisable pair"),
+    (dict(A=[[1.0, 0], [0, 0.5]], B=[0, 1]), r"eigenvalue 1 of A \(\|lambda\| = 1 >= 1\)"),
+    (dict(A=[[0.5, 0], [0, 0.5]], B=[[1, 0]]), r"B: expected shape \(2,\) or \(2, 1\), got \(1, 2\)"),
     (dict(A=[[0.5, 0, 0], [0, 0.5, 0]], B=[1, 0]), "A: expected a square"),
     (dict(A=[[0.5, 0], [0, 0.5]], B=[1, 0, 0]), r"B: expected shape \(2,\)"),
     (dict(A=[[0.5, 0], [0, 0.5]], B=[1, 0], C=[1]), r"C: expected shape \(2,\)"),
