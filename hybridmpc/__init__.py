@@ -1,12 +1,12 @@
 """hybridmpc: hybrid model predictive control of piecewise-affine systems.
 
-Flagship: backlash at the input of a stable linear plant (Seron, Yoo & Goodwin, IFAC 2005).
+Flagship: backlash at the input of a linear plant (Seron, Yoo & Goodwin, IFAC 2005).
 The package is layered (``docs/architecture.md``): systems → problem → formulations → methods →
 control → simulate → bench / reproduce / cli. Importing it loads no solver package (CVXPY,
 SCIP, numba, HiGHS, Dask): each is imported when a method that needs it first runs.
 """
 
-from .errors import HybridMPCError, InfeasibleError, ModelError, SolverError
+from .errors import HybridMPCError, InfeasibleError, ModelError, ModelWarning, SolverError
 from .systems import Backlash, BacklashSystem, LinearPlant, LinearSystem, PWAMode, PWASystem
 from .problem import HorizonProblem, Solution, STATUSES
 from .methods import EXACT_METHODS, METHODS, REGISTRY, solve
@@ -15,7 +15,7 @@ from . import examples
 __version__ = "0.1.0"
 
 __all__ = [
-    "HybridMPCError", "InfeasibleError", "ModelError", "SolverError",
+    "HybridMPCError", "InfeasibleError", "ModelError", "ModelWarning", "SolverError",
     "Backlash", "BacklashSystem", "LinearPlant", "LinearSystem", "PWAMode", "PWASystem",
     "HorizonProblem", "Solution", "STATUSES", "METHODS", "EXACT_METHODS", "REGISTRY", "solve", "examples",
     "__version__",

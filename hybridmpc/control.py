@@ -63,8 +63,8 @@ class Controller(Protocol):
     def __call__(self, x: np.ndarray, u_prev: float) -> ControlStep:
         """The input for state ``x`` (the true system's state) and previous input ``u_prev``.
 
-        Controllers that track take ``x_ref`` (and ``u_ref``) keywords as well (:func:`simulate`
-        passes them only when given a reference)."""
+        Controllers that track take ``x_ref`` and ``u_ref`` keywords as well (:func:`simulate`
+        passes them only when given a reference); one that cannot track raises ModelError."""
 
 
 def _modes_str(modes) -> str:
@@ -243,7 +243,12 @@ class LinearMPCController:
     def reset(self) -> None:
         """Nothing is kept between steps."""
 
-    def __call__(self, x, u_prev) -> ControlStep:
+    def __call__(self, x, u_prev, x_ref=None, u_ref=None) -> ControlStep:
+        """The input for the backlash system's state ``x = [z; xi]``; ``x_ref`` (references for
+        ``[z; xi]``, (nx,) or (N + 1, nx)) is tracked on its ``xi`` part, ``u_ref`` taken as ``v_ref``."""
         t0 = time.perf_counter()
-        sol = self.problem.solve(np.asarray(x, dtype=float)[1:], u_prev, method="enumerate", prune=False)
+        if x_ref is not None:
+            x_ref = np.asarray(x_ref, dtype=float)[..., 1:]
+        sol = self.problem.solve(np.asarray(x, dtype=float)[1:], u_prev, method="enumerate", prune=False,
+                                 x_ref=x_ref, u_ref=u_ref)
         return ControlStep(sol.first_input, time.perf_counter() - t0, "", sol, {"method_time": sol.solve_time})

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from ._validate import as_matrix, as_vector
+from ._validate import as_matrix, as_scalar, as_vector
 from .errors import ModelError
 
 __all__ = ["LinearPlant"]
@@ -99,6 +99,27 @@ class LinearPlant:
         if getattr(sys, "dt", 1) in (0, None):
             raise ModelError("sys: expected a discrete-time system (dt > 0), got a continuous one")
         return cls(A, B[:, 0], C[0])
+
+    def steady_state(self, y: float) -> tuple[np.ndarray, float]:
+        """The equilibrium ``(xi, v)`` with output ``y``: ``xi = A xi + B v``, ``C xi = y``.
+
+        The set-point of a tracking loop: ``x_ref`` from ``xi``, ``u_ref`` from ``v``.
+
+        Raises
+        ------
+        ModelError
+            When the equilibria do not fix the output (``[[A - I, B], [C, 0]]`` singular: e.g. a
+            zero of the plant at 1), so no unique steady state has output ``y``.
+        """
+        n = self.n
+        M = np.block([[self.A - np.eye(n), self.B[:, None]], [self.C[None, :], np.zeros((1, 1))]])
+        rhs = np.zeros(n + 1)
+        rhs[n] = as_scalar(y, "y")
+        if np.linalg.matrix_rank(M) < n + 1:
+            raise ModelError("y: the plant's equilibria xi = A xi + B v do not fix the output C xi (the matrix "
+                             "[[A - I, B], [C, 0]] is singular), so no unique steady state has output y")
+        sol = np.linalg.solve(M, rhs)
+        return sol[:n], float(sol[n])
 
     def lifted(self, horizon: int) -> tuple[np.ndarray, np.ndarray]:
         """Matrices ``Phi`` (N n, n) and ``Gamma`` (N n, N) of the stacked response (1).

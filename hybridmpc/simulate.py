@@ -23,7 +23,7 @@ class SimulationError(HybridMPCError):
 
 def simulate(system: PWASystem, controller: Controller, x0, u_prev=0.0, steps: int = 40, *,
              backlash_in_loop: bool = True, true_backlash: Backlash | None = None,
-             disturbance=None, reference=None) -> pd.DataFrame:
+             disturbance=None, reference=None, input_reference=None) -> pd.DataFrame:
     """Simulate the closed loop for ``steps`` steps.
 
     Parameters
@@ -52,6 +52,13 @@ def simulate(system: PWASystem, controller: Controller, x0, u_prev=0.0, steps: i
         one repeated past the end): a preview, for a controller with a ``problem`` of horizon N,
         else the current reference. The frame's ``stage_cost`` is then ``(x - r)'Q(x - r) + u'Ru``
         and it has columns ``r1 ... rnx``.
+    input_reference : float, (nu,) or (steps, nu) array_like, optional
+        An input reference ``u_ref`` (constant or one per step), passed with the next ``N`` values
+        the same way: the steady-state input of the set-point, without which a set-point that
+        needs a non-zero input is reached with an offset (the cost pulls ``u`` to 0). Needs a
+        controller that tracks (its ``problem`` is then solved with ``x_ref`` and ``u_ref``); the
+        stage cost becomes ``(x - r)'Q(x - r) + (u - u_ref)'R(u - u_ref)``, columns ``ur1 ...``.
+        Without ``reference``, the state reference is 0.
 
     Returns
     -------
@@ -85,7 +92,10 @@ def simulate(system: PWASystem, controller: Controller, x0, u_prev=0.0, steps: i
     if is_backlash:
         blk = true_backlash if true_backlash is not None else system.backlash
         plant = system.plant
-    ref = _reference(reference, steps, nx)
+    ref = _reference(reference, steps, nx, "reference")
+    uref = _reference(input_reference, steps, nu, "input_reference")
+    if uref is not None and ref is None:
+        ref = np.zeros((steps, nx))
     horizon = getattr(getattr(controller, "problem", None), "horizon", 0)
     Q, R = np.asarray(controller.Q, dtype=float), np.atleast_2d(np.asarray(controller.R, dtype=float))
     controller.reset()
@@ -94,9 +104,11 @@ def simulate(system: PWASystem, controller: Controller, x0, u_prev=0.0, steps: i
         try:
             if ref is None:
                 step = controller(x, u_prev)
+            elif uref is None:
+                step = controller(x, u_prev, x_ref=_window(ref, k, horizon + 1 if horizon else 0))
             else:
-                window = ref[np.minimum(np.arange(k, k + horizon + 1), steps - 1)] if horizon else ref[k]
-                step = controller(x, u_prev, x_ref=window)
+                step = controller(x, u_prev, x_ref=_window(ref, k, horizon + 1 if horizon else 0),
+                                  u_ref=_window(uref, k, horizon))
         except HybridMPCError as exc:
             frame = pd.DataFrame(rows)
             raise SimulationError(f"controller {controller.name!r} failed at step {k}: {exc}", frame) from exc
@@ -115,6 +127,9 @@ def simulate(system: PWASystem, controller: Controller, x0, u_prev=0.0, steps: i
         if ref is not None:
             row |= {f"r{i + 1}": ref[k, i] for i in range(nx)}
         uu = np.atleast_1d(u)
+        if uref is not None:
+            row |= {f"ur{i + 1}": uref[k, i] for i in range(nu)}
+            uu = uu - uref[k]
         row |= {"stage_cost": float(e @ Q @ e + uu @ R @ uu), "solve_time": step.solve_time, "modes": step.modes}
         if step.solution is not None and step.solution.slack is not None:
             row["slack"] = float(step.solution.slack.max())  # the plan's largest soft-bound violation
@@ -124,13 +139,21 @@ def simulate(system: PWASystem, controller: Controller, x0, u_prev=0.0, steps: i
     return pd.DataFrame(rows)
 
 
-def _reference(reference, steps: int, nx: int) -> np.ndarray | None:
-    """The reference as a (steps, nx) array (None without one)."""
+def _reference(reference, steps: int, n: int, name: str) -> np.ndarray | None:
+    """A reference as a (steps, n) array (None without one); a scalar for ``n = 1``."""
     if reference is None:
         return None
     ref = np.asarray(reference, dtype=float)
-    if ref.shape == (nx,):
-        ref = np.tile(ref, (steps, 1))
-    if ref.shape != (steps, nx) or not np.all(np.isfinite(ref)):
-        raise ModelError(f"reference: expected a finite array of shape ({nx},) or ({steps}, {nx}), got {ref.shape}")
+    if ref.shape == (n,) or (n == 1 and ref.ndim == 0):
+        ref = np.tile(ref.reshape(n), (steps, 1))
+    if ref.shape != (steps, n) or not np.all(np.isfinite(ref)):
+        raise ModelError(f"{name}: expected a finite array of shape ({n},) or ({steps}, {n}), got {ref.shape}")
     return ref
+
+
+def _window(ref: np.ndarray, k: int, length: int) -> np.ndarray:
+    """The ``length`` references from step ``k`` (the last one repeated past the end); ``ref[k]``
+    alone for ``length = 0`` (a controller without a horizon)."""
+    if not length:
+        return ref[k]
+    return ref[np.minimum(np.arange(k, k + length), len(ref) - 1)]

@@ -131,11 +131,14 @@ class SVDController:
             return None, time.perf_counter() - t0
         return sol, sol.solve_time
 
-    def __call__(self, x, u_prev) -> ControlStep:
+    def __call__(self, x, u_prev, x_ref=None, u_ref=None) -> ControlStep:
         """One step of the SVD Algorithm at the true state ``x`` with ``u_{k-1} = u_prev``.
 
         Raises
         ------
+        ModelError
+            With a reference (``x_ref``, ``u_ref``): the algorithm regulates to the origin, the
+            equilibrium of its Lyapunov function ``V*`` (Theorem 2); it does not track.
         InfeasibleError
             At ``k = 0`` when ``zeta_0`` is not in the admissible set Z_N.
         ModelError
@@ -143,6 +146,10 @@ class SVDController:
             to start a new trajectory).
         """
         t_call = time.perf_counter()
+        if x_ref is not None or u_ref is not None:
+            raise ModelError("x_ref/u_ref: the SVD Algorithm regulates to the origin, where its Lyapunov function "
+                             "V* of Theorem 2 vanishes; it does not track a reference (use RecedingHorizonController "
+                             "or BnBController)")
         p = self.problem
         x = as_vector(x, "x", p.system.nx)
         u_prev = as_scalar(u_prev, "u_prev")

@@ -441,6 +441,16 @@ class BacklashSystem(PWASystem):
         """Plant output ``y = C xi``."""
         return float(self.plant.C @ np.asarray(x)[1:])
 
+    def steady_state(self, y: float) -> tuple[np.ndarray, float]:
+        """A set-point with output ``y``: the state ``x = [v; xi]`` of the plant's equilibrium
+        (:meth:`LinearPlant.steady_state`) and the input ``u = v / m + (l + r) / 2``, the centre
+        of the inputs that hold the backlash output at ``z = v`` (the band ``m(u - r) <= z <=
+        m(u - l)`` of (3)). Tracking ``x_ref = x`` with ``u_ref = u`` has no offset; the terminal
+        constraint (12), ``z_N = 0``, conflicts with ``z = v != 0`` (use ``terminal=None``)."""
+        xi, v = self.plant.steady_state(y)
+        bl = self.backlash
+        return np.concatenate([[v], xi]), v / bl.slope + 0.5 * (bl.left + bl.right)
+
     def terminal_weight(self, Q: np.ndarray) -> np.ndarray:
         """``P = blkdiag(0, Pbar)`` of (14), with ``Pbar = A' Pbar A + Q_xi`` (the xi block of Q)."""
         P = np.zeros_like(Q)

@@ -127,5 +127,5 @@ def resolve_terminal_weight(system: PWASystem, P, Q: np.ndarray, R: np.ndarray,
         warnings.warn(
             f"P: {type(system).__name__} has no default terminal weight, so P = 0: the cost ignores the state "
             f"after the horizon and the controller may be short-sighted. Give P='lqr' (the Riccati weight of the "
-            f"mode that holds the origin), P as a matrix, or P=0 to silence this", ModelWarning, stacklevel=4)
+            f"mode that holds the origin), P as a matrix, or P=0 to silence this", ModelWarning, stacklevel=3)
     return np.zeros((nx, nx))
