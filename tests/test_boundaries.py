@@ -149,14 +149,14 @@ def test_overlapping_regions_with_different_dynamics_are_reported_with_a_point()
     low = hm.PWAMode(A, [1.0], [0.0], [[1.0]], [0.0], [1.0])     # x <= 1
     high = hm.PWAMode(A, [1.0], [0.5], [[-1.0]], [0.0], [0.0])   # x >= 0: overlaps on [0, 1]
     with pytest.warns(hm.errors.ModelWarning, match=r"regions of modes 1 and 2 overlap around \(x, u\) = \(\[0\.5\]"):
-        hm.HorizonProblem(hm.PWASystem([low, high]), 2, 1.0, 1.0, input_bounds=(-1, 1), terminal=None)
+        hm.HorizonProblem(hm.PWASystem([low, high]), 2, 1.0, 1.0, input_bounds=(-1, 1), P=0, terminal=None)
     with warnings.catch_warnings():
         warnings.simplefilter("error", hm.errors.ModelWarning)
         # the same overlap outside the state bounds, or with the same dynamics, is none
         hm.HorizonProblem(hm.PWASystem([low, high]), 2, 1.0, 1.0, input_bounds=(-1, 1), state_bounds=(1.5, 3.0),
-                          terminal=None)
+                          P=0, terminal=None)
         same = hm.PWAMode(A, [1.0], [0.0], [[-1.0]], [0.0], [0.0])
-        hm.HorizonProblem(hm.PWASystem([low, same]), 2, 1.0, 1.0, terminal=None)
+        hm.HorizonProblem(hm.PWASystem([low, same]), 2, 1.0, 1.0, P=0, terminal=None)
         for name in ("humanoid_walls", "pendulum_wall", "bemporad_morari1999", "saturation", "seron2005"):
             hm.examples.problem(name)  # regions that meet only on boundaries within their bounds
 

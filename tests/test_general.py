@@ -178,15 +178,15 @@ def test_modes_must_agree_on_the_number_of_inputs():
 
 
 def test_readme_own_problems_section_runs_as_written():
-    """The README's 'Your own problems' code blocks (a two-input system, soft state bounds, a tracking
-    closed loop)."""
+    """The README's 'Your own problems' code blocks (a two-input system, soft state bounds, a servo
+    behind a backlash with P = 'lqr', set-point tracking with and without u_ref, a previewed loop)."""
     import pathlib
     import re
 
     text = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
     section = text.split("\n## Your own problems", 1)[1].split("\n## ", 1)[0]
     blocks = re.findall(r"```python\n(.*?)```", section, flags=re.S)
-    assert len(blocks) == 3
+    assert len(blocks) == 5
     for code in blocks:
         exec(compile(code, "README.md", "exec"), {})
 
