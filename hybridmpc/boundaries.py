@@ -18,7 +18,7 @@ from ._validate import as_scalar
 from .errors import ModelWarning
 from .systems import BOUNDARY_MARGIN, REGION_TOL, BacklashSystem, PWAMode, PWASystem
 
-__all__ = ["StrictSystem", "strict", "overlaps"]
+__all__ = ["StrictSystem", "strict", "overlaps", "gap", "check_regions"]
 
 
 def strict(system: PWASystem, margin: float = BOUNDARY_MARGIN) -> PWASystem:
@@ -138,9 +138,56 @@ def overlaps(system: PWASystem, x_lo: np.ndarray, x_hi: np.ndarray, u_lo: np.nda
     return out
 
 
-def check_overlaps(system: PWASystem, x_lo, x_hi, u_lo, u_hi) -> None:
-    """Warn (:class:`ModelWarning`) of the first overlap of :func:`overlaps`, with its point: the
-    methods may plan either mode there, the true system takes the first.
+def gap(system: PWASystem, x_lo: np.ndarray, x_hi: np.ndarray, u_lo: np.ndarray,
+        u_hi: np.ndarray) -> np.ndarray | None:
+    """A point ``z = [x; u]`` within the state and input bounds that lies in no mode's region, at a
+    distance from every region (None when the regions cover the box, up to their shared boundaries).
+
+    One MILP (HiGHS through :func:`scipy.optimize.milp`): the largest ``t <= 1`` such that for
+    each mode some row ``g'z <= h`` is violated by at least ``t |g|`` (a binary per row picks it,
+    big-M from the box). Checked only where a gap is a hole in the system rather than a
+    constraint: regions that partition the *states* (no row involves an input; where rows do, as
+    in contact models whose regions bound the forces, a gap excludes inputs on purpose), over a
+    bounded box (where a row involves an unbounded state, the regions may bound the domain on
+    purpose). Elsewhere None.
+    """
+    from scipy.optimize import Bounds, LinearConstraint, milp
+
+    modes = system.modes
+    if any(m.e.size == 0 for m in modes) or any(np.any(m.Eum != 0) for m in modes):
+        return None  # a mode without rows covers everything; input-dependent regions constrain
+    lo, hi = np.concatenate([x_lo, u_lo]), np.concatenate([x_hi, u_hi])
+    rows = [np.hstack([m.Ex, m.Eum]) for m in modes]
+    G, h = np.vstack(rows), np.concatenate([m.e for m in modes])
+    used = np.any(G != 0, axis=0)
+    if not np.all(np.isfinite(lo[used]) & np.isfinite(hi[used])):
+        return None
+    lo, hi = np.where(used, lo, 0.0), np.where(used, hi, 0.0)
+    norm = np.linalg.norm(G, axis=1)
+    n_z, n_r = lo.size, h.size
+    # g'z - t |g| >= h - M (1 - b), i.e. -g'z + t |g| + M b <= M - h, with M = h - min_box(g'z) + |g|
+    M = np.maximum(h - (np.minimum(G * lo, G * hi)).sum(axis=1) + norm, 0.0) + 1.0
+    A_row = np.hstack([-G, norm[:, None], np.diag(M)])
+    choose = np.zeros((len(modes), n_z + 1 + n_r))
+    start = 0
+    for k, r in enumerate(rows):
+        choose[k, n_z + 1 + start:n_z + 1 + start + r.shape[0]] = 1.0
+        start += r.shape[0]
+    cost = np.zeros(n_z + 1 + n_r)
+    cost[n_z] = -1.0
+    res = milp(cost, constraints=[LinearConstraint(A_row, -np.inf, M - h), LinearConstraint(choose, 1.0, np.inf)],
+               integrality=np.concatenate([np.zeros(n_z + 1), np.ones(n_r)]),
+               bounds=Bounds(np.concatenate([lo, [0.0], np.zeros(n_r)]), np.concatenate([hi, [1.0], np.ones(n_r)])))
+    scale = 1.0 + max(float(np.max(np.abs(h), initial=0.0)), float(np.max(np.abs(np.concatenate([lo, hi])))))
+    if res.status == 0 and -res.fun > 1e3 * REGION_TOL * scale:
+        return res.x[:n_z]
+    return None
+
+
+def check_regions(system: PWASystem, x_lo, x_hi, u_lo, u_hi) -> None:
+    """Warn (:class:`ModelWarning`) of the first overlap of :func:`overlaps`, with its point (the
+    methods may plan either mode there, the true system takes the first), and of a :func:`gap`
+    (a point of the bounds in no region: an answer through it is a region violation).
 
     Checked once per system and bounds (the result is cached on the system); a system with one
     mode, a backlash (its regions (6) partition the plane) and a tightened system need no check.
@@ -152,12 +199,19 @@ def check_overlaps(system: PWASystem, x_lo, x_hi, u_lo, u_hi) -> None:
     if key in checked:
         return
     checked.add(key)
+    nx = system.nx
     found = overlaps(system, x_lo, x_hi, u_lo, u_hi)
     if found:
         i, j, z = found[0]
-        nx = system.nx
         warnings.warn(
             f"system: the regions of modes {j} and {i} overlap around (x, u) = ({np.round(z[:nx], 9).tolist()}, "
             f"{np.round(z[nx:], 9).tolist()}) within the bounds, where their dynamics differ: the true system "
             f"takes mode {j} (the first listed) there, but a method may plan mode {i}; make the regions meet "
             f"only on their boundaries", ModelWarning, stacklevel=4)
+    z = gap(system, x_lo, x_hi, u_lo, u_hi)
+    if z is not None:
+        warnings.warn(
+            f"system: (x, u) = ({np.round(z[:nx], 9).tolist()}, {np.round(z[nx:], 9).tolist()}) lies within the "
+            f"bounds but in no mode's region: the system has no dynamics there, so a plan through it violates "
+            f"the regions; make the regions cover the bounds (or tighten the bounds to the domain)",
+            ModelWarning, stacklevel=4)

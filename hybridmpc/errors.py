@@ -45,4 +45,4 @@ class SolverError(HybridMPCError, RuntimeError):
 
 class ModelWarning(UserWarning):
     """Model data the library can solve but probably not as meant: e.g. regions of two modes with
-    different dynamics that overlap (:func:`hybridmpc.boundaries.check_overlaps`)."""
+    different dynamics that overlap (:func:`hybridmpc.boundaries.check_regions`)."""

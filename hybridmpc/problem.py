@@ -18,7 +18,7 @@ import scipy.linalg
 from ._validate import as_bounds, as_limits, as_psd, as_scalar, as_vector
 from .errors import InfeasibleError, ModelError
 from .solution import STATUSES, Evaluation, Solution
-from .boundaries import check_overlaps, strict
+from .boundaries import check_regions, strict
 from .systems import BOUNDARY_MARGIN, BacklashSystem, PWASystem
 from .terminal import resolve_terminal_weight
 
@@ -131,7 +131,7 @@ class HorizonProblem:
         self.rate = as_limits(rate_limit, "rate_limit", nu)
         self.u_lo, self.u_hi = as_bounds(input_bounds, "input_bounds", nu)
         self.x_lo, self.x_hi = as_bounds(state_bounds, "state_bounds", nx)
-        check_overlaps(system, self.x_lo, self.x_hi, self.u_lo, self.u_hi)
+        check_regions(system, self.x_lo, self.x_hi, self.u_lo, self.u_hi)
         self._soft_state(soft_weight, soft_quadratic)
         if isinstance(system, BacklashSystem) and terminal is not None:
             bl, lo, hi = system.backlash, float(self.u_lo[0]), float(self.u_hi[0])

@@ -345,3 +345,29 @@ def test_random_discontinuous_sweep(seed):
         x0 = rng.uniform(-1.0, 1.0, 2)
         u = rng.uniform(-0.5, 0.5, problem.nu)
         _check_random(problem, x0, u if problem.nu > 1 else float(u[0]), ("enumerate", "bnb", "miqp"))
+
+
+def test_a_gap_between_state_regions_is_reported_with_a_point():
+    """Regions x1 <= 0 and x1 >= 1 leave the hole 0 < x1 < 1 inside the bounds |x1| <= 3: a state
+    there has no dynamics. Touching regions, input-dependent regions (they may bound the inputs on
+    purpose) and unbounded boxes are not reported."""
+    from hybridmpc.boundaries import gap
+
+    A = np.eye(2)
+    left = hm.PWAMode(A, [1.0, 0.0], [0.0, 0.0], [[1.0, 0.0]], [0.0], [0.0])      # x1 <= 0
+    right = hm.PWAMode(A, [1.0, 0.0], [0.0, 0.0], [[-1.0, 0.0]], [0.0], [-1.0])   # x1 >= 1
+    touching = hm.PWAMode(A, [1.0, 0.0], [0.0, 0.0], [[-1.0, 0.0]], [0.0], [0.0])  # x1 >= 0
+    lo, hi, ulo, uhi = np.array([-3.0, -1.0]), np.array([3.0, 1.0]), np.array([-1.0]), np.array([1.0])
+    z = gap(hm.PWASystem([left, right]), lo, hi, ulo, uhi)
+    assert z is not None and 0.0 < z[0] < 1.0
+    assert gap(hm.PWASystem([left, touching]), lo, hi, ulo, uhi) is None
+    assert gap(hm.PWASystem([left, right]), np.array([-np.inf, -1.0]), hi, ulo, uhi) is None
+    by_input = hm.PWAMode(A, [1.0, 0.0], [0.0, 0.0], [[-1.0, 0.0]], [1.0], [-1.0])  # x1 - u >= 1
+    assert gap(hm.PWASystem([left, by_input]), lo, hi, ulo, uhi) is None
+    with pytest.warns(hm.ModelWarning, match=r"\(x, u\) = \(\[0\.\d+, .*in no mode's region"):
+        hm.HorizonProblem(hm.PWASystem([left, right]), 2, 1.0, 1.0, input_bounds=(-1, 1),
+                          state_bounds=(lo, hi), P=0, terminal=None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", hm.ModelWarning)
+        for name in ("humanoid_walls", "pendulum_wall", "bemporad_morari1999", "coulomb_friction"):
+            hm.examples.problem(name)
