@@ -74,7 +74,7 @@ def as_scalar(value, name: str, *, positive: bool = False, negative: bool = Fals
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.ndarray)):
         raise ModelError(f"{name}: expected a real number, got {value!r}")
     arr = np.asarray(value, dtype=float)
-    if arr.size != 1:
+    if arr.size != 1 or arr.ndim > 1:  # a (1,) vector is a scalar input's vector; (1, 1) is a matrix
         raise ModelError(f"{name}: expected a scalar, got an array of shape {arr.shape}")
     x = float(arr.reshape(()))
     if not np.isfinite(x):

@@ -191,3 +191,10 @@ def test_every_controller_takes_or_refuses_a_reference():
     svd = SVDController(hm.examples.seron2005(5))
     with pytest.raises(SimulationError, match="does not track a reference"):
         simulate(p.system, svd, [0.0, 1.0, 1.0], 0.0, 3, reference=x)
+
+
+def test_a_scalar_input_given_as_a_matrix_is_an_error():
+    p = hm.examples.seron2005(3)
+    with pytest.raises(hm.ModelError, match=r"u_prev: expected a scalar, got an array of shape \(1, 1\)"):
+        p.solve([0.0, 1.0, 1.0], np.array([[0.0]]))
+    assert p.solve([0.0, 1.0, 1.0], np.array([0.0])).cost == pytest.approx(p.solve([0.0, 1.0, 1.0], 0.0).cost)
