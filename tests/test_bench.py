@@ -91,7 +91,7 @@ def test_quick_writes_every_table(quick_dir):
     assert set(ol["variant"]) == {"exact", "restricted"}
     for name in SUITE_FILES:  # --quick covers three problems of the set, in every suite
         assert len(set(pd.read_csv(quick_dir / f"{name}.csv")["problem"])) >= 3
-    for name in ("summary.csv", "ratios.csv", "references.csv", "closedloop_trajectories.csv",
+    for name in ("summary.csv", "ratios.csv", "references.csv", "closedloop_trajectories.csv", "README.md",
                  "openloop_time.png", "scaling_time.png", "openloop_gap.png", "closedloop_outputs.png"):
         assert (quick_dir / name).stat().st_size > 0, name
     info = json.loads((quick_dir / "machine.json").read_text())

@@ -17,6 +17,9 @@ A run stopped at any point (Ctrl-C, kill) keeps every finished row; the same com
 ``--out`` finishes the rest (it prints that command). Rows of another machine or commit in
 ``--out`` are not mixed with this run's unless ``--resume`` is given: name a new directory to
 regenerate a set of results. Every argument is checked before any work starts (exit code 2).
+
+Every output folder gets a ``README.md``: what each file is and what every column of its tables
+means (``hybridmpc bench --explain`` prints the whole glossary, ``--explain closedloop`` one table's).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import sys
 import time
 from typing import Sequence
 
-__all__ = ["add_parser", "run", "specs_from_args"]
+__all__ = ["add_parser", "run", "specs_from_args", "explain"]
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -43,7 +46,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                         "or 'all' (default: seron2005; with --quick seron2005 bemporad_morari1999 dead_zone)")
     p.add_argument("--quick", action="store_true",
                    help="small deterministic grid of every selected suite (< 1 min on 2 cores)")
-    p.add_argument("--out", required=True, help="output directory; rerun on it to resume")
+    p.add_argument("--out", default=None,
+                   help="output directory; rerun on it to resume (required unless --explain); every run writes "
+                        "README.md there: the folder's files and the columns of its tables")
+    p.add_argument("--explain", nargs="*", default=None, metavar="TABLE",
+                   help="print the glossary -- what each output file is and what every column of the tables means "
+                        "-- and exit without running; TABLE ...: only those tables (openloop, scaling, peers, "
+                        "closedloop, closedloop_trajectories, references, summary, ratios); with --out DIR: the "
+                        "README.md of that existing folder")
     p.add_argument("--resume", action="store_true",
                    help="add rows to an --out that holds rows of another machine or commit (machine.json lists "
                         "every run); without it such an --out is refused")
@@ -122,6 +132,27 @@ def _check_numbers(args: argparse.Namespace) -> None:
             raise ModelError("--dask: Dask is not installed; `pip install 'hybridmpc[dask]'` provides it")
 
 
+def explain(tables: Sequence[str] = (), out: str | None = None) -> int:
+    """Print the glossary (``hybridmpc bench --explain``): every file and table, or only
+    ``tables``; with ``out`` (an existing output folder) the README.md of that folder. 0; a
+    :class:`~hybridmpc.ModelError` for an unknown table or a missing folder (exit code 2)."""
+    from pathlib import Path
+
+    from ..errors import ModelError
+    from .glossary import TABLES, readme, text
+
+    unknown = [t for t in tables if t.removesuffix(".csv") not in TABLES]
+    if unknown:
+        raise ModelError(f"--explain: unknown table(s) {unknown}; tables: {list(TABLES)}")
+    if out is not None:
+        if not Path(out).is_dir():
+            raise ModelError(f"--explain --out {out}: not a folder (a finished or running bench writes one)")
+        print(readme(out), end="")
+        return 0
+    print(text([t.removesuffix(".csv") for t in tables] or None), end="")
+    return 0
+
+
 def run(args: argparse.Namespace, argv: Sequence[str] | None = None) -> int:
     """Run ``hybridmpc bench``; 0 on success, 2 for a bad argument (checked before any work), 130
     when interrupted (the message gives the command that finishes the rest).
@@ -135,6 +166,12 @@ def run(args: argparse.Namespace, argv: Sequence[str] | None = None) -> int:
     from .store import check_out
 
     argv = list(sys.argv[1:] if argv is None else argv)
+    if getattr(args, "explain", None) is not None:
+        return explain(args.explain, args.out)
+    if args.out is None:
+        from ..errors import ModelError
+
+        raise ModelError("--out: required (the output directory), unless --explain")
     check_out(args.out)
     _check_numbers(args)
     specs = specs_from_args(args)  # methods and their solvers (installed ones), formulations, grids

@@ -1,11 +1,11 @@
-"""Bench layer: summaries of a benchmark directory -- summary and ratio tables, machine.json, PNG plots.
+"""Bench layer: summaries of a benchmark directory -- summary and ratio tables, machine.json, the report.
 
 Everything here reads the CSVs the runner wrote, so it can be re-run on its own
-(:func:`write_report`) and from the notebooks. Rows of earlier runs are read in the current
-schema and status vocabulary (:func:`load`: ``time_limit`` is ``user_limit``; files without the
-``problem`` column hold rows of the paper's ``seron2005``). Tables are by problem; the plots of
-the paper's problem keep their names (``openloop_time.png``), those of another problem carry its
-name (``openloop_time_dead_zone.png``).
+(:func:`write_report`: the tables, the plots of :mod:`hybridmpc.bench.plots` and the folder's
+``README.md`` of :mod:`hybridmpc.bench.glossary`) and from the notebooks. Rows of earlier runs
+are read in the current schema and status vocabulary (:func:`load`: ``time_limit`` is
+``user_limit``; files without the ``problem`` column hold rows of the paper's ``seron2005``).
+Tables are by problem.
 """
 
 from __future__ import annotations
@@ -25,11 +25,10 @@ import pandas as pd
 
 from ..status import COMPLETED, FEASIBLE, INFEASIBLE, NAMES, OPTIMAL, SKIPPED, USER_LIMIT
 from .store import LEGACY_STATUSES
-from .suites import EPS, LEGACY_PROBLEM, PAPER, SETTLE_TOL
+from .suites import EPS, LEGACY_PROBLEM, SETTLE_TOL
 
-__all__ = ["load", "summarize", "ratios", "machine_info", "write_report", "plot_time", "plot_gap",
-           "plot_closedloop", "OK_STATUSES", "RAN_STATUSES", "BASELINE", "ROW_FILES", "source", "read_runs",
-           "has_rows", "check_provenance", "write_machine", "PEERS_BASELINE"]
+__all__ = ["load", "summarize", "ratios", "machine_info", "write_report", "OK_STATUSES", "RAN_STATUSES", "BASELINE",
+           "ROW_FILES", "source", "read_runs", "has_rows", "check_provenance", "write_machine", "PEERS_BASELINE"]
 
 #: Statuses of rows that produced a valid answer.
 OK_STATUSES = (NAMES[OPTIMAL], NAMES[FEASIBLE], NAMES[COMPLETED])
@@ -282,168 +281,6 @@ def machine_info() -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------------------------
-# plots
-# ----------------------------------------------------------------------------------------------
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _label(method: str, solver: str, formulation: str = "") -> str:
-    return f"{method} ({solver}" + (f", {formulation})" if formulation else ")")
-
-
-def plot_time(df: pd.DataFrame, path: str | os.PathLike, title: str = "") -> Path:
-    """Median solve time vs N on a log axis, one line per method/solver, one panel per variant.
-
-    The band spans the 5th-95th percentiles; hollow markers: some instance hit the time limit.
-    """
-    plt = _plt()
-    from matplotlib.ticker import MaxNLocator
-
-    variants = [v for v in ("exact", "restricted") if v in set(df["variant"])]
-    fig, axes = plt.subplots(1, max(1, len(variants)), figsize=(5.5 * max(1, len(variants)), 4.2),
-                             sharey=True, squeeze=False)
-    df = _current_statuses(df)
-    ran = _with_formulation(df[df["status"].isin(RAN_STATUSES)])
-    ran["solve_time_s"] = pd.to_numeric(ran["solve_time_s"], errors="coerce")
-    for ax, variant in zip(axes[0], variants):
-        d = ran[ran["variant"] == variant]
-        for cfg, g in d.groupby(_configs(d), sort=False):
-            st = g.groupby("horizon")["solve_time_s"]
-            med, lo, hi = st.median(), st.quantile(0.05), st.quantile(0.95)
-            tl = g.groupby("horizon")["status"].apply(lambda x: (x == NAMES[USER_LIMIT]).any())
-            line, = ax.plot(med.index, med.values, marker="o", label=_label(*cfg))
-            ax.fill_between(med.index, lo.values, hi.values, color=line.get_color(), alpha=0.15)
-            if tl.any():
-                ax.plot(med.index[tl.values], med.values[tl.values], "o", mfc="white", color=line.get_color())
-        ax.set_yscale("log")
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.set_xlabel("horizon N")
-        ax.set_title(f"{variant} ({_sequences(df, variant)} sequences)")
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0][0].set_ylabel("solve time per horizon problem [s]")
-    axes[0][-1].legend(fontsize=8)
-    if title:
-        fig.suptitle(title)
-    return _save(plt, fig, path)
-
-
-def _sequences(df: pd.DataFrame, variant: str) -> str:
-    """'3^N' (the modes per stage ^ N) of the variant of the frame's problem."""
-    from .problems import n_sequences
-
-    problems = set(df["problem"]) if "problem" in df else {PAPER}
-    if variant == "restricted":
-        return "2^N"
-    if len(problems) != 1 or not set(problems) <= set(_problem_names()):
-        return "all"
-    return f"{n_sequences(problems.pop(), 'exact', 1)}^N"
-
-
-def _problem_names() -> tuple[str, ...]:
-    from ..examples import PROBLEMS
-
-    return tuple(PROBLEMS)
-
-
-def _save(plt, fig, path: str | os.PathLike) -> Path:
-    """Lay out, write (PNG, 120 dpi) and close ``fig``."""
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
-
-
-def plot_gap(df: pd.DataFrame, path: str | os.PathLike, title: str = "") -> Path:
-    """Distribution of the relative gap per method/solver and variant (symmetric log axis)."""
-    plt = _plt()
-    ok = _with_formulation(df[df["status"].isin(OK_STATUSES)])
-    ok["gap"] = pd.to_numeric(ok["gap"], errors="coerce")
-    ok = ok.dropna(subset=["gap"])
-    cols = _configs(ok)
-    configs = list(dict.fromkeys(zip(*(ok[c] for c in cols))))
-    variants = [v for v in ("exact", "restricted") if v in set(ok["variant"])]
-    fig, ax = plt.subplots(figsize=(max(5.0, 1.3 * len(configs) + 2), 4.2))
-    width = 0.8 / max(1, len(variants))
-    rng = np.random.default_rng(0)
-    for j, variant in enumerate(variants):
-        for i, cfg in enumerate(configs):
-            sel = ok["variant"] == variant
-            for c, v in zip(cols, cfg):
-                sel &= ok[c] == v
-            g = ok[sel]["gap"]
-            if g.empty:
-                continue
-            x = i + (j - (len(variants) - 1) / 2) * width
-            ax.boxplot([g.values], positions=[x], widths=width * 0.8, showfliers=False)
-            ax.plot(x + rng.uniform(-width / 4, width / 4, len(g)), g.values, ".", alpha=0.5,
-                    color=f"C{j}", label=variant if i == 0 else None)
-    ax.set_yscale("symlog", linthresh=1e-9)
-    ax.axhline(0.0, color="k", lw=0.5)
-    ax.set_xticks(range(len(configs)), [_label(*c) for c in configs], rotation=20, ha="right")
-    ax.set_ylabel(f"gap = (cost - exact) / max(|exact|, {EPS:g})")
-    ax.legend(title="variant", fontsize=8)
-    ax.grid(True, axis="y", alpha=0.3)
-    if title:
-        ax.set_title(title)
-    return _save(plt, fig, path)
-
-
-def plot_closedloop(traj: pd.DataFrame, path: str | os.PathLike, instance: int = 0,
-                    horizon: int | None = None, x0: str = "") -> Path | None:
-    """Closed-loop output y and input u of every controller for one instance and horizon.
-
-    Controllers of the same kind and variant whose outputs agree to 1e-6 (e.g. RHOptC by
-    enumeration, MIQP and branch and bound) are drawn once, with the others named in the label.
-    Problems other than the backlash have no output ``y``: ``max_i |x_i|`` (from the ``x``
-    column) and the first input are drawn instead. One problem per call (the first one present).
-    """
-    plt = _plt()
-    d = _with_formulation(_current_statuses(traj))
-    d = d[(d["instance"] == instance) & (d["problem"] == d["problem"].iloc[0])] if len(d) else d
-    if d.empty:
-        return None
-    horizon = int(d["horizon"].min()) if horizon is None else horizon
-    d = d[d["horizon"] == horizon].copy()
-    output = pd.to_numeric(d["y"], errors="coerce").notna().any()
-    if not output:  # the state's largest entry, the first input
-        d["y"] = [np.abs(np.array(str(x).split(), dtype=float)).max() for x in d["x"]]
-        d["u"] = [float(str(u).split()[0]) for u in d["u"]]
-    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7.5, 6.0), sharex=True)
-    for (ctrl, variant), grp in d.groupby(["controller", "variant"], sort=False):
-        drawn: list[tuple[np.ndarray, list[str], Any]] = []
-        for cfg, g in grp.groupby(_configs(grp), sort=False):
-            y = g["y"].to_numpy(dtype=float)
-            name = "/".join(cfg[:2]) + (f":{cfg[2]}" if len(cfg) > 2 and cfg[2] else "")
-            for ref_y, names, _ in drawn:
-                if len(ref_y) == len(y) and np.allclose(ref_y, y, rtol=0, atol=1e-6):
-                    names.append(name)
-                    break
-            else:
-                drawn.append((y, [name], g))
-        for y, names, g in drawn:
-            label = f"{ctrl}" + ("" if variant == "none" else f" {variant}") + f" ({', '.join(names)})"
-            line, = ax1.plot(g["k"], y, drawstyle="steps-post", label=label)
-            ax2.plot(g["k"], g["u"], drawstyle="steps-post", color=line.get_color())
-    ax1.axhspan(-SETTLE_TOL, SETTLE_TOL, color="0.85", zorder=0)
-    ax1.set_ylabel("output y" if output else "max_i |x_i|")
-    ax2.set_ylabel("backlash input u" if output else "input u (first)")
-    ax2.set_xlabel("step k")
-    state = f" (x0 = [{x0}])" if x0 else ""
-    problem = d["problem"].iloc[0]
-    ax1.set_title(f"closed loop{'' if problem == PAPER else f', {problem}'}, N = {horizon}, instance {instance}{state}")
-    ax1.legend(fontsize=7)
-    for ax in (ax1, ax2):
-        ax.grid(True, alpha=0.3)
-    return _save(plt, fig, path)
-
-
-# ----------------------------------------------------------------------------------------------
 # machine.json: the machine and the runs behind the rows
 # ----------------------------------------------------------------------------------------------
 #: The files whose rows machine.json accounts for.
@@ -536,6 +373,12 @@ def write_machine(out: str | os.PathLike, info: dict[str, Any], runs: list[dict[
     return path
 
 
+def _problem_names() -> tuple[str, ...]:
+    from ..examples import PROBLEMS
+
+    return tuple(PROBLEMS)
+
+
 def _by_problem(df: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
     """``(problem, rows)`` of a frame, in the catalogue's order."""
     df = _current_statuses(df)
@@ -544,39 +387,13 @@ def _by_problem(df: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
     return [(p, df[df["problem"] == p]) for p in names]
 
 
-def _plots(out: Path, frames: dict[str, pd.DataFrame]) -> dict[str, Path]:
-    """The PNG plots, one set per problem (the paper's under the names of single-problem runs)."""
-    files: dict[str, Path] = {}
-
-    def name(stem: str, problem: str) -> tuple[str, Path]:
-        key = stem if problem == PAPER else f"{stem}_{problem}"
-        return key, out / f"{key}.png"
-
-    for suite in ("openloop", "scaling", "peers"):
-        for problem, df in _by_problem(frames[suite]) if suite in frames else []:
-            key, path = name(f"{suite}_time", problem)
-            files[key] = plot_time(df, path, title=f"{suite}, {problem}: median solve time (5-95 % band)")
-    for problem, df in _by_problem(frames["openloop"]) if "openloop" in frames else []:
-        key, path = name("openloop_gap", problem)
-        files[key] = plot_gap(df, path, title=f"open loop, {problem}: relative gap to the exact optimum")
-    traj = load(out, "closedloop_trajectories")
-    if traj is not None and len(traj):
-        closed = frames.get("closedloop")
-        for problem, d in _by_problem(traj):
-            x0 = ""
-            if closed is not None:
-                hit = closed[(closed["instance"] == 0) & (closed["problem"] == problem)]["x0"]
-                x0 = ", ".join(str(hit.iloc[0]).split()) if len(hit) else ""
-            key, path = name("closedloop_outputs", problem)
-            p = plot_closedloop(d, path, x0=x0)
-            if p is not None:
-                files[key] = p
-    return files
-
-
 def write_report(out: str | os.PathLike, *, plots: bool = True) -> dict[str, Path]:
-    """Write ``summary.csv``, ``ratios.csv`` and the PNG plots into ``out`` (``machine.json`` is
-    the runner's: :func:`write_machine`)."""
+    """Write ``summary.csv``, ``ratios.csv``, the PNG plots (:func:`hybridmpc.bench.plots.write_plots`)
+    and ``README.md`` (the folder's files and the glossary of its columns:
+    :func:`hybridmpc.bench.glossary.write_readme`) into ``out`` (``machine.json`` is the runner's:
+    :func:`write_machine`)."""
+    from .glossary import write_readme
+
     out = Path(out)
     files: dict[str, Path] = {}
     frames = {s: load(out, s) for s in _SUITES}
@@ -589,5 +406,17 @@ def write_report(out: str | os.PathLike, *, plots: bool = True) -> dict[str, Pat
         rt.to_csv(out / "ratios.csv", index=False)
         files["ratios"] = out / "ratios.csv"
     if plots:
-        files.update(_plots(out, frames))
+        from .plots import write_plots
+
+        files.update(write_plots(out, frames))
+    files["readme"] = write_readme(out)
     return files
+
+
+def __getattr__(name: str) -> Any:
+    """The plots, in :mod:`hybridmpc.bench.plots` since the glossary came, under their old names here."""
+    if name in ("plot_time", "plot_gap", "plot_closedloop"):
+        from . import plots
+
+        return getattr(plots, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -21,6 +21,7 @@ The result files' schema, :class:`CsvStore` and :func:`run_task` are re-exported
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import platform
@@ -166,8 +167,10 @@ def run_benchmark(out: str | os.PathLike, specs: Sequence[SuiteSpec], *, jobs: i
     ----------
     out : path
         Output directory (created). Holds ``<suite>.csv``, ``references.csv``,
-        ``closedloop_trajectories.csv`` and, with ``report``, ``summary.csv``, ``ratios.csv``,
-        ``machine.json`` and PNG plots.
+        ``closedloop_trajectories.csv``, ``machine.json``, ``README.md`` (the folder's files and
+        the glossary of its columns: :func:`hybridmpc.bench.glossary.write_readme`, written also
+        when the run is interrupted) and, with ``report``, ``summary.csv``, ``ratios.csv`` and PNG
+        plots.
     specs : sequence of SuiteSpec
         See :func:`hybridmpc.bench.suites.default_spec`.
     jobs : int
@@ -200,6 +203,7 @@ def run_benchmark(out: str | os.PathLike, specs: Sequence[SuiteSpec], *, jobs: i
     """
     from tqdm.auto import tqdm
 
+    from .glossary import write_readme
     from .report import check_provenance, machine_info, write_machine
 
     out = check_out(out)
@@ -310,6 +314,8 @@ def run_benchmark(out: str | os.PathLike, specs: Sequence[SuiteSpec], *, jobs: i
                    rows_ran=result.ran, rows_resumed=result.resumed, rows_skipped=result.skipped,
                    references_computed=result.references)
         write_machine(out, info, runs + [run])
+        with contextlib.suppress(OSError):  # the folder explains itself, an interrupted one too
+            result.files["readme"] = write_readme(out)
     if report:
         from .report import write_report
 

@@ -17,6 +17,10 @@ own timer (:attr:`Solution.solve_time`). For 'miqp' rows the root relaxation of 
 formulation (``root_value``, ``root_gap``: :func:`hybridmpc.methods.miqp.root_relaxation`) is
 solved after the timed solve, untimed.
 
+A closed loop's ``fallback_rate`` is 0 for a controller that has no fallback (``BnBController``,
+the linear baseline: a failed solve ends the loop), and its steps report the search nodes of
+their solutions (``nodes_median``, ...: 'bnb' and 'miqp') whether or not the controller does.
+
 Closed loops start from the instance's ``u_{-1}`` (zero where the problem has no rate limit);
 they settle (``settle_steps``) on the backlash plant's output ``y``, on ``max_i |x_i|`` for the
 other problems, whose trajectory rows carry the state ``x`` and the inputs ``u`` but no ``y``,
@@ -320,8 +324,30 @@ def _controller(task: Task, problem: Any) -> Any:
 
         return SVDController(problem, solver=task.solver_arg,
                              **({"interior": task.formulation} if task.formulation else {}))
-    return RecedingHorizonController(problem, task.method, task.solver_arg, name=task.controller or task.method,
-                                     **options)
+    return _NodesOfSteps(RecedingHorizonController(problem, task.method, task.solver_arg,
+                                                   name=task.controller or task.method, **options))
+
+
+class _NodesOfSteps:
+    """A controller whose steps also report their solution's search nodes (``info['nodes']``:
+    ``Solution.extra['nodes']``, e.g. the MIQP solver's count) where the controller itself does not;
+    every other attribute is the controller's. The step's time is the controller's own
+    (``ControlStep.solve_time``), so this adds nothing to it."""
+
+    def __init__(self, controller: Any) -> None:
+        self._controller = controller
+
+    def __getattr__(self, name: str) -> Any:
+        if name == "_controller":  # (not set yet: a copy being built)
+            raise AttributeError(name)
+        return getattr(self._controller, name)
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        step = self._controller(*args, **kwargs)
+        sol = step.solution
+        if sol is not None and "nodes" not in step.info and sol.extra.get("nodes") is not None:
+            step.info["nodes"] = sol.extra["nodes"]
+        return step
 
 
 def _settle_signal(frame: Any, system: Any) -> np.ndarray:
@@ -444,8 +470,9 @@ def _run_closedloop(task: Task) -> dict:
             if v.size:
                 row.update({f"{col}_median{unit}": float(np.median(v)), f"{col}_p99{unit}": float(np.percentile(v, 99)),
                             f"{col}_max{unit}": float(v.max())})
-        if "fallback" in frame:
-            row["fallback_rate"] = float(frame["fallback"].astype(float).mean())
+        if "fallback" not in frame:  # a controller without a fallback (BnBController, linear) never takes one
+            frame = frame.assign(fallback=False)
+        row["fallback_rate"] = float(frame["fallback"].astype(float).mean())
         traj = _trajectory(task, frame, problem.system, y)
     row["message"] = "; ".join(messages)[:500]
     return row, traj
