@@ -4,8 +4,9 @@ Modules: :mod:`.suites` (what is measured, as tasks), :mod:`.problems` (the prob
 variants, sampled instances), :mod:`.configs` (methods and solvers from ``--methods``),
 :mod:`.peers` (native models of other tools, the ``peers`` suite), :mod:`.worker` (one task in a worker),
 :mod:`.backends` (serial, process pool, Dask), :mod:`.store` (the CSV files, resumable),
-:mod:`.runner` (:func:`run_benchmark`: scheduling and resume), :mod:`.report` (tables, plots,
-machine.json), :mod:`.cli` (``hybridmpc bench``). Row statuses are the names of
+:mod:`.runner` (:func:`run_benchmark`: scheduling and resume), :mod:`.report` (tables,
+machine.json), :mod:`.plots` (the figures), :mod:`.glossary` (what every file and column means:
+the output folder's ``README.md``, ``hybridmpc bench --explain``), :mod:`.cli` (``hybridmpc bench``). Row statuses are the names of
 :mod:`hybridmpc.status`.
 
 Library use::
