@@ -36,27 +36,40 @@ def _run_reproduce(args, argv) -> int:
     return 0
 
 
+#: Seconds of ``hybridmpc prepare`` from an empty numba cache on the 2-core development machine when
+#: it is idle: the sum of its parts' constants (25 + 13 + 3 + 15 s). Measured (commit 75ac41b and
+#: this change; ``docs/bnb.md``, "Compilation"): 55.6-60.0 s of CPU, 94.9-142.8 s wall at load
+#: 3.2-6.4 (the machine is shared); 1.6-1.9 s of CPU on a warm cache.
+PREPARE_SECONDS = 55
+
+
 def _prepare_parser(sub) -> None:
-    sub.add_parser("prepare", help="compile the branch and bound ahead (numba; cached for later processes)",
-                   description="Compile method 'bnb' and its compiled control step now (about 20 s from an empty "
-                               "cache, once) so that the first solve of a later process does not wait for it. The "
-                               "cache is numba's: NUMBA_CACHE_DIR, else __pycache__ next to the package's sources.")
+    sub.add_parser("prepare", help=f"compile every compiled method ahead (numba, about {PREPARE_SECONDS} s once; "
+                                   f"cached for later processes)",
+                   description=f"Compile now what a first session compiles -- method 'bnb' (its search, its "
+                               f"compiled control step, its Python engine's helpers) and method 'svd' (its "
+                               f"construction) -- about {PREPARE_SECONDS} s from an empty cache on 2 idle cores "
+                               f"(longer on a busy machine: 95-143 s measured at load 3-6), once, so that the first solve or controller of a later "
+                               f"process does not wait for it. Run it after installing or updating the package, or "
+                               f"after changing NUMBA_CACHE_DIR. The cache is numba's: NUMBA_CACHE_DIR, else "
+                               f"__pycache__ next to the package's sources. On a warm cache it takes about a second.")
 
 
 def _run_prepare(args, argv) -> int:
     import time
 
-    from . import examples
-    from .control import BnBController
-    from .methods import prepare
-    from .methods.bnb import kernel
+    from .methods import compile_ahead
+
+    def report(part) -> None:
+        how = "compiled" if part.compiled else "loaded from the cache"
+        print(f"  {part.part}: {how} in {part.seconds:.1f} s", flush=True)
 
     t0 = time.perf_counter()
-    problem = examples.seron2005(5)
-    prepare(problem, "bnb")
-    BnBController(problem)  # and the compiled control step
-    print(f"hybridmpc prepare: the branch and bound is ready ({time.perf_counter() - t0:.1f} s; cached in "
-          f"{kernel.cache_dir()})")
+    print("hybridmpc prepare: compiling (or loading from numba's cache) what a first session compiles", flush=True)
+    parts = compile_ahead(progress=report)
+    where = ", ".join(dict.fromkeys(p.cache_dir for p in parts))
+    print(f"hybridmpc prepare: ready in {time.perf_counter() - t0:.1f} s ({sum(p.compiled for p in parts)} of "
+          f"{len(parts)} parts compiled; cached in {where})")
     return 0
 
 
@@ -67,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(
         prog="hybridmpc", description="Hybrid MPC of the backlash example (Seron, Yoo & Goodwin 2005): reproduce "
-                                      "the paper's Section 4, benchmark the methods, compile the branch and bound "
+                                      "the paper's Section 4, benchmark the methods, compile the compiled methods "
                                       "ahead. `hybridmpc COMMAND --help` for each.")
     parser.add_argument("--version", action="version", version=f"hybridmpc {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)

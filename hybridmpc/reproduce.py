@@ -34,11 +34,14 @@ CONTROLLERS: dict[str, tuple[Callable, bool]] = {
     "linear-no-backlash": (lambda N: LinearMPCController.like(examples.seron2005(N), "linear-no-backlash"), False),
     # the same controller with the backlash in the loop (Fig 4)
     "linear-with-backlash": (lambda N: LinearMPCController.like(examples.seron2005(N), "linear-with-backlash"), True),
-    # the paper's RHOptC: its restricted sequence set (2^N, last mode not the dead zone) (Fig 5)
+    # the paper's RHOptC: its restricted sequence set (2^N, last mode not the dead zone) (Fig 5).
+    # Its QPs by DAQP (active set, as the benchmarks' reference loops): with Clarabel's setup per
+    # QP the two RHOptC loops were 8 of the 9 s of a warm `hybridmpc reproduce` (cProfile, commit
+    # 75ac41b), and Clarabel's tolerance picked a sequence 1.2e-10 above the optimum at k = 17.
     "rhoptc": (lambda N: RecedingHorizonController(examples.seron2005(N, restricted=True), "enumerate",
-                                                   name="rhoptc"), True),
+                                                   solver="daqp", name="rhoptc"), True),
     # the exact optimum over all 3^N sequences
-    "rhoptc-exact": (lambda N: RecedingHorizonController(examples.seron2005(N), "enumerate",
+    "rhoptc-exact": (lambda N: RecedingHorizonController(examples.seron2005(N), "enumerate", solver="daqp",
                                                          name="rhoptc-exact"), True),
     # the SVD algorithm of Section 3 (Fig 6)
     "svd": (_svd_controller, True),

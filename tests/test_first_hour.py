@@ -186,15 +186,17 @@ def test_first_compilation_notice_fires_once_and_only_for_a_compilation():
     assert calls == [1]
 
 
-def test_first_compilation_notice_text(caplog):
-    from hybridmpc.methods.bnb import method
+def test_first_compilation_notice_text(caplog, monkeypatch):
+    from hybridmpc.methods import _compile
+    from hybridmpc.methods.bnb import kernel
 
-    method._ANNOUNCED.clear()  # once per process: this process may have announced already
+    monkeypatch.setattr(_compile, "_ANNOUNCED", set())  # once per process: this one may have announced already
     with caplog.at_level(logging.WARNING, logger="hybridmpc.methods.bnb"):
-        method._announce_compilation()
-        method._announce_compilation()  # the second call is silent
+        for _ in range(2):  # the second call is silent
+            _compile.announce(kernel.COMPILING, kernel.COMPILE_SECONDS, kernel.cache_dir, "hybridmpc.methods.bnb")
     (record,) = caplog.records
-    assert re.fullmatch(r"hybridmpc: compiling the branch and bound \(about \d+ s, once; cached in .+\)",
+    assert re.fullmatch(r"hybridmpc: compiling the branch and bound's search \(about \d+ s on 2 idle cores, once; "
+                        r"cached in .+; `hybridmpc prepare` compiles every compiled method ahead\)",
                         record.getMessage())
 
 
@@ -212,27 +214,7 @@ def test_a_cached_compilation_loads_without_a_notice():
     assert "compiling" not in res.stderr and res.stdout.startswith("compiled")
 
 
-@pytest.mark.slow
-def test_first_compilation_from_an_empty_cache(tmp_path):
-    """The issue's bound: one notice, and the first solve done within 20 s on the 2-core machine
-    (its CPU time: the shared machine's wall time depends on what else runs; 18-19 s measured)."""
-    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
-    res = subprocess.run([sys.executable, "-c", _bnb_script()], capture_output=True, text=True, env=env,
-                         timeout=300)
-    assert res.returncode == 0, res.stderr
-    notices = [line for line in res.stderr.splitlines() if "compiling the branch and bound" in line]
-    assert len(notices) == 1 and str(tmp_path / "cache") in notices[0]
-    engine, _, cpu = res.stdout.split()
-    assert engine == "compiled" and float(cpu) <= 20.0, res.stdout
-    again = subprocess.run([sys.executable, "-c", _bnb_script()], capture_output=True, text=True, env=env,
-                           timeout=120)
-    assert "compiling" not in again.stderr and float(again.stdout.split()[1]) < 5.0
-
-
-def test_prepare_command_compiles_ahead(capsys):
-    assert main(["prepare"]) == 0
-    assert re.match(r"hybridmpc prepare: the branch and bound is ready \(\d+\.\d s; cached in .+\)",
-                    capsys.readouterr().out)
+# (from an empty cache, and ``hybridmpc prepare``: tests/test_prepare.py)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -20,7 +20,8 @@ from typing import Any, Callable, Mapping
 from ..errors import ModelError
 from ..problem import HorizonProblem, Solution, _install_front_door
 
-__all__ = ["Method", "REGISTRY", "METHODS", "EXACT_METHODS", "get", "solve", "prepare"]
+__all__ = ["Method", "REGISTRY", "METHODS", "EXACT_METHODS", "get", "solve", "prepare", "compile_ahead", "Compiled",
+           "COMPILED_PARTS"]
 
 
 @dataclass(frozen=True)
@@ -169,6 +170,124 @@ def prepare(problem: HorizonProblem, method: str, **options) -> None:
     Changes timings, never results.
     """
     get(method).prepare(problem, **options)
+
+
+@dataclass(frozen=True)
+class Compiled:
+    """One part of :func:`compile_ahead`.
+
+    Attributes
+    ----------
+    part : str
+        What the part is, as its first-compilation notice names it.
+    seconds : float
+        Wall time of the part here (compiling it, or loading it from numba's cache, and the solve
+        that does so).
+    compiled : bool
+        Whether numba compiled anything (False: every function was loaded from its on-disk cache
+        or had been compiled earlier in this process).
+    expected : float
+        The part's measured compilation time from an empty cache on the development machine (the
+        notice's "about N s").
+    cache_dir : str
+        Where numba caches it.
+    """
+
+    part: str
+    seconds: float
+    compiled: bool
+    expected: float
+    cache_dir: str
+
+
+def _bnb_search() -> tuple:
+    """The first 'bnb' solve: the compiled search (and the tables' factorization)."""
+    from .. import examples
+    from .bnb import kernel
+
+    problem = examples.seron2005(5)
+    solve(problem, examples.SERON2005_X0, examples.SERON2005_U_PREV, method="bnb")
+    return kernel.COMPILING, kernel.COMPILE_SECONDS, kernel.cache_dir()
+
+
+def _bnb_step() -> tuple:
+    """The first BnBController / BnBSolver: the compiled control step."""
+    from .. import examples
+    from .bnb import kernel, step
+
+    step.CompiledStep(examples.seron2005(5))(examples.SERON2005_X0, examples.SERON2005_U_PREV)
+    return step.COMPILING, step.COMPILE_SECONDS, kernel.cache_dir()
+
+
+def _bnb_python() -> tuple:
+    """The Python engine of 'bnb' (options max_nodes, leaves, engine; fallback): its tree helpers,
+    on the paper's problem and on a PWA one (whose fixed rows need ``tree.blocks_ok``)."""
+    from .. import examples
+    from .bnb import kernel, method
+
+    for problem, x0 in ((examples.seron2005(5), examples.SERON2005_X0), (examples.two_mode_pwa(), [0.5, 0.5])):
+        prepare(problem, "bnb")  # the node QPs of the first levels
+        solve(problem, x0, 0.0, method="bnb", engine="python")
+    return method.PYTHON_COMPILING, method.PYTHON_COMPILE_SECONDS, kernel.cache_dir()
+
+
+def _svd() -> tuple:
+    """The first 'svd' solve or SVDController: the compiled construction."""
+    from .. import examples
+    from .svd import kernel
+
+    problem = examples.seron2005(5, restricted=True)
+    solve(problem, examples.SERON2005_X0, examples.SERON2005_U_PREV, method="svd")
+    return kernel.COMPILING, kernel.COMPILE_SECONDS, kernel.cache_dir()
+
+
+#: What :func:`compile_ahead` compiles, in order: name -> the solve that compiles the part.
+COMPILED_PARTS: dict[str, Callable[[], tuple]] = {
+    "bnb": _bnb_search,  # the first problem.solve(..., method='bnb')
+    "bnb-step": _bnb_step,  # the first BnBController / BnBSolver
+    "bnb-python": _bnb_python,  # the Python engine (options max_nodes, leaves, engine; fallback)
+    "svd": _svd,  # the first problem.solve(..., method='svd') / SVDController
+}
+
+
+def compile_ahead(parts=None, progress: Callable[[Compiled], None] | None = None) -> list[Compiled]:
+    """Compile now everything a first session compiles, so that later processes load it from numba's cache.
+
+    Each part runs the solve that compiles it on the paper's problem (``examples.seron2005(5)``;
+    the compiled code serves every problem: its types do not depend on the problem's sizes).
+    A part that compiles logs its notice first (:func:`._compile.compiling`); on a warm cache the
+    whole takes about a second. This is ``hybridmpc prepare``.
+
+    Parameters
+    ----------
+    parts : list of str, optional
+        Names of :data:`COMPILED_PARTS` (default: all).
+    progress : callable, optional
+        Called with each part's :class:`Compiled` as soon as it is done.
+
+    Returns
+    -------
+    list of Compiled
+        One per part, in order.
+    """
+    import time
+
+    from ._compile import watch_compilation
+
+    names = list(COMPILED_PARTS) if parts is None else list(parts)
+    unknown = [n for n in names if n not in COMPILED_PARTS]
+    if unknown:
+        raise ModelError(f"parts: unknown {unknown}; expected some of {list(COMPILED_PARTS)}")
+    out = []
+    for name in names:
+        seen: list[bool] = []
+        t0 = time.perf_counter()
+        with watch_compilation(lambda: seen.append(True)):
+            part, expected, where = COMPILED_PARTS[name]()
+        out.append(Compiled(part, time.perf_counter() - t0, bool(seen), float(expected), str(where)))
+        if progress is not None:
+            progress(out[-1])
+    return out
 
 
 _install_front_door(solve)

@@ -1,17 +1,29 @@
 """Methods layer: what the compiled methods share -- the notice before numba's first compilation, the fastmath flags.
 
-Imported only by the numba modules (:mod:`.bnb.kernel`, :mod:`.svd.kernel`), so it loads numba
-only when a compiled method runs.
+Imported only by the numba modules (:mod:`.bnb.kernel`, :mod:`.svd.kernel`, ...), so it loads
+numba only when a compiled method runs.
+
+Every compilation a session can meet is announced by one mechanism, :func:`compiling`: a
+WARNING record (printed on stderr unless the application configures logging) just before numba
+starts compiling, once per process and part, quoting the part's measured duration and where
+numba caches it. The parts and their constants: the branch and bound's search
+(:data:`.bnb.kernel.COMPILE_SECONDS`), its compiled control step
+(:data:`.bnb.step.COMPILE_SECONDS`), its Python engine's helpers
+(:data:`.bnb.method.PYTHON_COMPILE_SECONDS`) and the SVD construction
+(:data:`.svd.kernel.COMPILE_SECONDS`); ``hybridmpc prepare`` compiles all of them ahead
+(:func:`hybridmpc.methods.compile_ahead`).
 """
 
 from __future__ import annotations
 
 import hashlib
+import logging
 from pathlib import Path
+from typing import Callable
 
 from numba.core import event
 
-__all__ = ["watch_compilation", "FASTMATH", "purge_stale_cache", "STAMP_NAME"]
+__all__ = ["watch_compilation", "compiling", "announce", "FASTMATH", "purge_stale_cache", "STAMP_NAME"]
 
 #: The file beside numba's cache files that records which sources they were compiled from.
 STAMP_NAME = "hybridmpc-sources.sha256"
@@ -53,6 +65,49 @@ class _OnFirstCompile(event.Listener):
 def watch_compilation(callback):
     """A context manager under which ``callback()`` runs before the first numba compilation."""
     return event.install_listener("numba:compile", _OnFirstCompile(callback))
+
+
+#: The parts announced in this process (:func:`announce`).
+_ANNOUNCED: set[str] = set()
+
+
+def announce(what: str, seconds: float, where: Callable[[], str] | str, logger: str = "hybridmpc.methods") -> bool:
+    """Log the notice that ``what`` is being compiled, unless this process announced it already.
+
+    Parameters
+    ----------
+    what : str
+        The part, as the notice names it (e.g. "the branch and bound's search"); a part is
+        announced once per process.
+    seconds : float
+        Its measured duration from an empty cache on the development machine.
+    where : callable or str
+        numba's cache directory of the part (a callable is called only when the notice is logged).
+    logger : str
+        The logger of the record (a WARNING).
+
+    Returns
+    -------
+    bool
+        Whether the notice was logged.
+    """
+    if what in _ANNOUNCED:
+        return False
+    _ANNOUNCED.add(what)
+    logging.getLogger(logger).warning(
+        "hybridmpc: compiling %s (about %d s on 2 idle cores, once; cached in %s; `hybridmpc prepare` "
+        "compiles every compiled method ahead)",
+        what, round(seconds), where() if callable(where) else where)
+    return True
+
+
+def compiling(what: str, seconds: float, where: Callable[[], str] | str, logger: str = "hybridmpc.methods"):
+    """A context manager under which numba's first compilation is announced (:func:`announce`).
+
+    Nothing is logged when everything under it is loaded from numba's on-disk cache or was
+    compiled earlier in the process, nor when ``what`` was announced before.
+    """
+    return watch_compilation(lambda: announce(what, seconds, where, logger))
 
 
 def purge_stale_cache(dispatcher, module_file: str | Path) -> bool:

@@ -22,7 +22,7 @@ import time
 import numpy as np
 from numba import njit, typeof
 from numba import types as nbt
-from .._compile import purge_stale_cache, watch_compilation
+from .._compile import compiling, purge_stale_cache, watch_compilation
 
 from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 from . import activeset, gisteps, nodes
@@ -30,7 +30,7 @@ from .nodes import grow_slots, node_qp, release, save, slot_arrays
 from .tree import child_bounds, match
 
 __all__ = ["search", "HAS_CLOCK", "CLOCK_ID", "GUESS_AFTER", "GUESS_SHARE", "SLOT_BYTES", "compile_search", "cache_dir",
-           "COMPILE_SECONDS"]
+           "COMPILE_SECONDS", "COMPILING"]
 
 #: Under a time limit, guessed leaves (an early feasible answer) start at this node ...
 GUESS_AFTER = 8
@@ -404,10 +404,15 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
 #: The compiled search itself (tests replace the module attribute ``search`` with wrappers).
 _SEARCH = search
 #: Seconds the compilation of :func:`search` from an empty cache takes on the development machine
-#: (2 shared cores; see :func:`compile_search`), quoted by the first-compilation notice: the first
-#: ``problem.solve(..., method='bnb')`` of a process with a fresh ``NUMBA_CACHE_DIR`` took
-#: 18.3-18.6 s (``docs/bnb.md``, "Compilation"; the compiled step's, 9.3-9.5 s, comes after it).
-COMPILE_SECONDS = 20
+#: (2 shared cores; see :func:`compile_search`), quoted by the first-compilation notice
+#: (:func:`.._compile.compiling`): the first ``problem.solve(x0, u_prev, method='bnb')`` on
+#: ``examples.seron2005(5)`` of a process with a fresh ``NUMBA_CACHE_DIR`` took 24.9 s (wall; load
+#: 0.5-0.9), 31.8 s (load 2.4) and 59.5-65.8 s at load 3.7-4.9, 27.9-28.5 s of CPU under that load
+#: (commit 75ac41b; ``docs/bnb.md``, "Compilation"; the compiled control step's comes after it,
+#: :data:`.step.COMPILE_SECONDS`).
+COMPILE_SECONDS = 25
+#: The part the notice names.
+COMPILING = "the branch and bound's search"
 
 
 def _pin(fn, sig) -> None:
@@ -432,7 +437,8 @@ def compile_search(args, on_compile=None) -> None:
     """Compile :func:`search` for the types of ``args`` (its arguments, or a function returning
     them, called once the compilation is watched: the tables' factorization is compiled too), or
     load it from numba's on-disk cache; ``on_compile()`` is called once, before anything is
-    actually compiled.
+    actually compiled (default: the notice of :func:`.._compile.compiling`, once per process,
+    quoting :data:`COMPILE_SECONDS`).
 
     Calling :func:`search` cold would compile its callees several times: numba types a call as
     soon as the argument types are known, and an argument first seen as a literal (``0``, ``-1``)
@@ -442,7 +448,9 @@ def compile_search(args, on_compile=None) -> None:
     callees are private to the search (the active-set helpers take only the solver's own work
     arrays), so no other caller is restricted.
     """
-    with watch_compilation(on_compile or (lambda: None)):
+    watch = compiling(COMPILING, COMPILE_SECONDS, cache_dir, "hybridmpc.methods.bnb") if on_compile is None \
+        else watch_compilation(on_compile)
+    with watch:
         _compile_search(args() if callable(args) else args)
 
 

@@ -15,8 +15,8 @@ compiled search (:mod:`.kernel`, imported with numba on first use) or the Python
 
 from __future__ import annotations
 
+import contextlib
 import functools
-import logging
 import time
 from typing import TYPE_CHECKING
 
@@ -55,20 +55,27 @@ def _kernel():
     return kernel
 
 
-_log = logging.getLogger("hybridmpc.methods.bnb")
-_ANNOUNCED: list[bool] = []
+#: Seconds the first run of the Python engine (:mod:`.search`) spends compiling the tree helpers
+#: it calls (:mod:`.tree`: ``node_blocks``, ``blocks_ok``, ``match``, ``child_bounds``; and the
+#: tables' ``sparse_rows``) from an empty cache: ``problem.solve(x0, u_prev, method='bnb',
+#: engine='python')`` on ``examples.seron2005(5)`` with a fresh ``NUMBA_CACHE_DIR`` took 4.8 s
+#: (wall, load 4.0), 2.3 s of CPU (commit 75ac41b; ``docs/bnb.md``, "Compilation").
+PYTHON_COMPILE_SECONDS = 3
+#: The part the notice names.
+PYTHON_COMPILING = "the branch and bound's Python-engine helpers"
+_PYTHON_WATCHED: list[bool] = []
 
 
-def _announce_compilation() -> None:
-    """The one-line notice before the first compilation of the search (a WARNING record of the
-    logger ``hybridmpc.methods.bnb``: printed on stderr unless the application configures logging),
-    once per process (the compiled control step compiles after the search)."""
-    if _ANNOUNCED:
-        return
-    _ANNOUNCED.append(True)
-    kernel = _kernel()
-    _log.warning("hybridmpc: compiling the branch and bound (about %d s, once; cached in %s)",
-                 kernel.COMPILE_SECONDS, kernel.cache_dir())
+def _python_compiling():
+    """A context manager announcing the first compilation of the Python engine's helpers
+    (:func:`.._compile.compiling`; the logger ``hybridmpc.methods.bnb``). Watched on the first
+    run of the process only: the notice is once per process anyway."""
+    if _PYTHON_WATCHED:
+        return contextlib.nullcontext()
+    _PYTHON_WATCHED.append(True)
+    from .._compile import compiling
+
+    return compiling(PYTHON_COMPILING, PYTHON_COMPILE_SECONDS, _kernel().cache_dir, "hybridmpc.methods.bnb")
 
 
 @functools.cache
@@ -187,14 +194,15 @@ def prepare(problem: HorizonProblem, max_qps: int = 1000, leaves: str | None = N
     kind = leaves or tree.default_leaves
     step = tree.step(np.zeros(tree.tables.nt))
     level, count = [()], 0
-    for depth in range(tree.N + 1):
-        if count + len(level) > max_qps:
-            break
-        for prefix in level:
-            qp = tree.node(prefix) if depth < tree.N else tree.leaf(prefix, kind)
-            qp.solve(step)  # sets the workspace up; the value at theta = 0 is not used
-        count += len(level)
-        level = [p + (m,) for p in level for m in tree.allowed[depth]] if depth < tree.N else []
+    with _python_compiling():  # the node QPs' tree helpers
+        for depth in range(tree.N + 1):
+            if count + len(level) > max_qps:
+                break
+            for prefix in level:
+                qp = tree.node(prefix) if depth < tree.N else tree.leaf(prefix, kind)
+                qp.solve(step)  # sets the workspace up; the value at theta = 0 is not used
+            count += len(level)
+            level = [p + (m,) for p in level for m in tree.allowed[depth]] if depth < tree.N else []
     if not tree.kernel_unavailable:
         # the compiled engine's tables, and its compilation (once per process; cached on disk)
         _search_compiled(tree, np.zeros(tree.tables.nt), [], None, None, kind)
@@ -335,7 +343,8 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
                 return sol
         engine = "python (compiled: numerical failure)"
     deadline = None if time_limit is None else t0 + float(time_limit)
-    out = _search().search_python(tree, tree.step(theta), seeds, max_nodes, deadline, leaf_kind, PRUNE_TOL)
+    with _python_compiling():
+        out = _search().search_python(tree, tree.step(theta), seeds, max_nodes, deadline, leaf_kind, PRUNE_TOL)
     return _conclude(problem, tree, theta, out, t0, engine, max_nodes, time_limit, leaf_kind)
 
 
@@ -385,7 +394,7 @@ def _search_compiled(tree: _Tree, theta: np.ndarray, seeds: list, max_nodes: int
     head = (theta, seed_arr, max_nodes or 0, float(time_limit or 0.0), guess_after, PRUNE_TOL,
             kernel.CLOCK_ID, kernel.SLOT_BYTES)
     if not tree.compiled:  # once per problem: compiled (or loaded) for its tables' types
-        kernel.compile_search(lambda: head + tree.kernel_args, _announce_compilation)
+        kernel.compile_search(lambda: head + tree.kernel_args)  # announced once per process
         tree.compiled = True
     code, seq, w, value, stats = kernel.search(*head, *tree.kernel_args)
     if code == SOLVER_ERROR or code == INFEASIBLE:

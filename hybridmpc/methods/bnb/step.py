@@ -41,17 +41,31 @@ from ...errors import ModelError, SolverError
 from ...problem import HorizonProblem, Solution
 from ...status import NAMES, OPTIMAL, USER_LIMIT
 from ...systems import REGION_TOL, BacklashSystem
-from .._compile import watch_compilation
-from .kernel import _SEARCH  # the compiled search itself (tests may wrap the module attribute)
+from .._compile import compiling, watch_compilation
+from .kernel import _SEARCH, cache_dir  # the compiled search itself (tests may wrap the module attribute)
 from .method import shift_modes
 
 __all__ = ["CompiledStep", "control_step", "verify", "check_plan", "plan_data", "compile_check", "pack", "flat",
-           "STEP_LAYOUT", "FIRST_TABLE", "FULL_PATH", "COST_TOL"]
+           "STEP_LAYOUT", "FIRST_TABLE", "FULL_PATH", "COST_TOL", "COMPILE_SECONDS", "COMPILING"]
 
 #: Relative agreement required between the re-simulated cost and the search's QP value (backlash).
 COST_TOL = 1e-7
 #: :func:`control_step`'s code for "take the full path".
 FULL_PATH = -100
+#: Seconds the compilation of the step (:func:`check_plan`, :func:`control_step`) from an empty
+#: cache takes on the development machine, after the search's (:data:`.kernel.COMPILE_SECONDS`),
+#: quoted by its notice (:func:`.._compile.compiling`): ``BnBController(examples.seron2005(5))``
+#: after a first 'bnb' solve in a process with a fresh ``NUMBA_CACHE_DIR`` took 12.6 s (wall; load
+#: 0.9), 16.7 s (load 2.4) and 29.0-32.6 s at load 4.5-4.9, 13.1 s of CPU (commit 75ac41b;
+#: ``docs/bnb.md``, "Compilation").
+COMPILE_SECONDS = 13
+#: The part the notice names.
+COMPILING = "the branch and bound's compiled control step"
+
+
+def _compiling():
+    """The notice of the step's compilation (once per process; the logger ``hybridmpc.methods.bnb``)."""
+    return compiling(COMPILING, COMPILE_SECONDS, cache_dir, "hybridmpc.methods.bnb")
 
 
 @njit(cache=True)
@@ -333,12 +347,13 @@ def verify(x, u_prev, U, value, states, F, I, L):
 
 def compile_check(on_compile=None) -> None:
     """Compile :func:`check_plan` for its one signature (or load it from numba's disk cache), so
-    that :func:`control_step` calls that one."""
+    that :func:`control_step` calls that one; ``on_compile()`` runs before a compilation (default:
+    the step's notice, once per process)."""
     F1, F2, F3, I1 = nbt.float64[::1], nbt.float64[:, ::1], nbt.float64[:, :, ::1], nbt.int64[::1]
     sig = (F1, F2, F1, F1, F2, F1, F3, F3, F2, I1, F2, F2, F1, F2, F2, F1, F1, F1, F1, F1, F2, F2)
     if sig in check_plan.overloads:
         return
-    with watch_compilation(on_compile or (lambda: None)):
+    with _compiling() if on_compile is None else watch_compilation(on_compile):
         check_plan.compile(sig)
 
 
@@ -416,7 +431,7 @@ class CompiledStep:
         self._resolve = bool(self._regularization)  # the winning leaf re-solved (condensed)
         # the search compiled (or loaded) for these tables, then the re-simulation and the step
         method._search_compiled(tree, np.zeros(tree.tables.nt), [], None, None, "lifted")
-        compile_check(method._announce_compilation)
+        compile_check()
         p = problem
         self.N, self.nx, self.nu = N, nx, nu = p.horizon, p.nx, p.nu
         self._n_sequences = p.n_sequences
@@ -440,7 +455,7 @@ class CompiledStep:
         sig = tuple(typeof(a) for a in args)
         check_sig = tuple(typeof(a) for a in (np.zeros(nx), np.zeros(nu), np.zeros((N, nu)), 0.0,
                                               np.zeros((N + 1, nx)))) + sig[4:]
-        with watch_compilation(method._announce_compilation):
+        with _compiling():
             if sig not in control_step.overloads:
                 control_step.compile(sig)
             if self._resolve and check_sig not in verify.overloads:

@@ -48,15 +48,15 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
-from .._compile import purge_stale_cache, watch_compilation
+from .._compile import compiling as _compiling, purge_stale_cache, watch_compilation
 
 from ...status import INFEASIBLE, OPTIMAL
 from .centres import EVALUATED, FAILED, NOT_ADMISSIBLE, _analytic, _project, _strict, _tightened, _workspace
 from .geometry import ONE_TOL
 
 __all__ = ["state_terms", "construct", "solve_group", "first_admissible", "watch_compilation", "cache_dir",
-           "COMPILE_SECONDS", "TIGHTENED", "ANALYTIC", "SKIPPED", "EVALUATED", "NOT_ADMISSIBLE",
-           "NOT_ADMITTED", "FAILED", "BOUND_SLACK"]
+           "COMPILE_SECONDS", "COMPILING", "compiling", "TIGHTENED", "ANALYTIC", "SKIPPED", "EVALUATED",
+           "NOT_ADMISSIBLE", "NOT_ADMITTED", "FAILED", "BOUND_SLACK"]
 
 TIGHTENED, ANALYTIC = 0, 1
 SKIPPED, NOT_ADMITTED = 0, 3
@@ -355,8 +355,21 @@ def solve_group(theta, rule, margin, min_margin, early_exit, best_value, best_in
     return best_value, best_index, (n_ev, n_na, n_adm - n_done, n_fail), status, value, wout, rout, aout, mout
 
 
-#: About how long the first compilation takes on the shared 2-core machine (once; then cached).
+#: Seconds the compilation of :func:`solve_group` (the construction and the interior-point rules
+#: it calls, :mod:`.centres`) from an empty cache takes on the development machine, quoted by its
+#: notice (:func:`compiling`): the first ``problem.solve(x0, u_prev, method='svd')`` on
+#: ``examples.seron2005(5, restricted=True)`` with a fresh ``NUMBA_CACHE_DIR`` took 22.6 s (wall;
+#: load 3.1), 15.1 s of CPU, and ``SVDController`` 18.8 s (load 3.2), 14.6 s of CPU (commit
+#: 75ac41b; ``docs/bnb.md``, "Compilation").
 COMPILE_SECONDS = 15
+#: The part the notice names.
+COMPILING = "the SVD construction"
+
+
+def compiling():
+    """A context manager under which the first compilation is announced, once per process
+    (:func:`.._compile.compiling`; a WARNING of the logger ``hybridmpc.methods.svd``)."""
+    return _compiling(COMPILING, COMPILE_SECONDS, cache_dir, "hybridmpc.methods.svd")
 
 
 def cache_dir() -> str:

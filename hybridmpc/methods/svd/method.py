@@ -435,19 +435,15 @@ def prepare(problem: HorizonProblem, solver: str | None = None, **options) -> Ho
 
 def _warm_up(work: HorizonProblem, solver: str, min_radius: float, rule: str, margin: float,
              early_exit: bool) -> None:
-    """Run the compiled loop once (at ``theta = 0``), announcing a first compilation on the
-    logger ``hybridmpc.methods.svd`` (a WARNING: printed on stderr unless the application
-    configures logging)."""
+    """Run the compiled loop once (at ``theta = 0``), announcing a first compilation
+    (:func:`.kernel.compiling`: a WARNING of the logger ``hybridmpc.methods.svd``, printed on
+    stderr unless the application configures logging)."""
     if _WARM:
         return
     from . import kernel
 
-    def announce() -> None:
-        _log.warning("hybridmpc: compiling the SVD construction (about %d s, once; cached in %s)",
-                     kernel.COMPILE_SECONDS, kernel.cache_dir())
-
     theta = np.zeros(sequence_data(work)[0].qp.J.shape[1]) if len(sequence_data(work)) else None
-    with kernel.watch_compilation(announce):
+    with kernel.compiling():
         if theta is not None:
             _run(work, theta, rule, solver, min_radius, margin, early_exit, None)
             _run(work, theta, rule, solver, min_radius, margin, early_exit, time.perf_counter() + 60.0)

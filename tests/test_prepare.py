@@ -1,0 +1,173 @@
+"""First-use compilations (issue 25): every compilation announced once per process with its
+measured duration, by one mechanism (:func:`hybridmpc.methods._compile.compiling`), and
+``hybridmpc prepare`` (:func:`hybridmpc.methods.compile_ahead`) compiling each part ahead.
+
+The fast tests use stub "numba:compile" events; the one from an empty cache runs in fresh
+processes and is marked slow (about a minute of CPU)."""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from numba.core import event
+
+from hybridmpc.cli import PREPARE_SECONDS, main
+from hybridmpc.methods import COMPILED_PARTS, compile_ahead
+from hybridmpc.methods import _compile
+from hybridmpc.methods.bnb import kernel, method, step
+from hybridmpc.methods.svd import kernel as svd_kernel
+
+#: (part, seconds, logger) of each compiled part, in the order of ``hybridmpc prepare``.
+PARTS = [(kernel.COMPILING, kernel.COMPILE_SECONDS, "hybridmpc.methods.bnb"),
+         (step.COMPILING, step.COMPILE_SECONDS, "hybridmpc.methods.bnb"),
+         (method.PYTHON_COMPILING, method.PYTHON_COMPILE_SECONDS, "hybridmpc.methods.bnb"),
+         (svd_kernel.COMPILING, svd_kernel.COMPILE_SECONDS, "hybridmpc.methods.svd")]
+NOTICE = re.compile(r"hybridmpc: compiling (.+?) \(about (\d+) s on 2 idle cores, once; cached in (.+); "
+                    r"`hybridmpc prepare` compiles every compiled method ahead\)")
+
+
+def _fake_compile() -> None:
+    """What numba signals when it compiles a function (a stub: nothing is compiled)."""
+    with event.trigger_event("numba:compile", data={"dispatcher": None, "args": (), "return_type": None}):
+        pass
+
+
+@pytest.fixture
+def fresh_process(monkeypatch):
+    """As if nothing had been announced in this process yet."""
+    monkeypatch.setattr(_compile, "_ANNOUNCED", set())
+    monkeypatch.setattr(method, "_PYTHON_WATCHED", [])
+
+
+def _notices(caplog) -> list[tuple[str, str, str, str]]:
+    """(part, seconds, cache dir, logger) of each notice logged."""
+    out = []
+    for r in caplog.records:
+        m = NOTICE.fullmatch(r.getMessage())
+        assert m, r.getMessage()
+        out.append((*m.groups(), r.name))
+    return out
+
+
+def test_a_compilation_is_announced_once_per_process_and_part(fresh_process, caplog):
+    with caplog.at_level(logging.WARNING):
+        with _compile.compiling("part A", 12.4, lambda: "/cache/a"):
+            _fake_compile()
+            _fake_compile()  # one compilation after another: one notice
+        with _compile.compiling("part A", 12.4, lambda: "/cache/a"):
+            _fake_compile()  # the same part again: announced already in this process
+        with _compile.compiling("part B", 3, "/cache/b", "hybridmpc.methods.svd"):
+            pass  # nothing compiled (e.g. loaded from the cache): no notice
+        with _compile.compiling("part B", 3, "/cache/b", "hybridmpc.methods.svd"):
+            _fake_compile()
+    assert _notices(caplog) == [("part A", "12", "/cache/a", "hybridmpc.methods"),
+                                ("part B", "3", "/cache/b", "hybridmpc.methods.svd")]
+
+
+def test_each_compiled_part_is_announced_with_its_measured_duration(fresh_process, caplog, monkeypatch):
+    """The hooks of the four parts, each driven by a stub compilation where numba would compile."""
+
+    class Stub:
+        overloads: dict = {}
+
+        def compile(self, sig):
+            _fake_compile()
+
+    monkeypatch.setattr(kernel, "_compile_search", lambda args: _fake_compile())
+    monkeypatch.setattr(step, "check_plan", Stub())
+    with caplog.at_level(logging.WARNING):
+        kernel.compile_search(())  # the first compiled 'bnb' solve
+        kernel.compile_search(())  # ... and a later one in the same process
+        step.compile_check()  # the first CompiledStep (BnBController, BnBSolver)
+        with method._python_compiling():  # the first run of the Python engine
+            _fake_compile()
+        with svd_kernel.compiling():  # the first 'svd' solve or SVDController
+            _fake_compile()
+    got = _notices(caplog)
+    assert [(part, int(seconds), logger) for part, seconds, _, logger in got] == PARTS
+    assert [where for _, _, where, _ in got] == [kernel.cache_dir()] * 3 + [svd_kernel.cache_dir()]
+
+
+def test_compile_ahead_reports_each_part():
+    """In-process (compiling what the cache lacks): one Compiled per part, in order; run again,
+    every part is already there."""
+    parts = compile_ahead()
+    assert [(p.part, p.expected) for p in parts] == [(part, seconds) for part, seconds, _ in PARTS]
+    assert all(Path(p.cache_dir).is_dir() and p.seconds >= 0 for p in parts)
+    seen = []
+    again = compile_ahead(progress=seen.append)
+    assert again == seen and [p.part for p in again] == [p.part for p in parts]
+    assert not any(p.compiled for p in again)
+    assert [p.part for p in compile_ahead(parts=["svd"])] == [svd_kernel.COMPILING]
+
+
+def test_compile_ahead_refuses_an_unknown_part():
+    from hybridmpc import ModelError
+
+    with pytest.raises(ModelError, match=r"parts: unknown \['bnbb'\]"):
+        compile_ahead(parts=["bnbb"])
+    assert list(COMPILED_PARTS) == ["bnb", "bnb-step", "bnb-python", "svd"]
+
+
+def test_prepare_command_reports_each_part(capsys):
+    assert main(["prepare"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("hybridmpc prepare: compiling (or loading from numba's cache)")
+    assert [re.fullmatch(r"  (.+): (compiled|loaded from the cache) in \d+\.\d s", line).group(1)
+            for line in out[1:-1]] == [part for part, _, _ in PARTS]
+    assert re.fullmatch(r"hybridmpc prepare: ready in \d+\.\d s \(\d of 4 parts compiled; cached in .+\)", out[-1])
+
+
+def test_prepare_help_quotes_the_measured_duration(capsys):
+    with pytest.raises(SystemExit):
+        main(["prepare", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert f"about {PREPARE_SECONDS} s from an empty cache" in text and "NUMBA_CACHE_DIR" in text
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert f"about {PREPARE_SECONDS} s" in " ".join(capsys.readouterr().out.split())
+
+
+#: A first session: two 'bnb' solves and controllers on two problems, two 'svd' solves.
+SESSION = """
+import hybridmpc as hm
+from hybridmpc.control import BnBController
+x, u = hm.examples.SERON2005_X0, hm.examples.SERON2005_U_PREV
+for N in (5, 4):
+    p = hm.examples.seron2005(N)
+    p.solve(x, u, method="bnb")
+    BnBController(p)(x, u)
+    hm.examples.seron2005(N, restricted=True).solve(x, u, method="svd")
+print("done")
+"""
+
+
+@pytest.mark.slow
+def test_from_an_empty_cache_each_compilation_is_announced_once(tmp_path):
+    """Fresh processes on an empty NUMBA_CACHE_DIR: a first session announces each part it
+    compiles once; ``prepare`` then compiles only what the session did not (the Python engine's
+    helpers); a second ``prepare`` and a second session compile nothing."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+
+    def run(*args):
+        res = subprocess.run([sys.executable, *args], capture_output=True, text=True, env=env, timeout=900)
+        assert res.returncode == 0, res.stderr
+        notices = [m.groups() for m in map(NOTICE.fullmatch, res.stderr.splitlines()) if m]
+        assert all(where.startswith(str(tmp_path / "cache")) for _, _, where in notices), notices
+        return res.stdout, [(part, int(seconds)) for part, seconds, _ in notices]
+
+    session = [(part, seconds) for part, seconds, _ in PARTS if part != method.PYTHON_COMPILING]
+    out, notices = run("-c", SESSION)
+    assert out.strip() == "done" and notices == session
+    out, notices = run("-m", "hybridmpc.cli", "prepare")
+    assert notices == [(method.PYTHON_COMPILING, method.PYTHON_COMPILE_SECONDS)]
+    assert "(1 of 4 parts compiled;" in out
+    out, notices = run("-m", "hybridmpc.cli", "prepare")
+    assert notices == [] and "(0 of 4 parts compiled;" in out
+    assert run("-c", SESSION) == ("done\n", [])
