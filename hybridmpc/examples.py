@@ -12,13 +12,16 @@ from typing import Callable
 import numpy as np
 import scipy.linalg
 
+from ._validate import as_psd, as_scalar
 from .errors import ModelError
 from .problem import HorizonProblem
 from .systems import Backlash, BacklashSystem, LinearPlant, PWAMode, PWASystem
+from .terminal import riccati
 
 __all__ = ["seron2005", "seron2005_plant", "seron2005_backlash", "SERON2005_X0", "SERON2005_U_PREV",
            "two_mode_pwa", "saturated_input", "dead_zone", "bemporad_morari1999", "ball_and_paddle",
-           "humanoid_walls", "pendulum_wall", "coulomb_friction", "PROBLEMS", "problem"]
+           "humanoid_walls", "pendulum_wall", "coulomb_friction", "DC_MOTOR", "dc_motor_plant", "dc_motor_servo",
+           "TWO_MASS", "two_mass_backlash", "PROBLEMS", "problem"]
 
 #: Default initial state [z_0, xi_0] of the reproduction (the paper does not state one).
 SERON2005_X0 = np.array([0.0, 1.0, 1.0])
@@ -116,6 +119,60 @@ def dead_zone(horizon: int = 4, width: float = 0.3, **overrides) -> HorizonProbl
     args = dict(Q=np.eye(2), R=0.01, rate_limit=1.0, P=plant.terminal_weight(np.eye(2)), terminal=None)
     args.update(overrides)
     return HorizonProblem(PWASystem(modes, ("xi1", "xi2")), horizon, **args)
+
+
+def _split(defaults: dict, overrides: dict, nonnegative: tuple[str, ...] = (), free: tuple[str, ...] = ()) -> dict:
+    """The factory's own parameters: ``defaults`` updated by those of ``overrides`` (removed from
+    it), each a number > 0 except those ``nonnegative`` (>= 0) and ``free`` (any; checked later)."""
+    return {key: as_scalar(overrides.pop(key, value), key, positive=key not in nonnegative + free,
+                           nonnegative=key in nonnegative) for key, value in defaults.items()}
+
+
+#: The DC-motor servo of :func:`dc_motor_servo` (all ours): motor time constant ``T_m`` [s], gain
+#: ``K`` [rad/s per unit input], sample time ``dt`` [s], and the backlash (3): ``m``, ``r``, ``l``.
+DC_MOTOR = dict(T_m=1.0, K=1.0, dt=0.1, m=1.0, r=0.1, l=-0.1)
+
+
+def dc_motor_plant(T_m: float = 1.0, K: float = 1.0, dt: float = 0.1) -> LinearPlant:
+    """A DC motor's angle and speed, ``theta' = omega``, ``T_m omega' = -omega + K v``, held over ``dt``
+    (zero-order hold, exact): with ``a = exp(-dt / T_m)``,
+    ``A = [[1, T_m (1 - a)], [0, a]]``, ``B = K [dt - T_m (1 - a), 1 - a]``, ``y = theta``.
+    An integrator (eigenvalue 1): not Schur stable, so (14) does not exist; stabilisable."""
+    a = np.exp(-dt / T_m)
+    return LinearPlant(A=[[1.0, T_m * (1 - a)], [0.0, a]], B=[K * (dt - T_m * (1 - a)), K * (1 - a)], C=[1.0, 0.0])
+
+
+def dc_motor_servo(horizon: int = 4, **overrides) -> HorizonProblem:
+    """A DC-motor position servo behind a backlash: the paper's structure (the backlash (3) at the
+    input of a linear plant, :class:`BacklashSystem`) on an integrating plant; 3 states, 1 input, 3 modes.
+
+    State ``x = [z, theta, omega]`` (``z_k = v_{k-1}``, the backlash output; the motor's angle and
+    speed), input the command ``u``. The plant :func:`dc_motor_plant` with ``T_m = 1`` s, ``K = 1``,
+    ``dt = 0.1`` s: ``A = [[1, 0.09516], [0, 0.90484]]``, ``B = [0.00484, 0.09516]``; the backlash
+    ``m = 1``, ``r = 0.1``, ``l = -0.1`` (a play ``r - l = 0.2``, a twentieth of the input range).
+    ``Delta = 1`` (the paper's), ``|u| <= 2``, ``Q = diag(0, 1, 0.1)``, ``R = 1e-3``, the terminal
+    constraint (12) ``z_N = 0``, ``P = "lqr"``: ``blkdiag(0, Pbar)`` with ``Pbar`` the Riccati
+    solution of the plant for ``Q_xi = diag(1, 0.1)`` and ``R / m^2``
+    (:func:`hybridmpc.terminal.lqr_weight`; (14) needs a stable plant). A keyword of
+    :data:`DC_MOTOR` changes the model (e.g. ``r=0.05, l=-0.05``).
+
+    Sources: the model class, not the numbers. Backlash in mechanical systems and its control are
+    surveyed by M. Nordin, P.-O. Gutman, "Controlling mechanical systems with backlash -- a survey",
+    Automatica 38(10):1633-1649, 2002 (the paper's reference for the problem); the structure is the
+    paper's (Seron, Yoo & Goodwin 2005, (1)-(3)). Our choice: all the numbers, the weights and the horizon.
+
+    A dead band: every rest state (``z = omega = 0``, ``u`` in ``[l, r]``) is an equilibrium whatever
+    ``theta``, and a correction must cross the play (``|u| > r`` for a step, at least ``R r^2``) and
+    come back into it for (12): at rest with ``u_{-1} = 0`` the optimum leaves ``|theta| <= 2.5e-3``
+    rad alone, so the closed loop comes to rest in that band, not at ``theta = 0``
+    (``tests/test_backlash_plants.py``). Any quadratic ``P`` leaves one (the correction's cost does
+    not vanish with the error); a smaller ``R`` or play narrows it.
+    """
+    p = _split(DC_MOTOR, overrides, free=("K", "l"))
+    system = BacklashSystem(dc_motor_plant(p["T_m"], p["K"], p["dt"]), Backlash(p["m"], p["r"], p["l"]))
+    args = dict(Q=np.diag([0.0, 1.0, 0.1]), R=1e-3, rate_limit=1.0, input_bounds=(-2.0, 2.0), P="lqr")
+    args.update(overrides)
+    return HorizonProblem(system, horizon, **args)
 
 
 def bemporad_morari1999(horizon: int = 4, **overrides) -> HorizonProblem:
@@ -388,6 +445,89 @@ def coulomb_friction(horizon: int = 4, **overrides) -> HorizonProblem:
 
 
 # ---------------------------------------------------------------------------------------------
+# backlash in a drive train (discontinuous)
+# ---------------------------------------------------------------------------------------------
+#: The two-mass drive train of :func:`two_mass_backlash` (all ours): motor and load inertias, shaft
+#: stiffness ``k`` and damping ``c``, viscous friction ``b_m``, ``b_l``, half-gap ``alpha`` [rad], ``dt`` [s].
+TWO_MASS = dict(J_m=1.0, J_l=2.0, k=50.0, c=0.5, b_m=0.1, b_l=0.5, alpha=0.05, dt=0.05)
+
+
+def _two_mass_modes(J_m, J_l, k, c, b_m, b_l, alpha, dt) -> list[PWAMode]:
+    """Gap, contact ``delta >= alpha``, contact ``delta <= -alpha``: each mode's affine ODE held over
+    ``dt`` (zero-order hold of ``u`` and of the mode, exact: ``expm`` of the augmented matrix)."""
+    free = np.array([[0.0, 1.0, -1.0], [0.0, -b_m / J_m, 0.0], [0.0, 0.0, -b_l / J_l]])
+    to_shaft = np.array([0.0, -1.0 / J_m, 1.0 / J_l])  # the shaft torque's effect on x'
+    engaged = free + np.outer(to_shaft, [k, c, -c])  # tau = k delta + c delta' (then -+ k alpha)
+
+    def held(Ac, f):
+        M = np.zeros((5, 5))
+        M[:3, :3], M[1, 3], M[:3, 4] = Ac, 1.0 / J_m, f
+        E = scipy.linalg.expm(M * dt)
+        return E[:3, :3], E[:3, 3], E[:3, 4]
+
+    row = np.array([[1.0, 0.0, 0.0]])
+    return [PWAMode(*held(free, np.zeros(3)), np.vstack([row, -row]), [0.0, 0.0], [alpha, alpha],
+                    "1: gap, |delta| <= alpha, no shaft torque"),
+            PWAMode(*held(engaged, k * alpha * -to_shaft), -row, [0.0], [-alpha], "2: contact, delta >= alpha"),
+            PWAMode(*held(engaged, k * alpha * to_shaft), row, [0.0], [-alpha], "3: contact, delta <= -alpha")]
+
+
+def two_mass_backlash(horizon: int = 4, **overrides) -> HorizonProblem:
+    """A two-mass drive train whose shaft has a backlash gap (the dead-zone model): 3 states, 1 input,
+    3 modes; discontinuous at the gap's edges (``system.continuous`` is False).
+
+    State ``x = [delta, omega_m, omega_l]`` (the shaft twist ``theta_m - theta_l``, motor and load
+    speeds), input the motor torque ``u``. ``delta' = omega_m - omega_l``,
+    ``J_m omega_m' = u - b_m omega_m - tau``, ``J_l omega_l' = tau - b_l omega_l`` with the shaft torque
+    ``tau = k (delta - alpha) + c delta'`` for ``delta >= alpha`` (mode 2), ``0`` in the gap
+    ``|delta| <= alpha`` (mode 1), ``k (delta + alpha) + c delta'`` for ``delta <= -alpha`` (mode 3);
+    each mode held over ``dt`` (zero-order hold, exact for the mode taken at ``x_k``). Data
+    :data:`TWO_MASS`: ``J_m = 1``, ``J_l = 2``, ``k = 50``, ``c = 0.5``, ``b_m = 0.1``, ``b_l = 0.5``,
+    ``alpha = 0.05`` rad, ``dt = 0.05`` s (the engaged drive's resonance ``sqrt(k (1/J_m + 1/J_l))
+    = 8.7`` rad/s: about 14 samples a period). ``|u| <= 5``, ``|delta| <= 0.2``, ``|omega| <= 2``, no rate
+    limit; ``Q = I``, ``R = 0.01``, no terminal constraint; a factory keyword of
+    :data:`TWO_MASS` changes the model (e.g. ``c=0``).
+
+    Boundaries: the gap mode, listed first, owns ``delta = +-alpha``; the contact modes' rows are jump
+    rows (the damping torque ``c delta'`` jumps there, and even at ``c = 0`` the sampled maps of gap
+    and contact differ on the boundary), so the exact methods keep their planned contact states
+    strictly beyond the gap (``systems.py``, Boundaries).
+
+    Terminal weight, chosen: ``P = "lqr"``, the Riccati weight of the gap mode (the mode that holds
+    the origin), the cost of a local controller where the drive comes to rest. It exists because of
+    the load's friction ``b_l > 0`` (in the gap the load speed is not controllable and only decays;
+    with ``b_l = 0`` P="lqr" is an error) and prices a tail in which the load coasts.
+    ``P="engaged"`` (this factory's) takes the Riccati weight of the engaged drive (``alpha = 0``),
+    which prices a tail of braking through the shaft, valid nowhere near rest in the gap; from 12
+    seeded states its closed loops cost 11 % less in all, less from 8 and more from 4
+    (``docs/problems.md``). Near rest neither crosses the gap to brake the load, which its friction
+    stops (slowly: about 0.01 rad/s is left after 150 steps from 1 rad/s).
+
+    Sources: the model class, not the numbers. Backlash with an elastic shaft is traditionally
+    modelled as a dead zone, the shaft torque a function of the twist; with internal damping that
+    model can compute the torque with the wrong sign (M. Nordin, J. Galic, P.-O. Gutman, "New
+    models for backlash and gear play", Int. J. Adaptive Control and Signal Processing 11:49-63,
+    1997; here: pulling just past an edge when the twist opens fast), which this model keeps. The
+    control of such systems is surveyed by M. Nordin, P.-O. Gutman, "Controlling mechanical systems
+    with backlash -- a survey", Automatica 38(10):1633-1649, 2002; a hybrid model, control and
+    estimation of a drive with backlash: P. Rostalski, T. Besselmann, M. Baric, F. Van Belzen,
+    M. Morari, "A hybrid approach to modelling, control and state estimation of mechanical systems
+    with backlash", Int. J. Control 80(11):1729-1740, 2007 (its text not consulted here: no number
+    or equation is taken from it).
+    """
+    p = _split(TWO_MASS, overrides, nonnegative=("c", "b_m", "b_l"))
+    modes = _two_mass_modes(**p)
+    args = dict(Q=np.eye(3), R=0.01, rate_limit=None, input_bounds=(-5.0, 5.0),
+                state_bounds=([-0.2, -2.0, -2.0], [0.2, 2.0, 2.0]), P="lqr", terminal=None)
+    args.update(overrides)
+    if isinstance(args["P"], str) and args["P"] == "engaged":
+        engaged = _two_mass_modes(**dict(p, alpha=0.0))[1]
+        args["P"] = riccati(engaged.A, engaged.Bm, as_psd(args["Q"], "Q", 3), as_psd(args["R"], "R", 1),
+                            "the engaged drive (alpha = 0)")
+    return HorizonProblem(PWASystem(modes, ("delta", "omega_m", "omega_l")), horizon, **args)
+
+
+# ---------------------------------------------------------------------------------------------
 # the catalogue
 # ---------------------------------------------------------------------------------------------
 #: The problem set: name -> factory ``f(horizon, **overrides)`` (``hybridmpc bench --problem NAME``).
@@ -400,6 +540,8 @@ PROBLEMS: dict[str, Callable[..., HorizonProblem]] = {
     "humanoid_walls": humanoid_walls,
     "ball_and_paddle": ball_and_paddle,
     "coulomb_friction": coulomb_friction,
+    "dc_motor_servo": dc_motor_servo,
+    "two_mass_backlash": two_mass_backlash,
 }
 
 

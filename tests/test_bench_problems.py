@@ -11,8 +11,8 @@ import pandas as pd
 import pytest
 
 from hybridmpc.bench import KEY_COLUMNS, default_spec, run_benchmark, sample_instances
-from hybridmpc.bench.problems import (DEFAULT_PROBLEMS, QUICK_PROBLEMS, make_problem, problem_names, sample_box,
-                                      variants_of)
+from hybridmpc.bench.problems import (DEFAULT_PROBLEMS, QUICK_PROBLEMS, is_backlash, make_problem, problem_names,
+                                      sample_box, variants_of)
 from hybridmpc.bench.runner import join_reference
 from hybridmpc.cli import main
 from hybridmpc.errors import InfeasibleError, ModelError
@@ -107,6 +107,26 @@ def test_the_discontinuous_problem_in_the_harness(tmp_path):
     assert set(df["problem"]) == {"coulomb_friction"} and len(df) == 4
     assert df["u_prev"].notna().all() and (df["n_sequences"] == 2 ** df["horizon"]).all()
     assert (df["status"] == "optimal").all() and (df["gap"].abs() <= 1e-9).all(), df[["method", "status", "gap"]]
+
+
+@pytest.mark.parametrize("name, n_modes", [("dc_motor_servo", 3), ("two_mass_backlash", 3)])
+def test_the_backlash_plants_in_the_harness(tmp_path, name, n_modes):
+    """The servo (a backlash on an integrator: u_{-1} consistent with z_0, as the paper's sampler
+    draws it) and the drive train (no rate limit, discontinuous): bnb agrees with the reference."""
+    run_benchmark(tmp_path, _tiny([name], horizons=(2, 4)), progress=False, report=False)
+    df = pd.read_csv(tmp_path / "openloop.csv")
+    assert set(df["problem"]) == {name} and len(df) == 4
+    assert (df["n_sequences"] == n_modes ** df["horizon"]).all()
+    assert (df["status"] == "optimal").all() and (df["gap"].abs() <= 1e-9).all(), df[["method", "status", "gap"]]
+    if name == "dc_motor_servo":
+        assert df["u_prev"].notna().all()
+        bl = make_problem("exact", 2, name).system.backlash
+        for inst in sample_instances(5, seed=0, problem=name):  # z_0 = v_(-1) reachable from u_(-1)
+            z0, (u,) = inst.x0[0], inst.u
+            assert bl.slope * (u - bl.right) - 1e-6 <= z0 <= bl.slope * (u - bl.left) + 1e-6
+    else:
+        assert df["u_prev"].isna().all()
+    assert not is_backlash(name)  # the SVD Algorithm's Lyapunov logic and the linear baseline need (14)
 
 
 # ------------------------------------------------------------------------------------------------

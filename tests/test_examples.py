@@ -24,7 +24,10 @@ MIQP_TIME_LIMIT = {"default": 3.0, "slow": 10.0}
 #: test is marked xfail instead of failing. On the other problems a time-out is a failure.
 #: ``coulomb_friction`` too, for all its 2^N sequences: 'bigm' at N = 3 from x0 = [-0.3326, -1.0188]
 #: (2e5 nodes in 30 s; 'bigm-lp' and 'hull' prove it in 475 and 23), 'bigm-lp' and 'hull' from others.
-SCIP_UNPROVEN = {"humanoid_walls", "pendulum_wall", "ball_and_paddle", "coulomb_friction"}
+#: ``two_mass_backlash`` too, from some states in one formulation or another: N = 3 from x0 = [0.0022, 0.7824,
+#: 0.5511] 'bigm' explores 3.4e4 nodes in 10 s ('bigm-lp' and 'hull' prove it in 2), from [-0.0703, 0.0626,
+#: 0.2367] 'hull' 2.4e4 ('bigm' 67, 'bigm-lp' 1).
+SCIP_UNPROVEN = {"humanoid_walls", "pendulum_wall", "ball_and_paddle", "coulomb_friction", "two_mass_backlash"}
 
 
 def _box(rng, half):
@@ -45,7 +48,16 @@ SAMPLERS = {
     "ball_and_paddle": lambda rng: (_ball_state(rng), None),
     # the mass moving either way at up to half its speed bound: the friction flips at v = 0
     "coulomb_friction": lambda rng: (_box(rng, [2.0, 1.5]), rng.uniform(-1.5, 1.5)),
+    # the servo's angle and speed, z_0 = v_{-1} reachable from u_{-1} (inside the play around it)
+    "dc_motor_servo": lambda rng: _servo_state(rng),
+    # a twist up to twice the half-gap either way (gap and contact), the masses moving
+    "two_mass_backlash": lambda rng: (_box(rng, [0.1, 1.0, 1.0]), None),
 }
+
+
+def _servo_state(rng):
+    z0 = rng.uniform(-1.5, 1.5)
+    return np.array([z0, *_box(rng, [1.0, 1.0])]), z0 + rng.uniform(-0.1, 0.1)
 
 
 def _ball_state(rng):
@@ -143,13 +155,15 @@ def test_every_formulation_agrees(name, N):
 # ---------------------------------------------------------------------------------------------
 def test_catalogue_names_and_lookup():
     assert set(ex.PROBLEMS) >= {"seron2005", "bemporad_morari1999", "saturation", "dead_zone", "pendulum_wall",
-                                "humanoid_walls", "ball_and_paddle", "coulomb_friction"}
+                                "humanoid_walls", "ball_and_paddle", "coulomb_friction", "dc_motor_servo",
+                                "two_mass_backlash"}
     for name, factory in ex.PROBLEMS.items():
         p = ex.problem(name, 2)
         assert isinstance(p, hm.HorizonProblem) and p.horizon == 2
         assert factory(2).n_sequences == p.n_sequences
     assert sum(ex.problem(name).nu > 1 for name in ex.PROBLEMS) >= 2
-    with pytest.raises(hm.ModelError, match="expected one of seron2005, .*, coulomb_friction, got 'nope'"):
+    with pytest.raises(hm.ModelError, match="expected one of seron2005, .*, coulomb_friction, dc_motor_servo, "
+                                            "two_mass_backlash, got 'nope'"):
         ex.problem("nope", 3)
 
 
@@ -162,6 +176,10 @@ def test_overrides_reach_the_problem_and_the_factory():
     assert p.exclude_modes == {2} and p.n_sequences == 2 ** 3
     with pytest.raises(hm.ModelError, match="width"):
         ex.dead_zone(3, width=0.0)
+    p = ex.problem("dc_motor_servo", 3, r=0.05, l=-0.05, R=0.01)  # the model's keywords and the problem's
+    assert (p.system.backlash.right, p.system.backlash.left, p.R) == (0.05, -0.05, 0.01)
+    p = ex.problem("two_mass_backlash", 3, alpha=0.02, input_bounds=(-3, 3))
+    assert p.system.modes[0].e.tolist() == [0.02, 0.02] and p.input_bounds == (-3.0, 3.0)
 
 
 def test_existing_factories_unchanged():

@@ -8,10 +8,12 @@ NAME ...``; ``all`` for every one). Each problem has its variants (:func:`varian
 * ``seron2005``: the paper's Section 4 state (instance 0), then the backlash sampler of the
   paper's problem (unchanged since the first results, so committed rows still match).
 * every other problem: states drawn uniformly from a box (:func:`sample_box`: the problem's finite
-  state bounds, ``[-2, 2]`` for an unbounded entry; a documented box for ``humanoid_walls`` and a
-  quarter of the bounds' box for ``pendulum_wall``, :data:`SAMPLE_BOXES`), ``u_{-1}`` only
-  where the problem has a rate limit (uniform in its finite input bounds, else ``[-1, 1]``),
-  rounded to 6 decimals and kept when the problem is feasible at N = 2 (``enumerate`` with DAQP).
+  state bounds, ``[-2, 2]`` for an unbounded entry; a documented box for ``humanoid_walls``, a
+  quarter of the bounds' box for ``pendulum_wall`` and half of it for ``two_mass_backlash``,
+  :data:`SAMPLE_BOXES`), ``u_{-1}`` only where the problem has a rate limit (uniform in its finite
+  input bounds, else ``[-1, 1]``; for a backlash, ``dc_motor_servo``, uniform where it is also
+  consistent with ``z_0``, as the paper's sampler draws it), rounded to 6 decimals and kept when
+  the problem is feasible at N = 2 (``enumerate`` with DAQP).
   Without a terminal constraint feasibility at N implies it at every smaller N, not at larger
   ones: a state may be infeasible at the larger horizons of a grid, and its rows then say
   'infeasible'.
@@ -29,6 +31,7 @@ import numpy as np
 from .. import examples
 from ..errors import InfeasibleError, ModelError, SolverError
 from ..problem import HorizonProblem
+from ..systems import BacklashSystem
 
 __all__ = ["PAPER", "LEGACY_PROBLEM", "DEFAULT_PROBLEMS", "QUICK_PROBLEMS", "VARIANTS", "Instance",
            "problem_names", "variants_of", "make_problem", "n_sequences", "is_backlash", "sample_box",
@@ -56,9 +59,12 @@ U_PREV_BOX = 1.0
 #: N = 5 when drawn from the whole box, 18 when drawn from a quarter of it). ``humanoid_walls``:
 #: its bounds (|theta| <= pi, |theta'| <= 5 pi) admit leans beyond the horizontal; the box keeps
 #: both walls within reach (a hand touches from |theta| >= 0.18) around the source's start
-#: (theta = 5 degrees, at rest): |theta| <= 0.4, |theta'| <= 2.
+#: (theta = 5 degrees, at rest): |theta| <= 0.4, |theta'| <= 2. ``two_mass_backlash``: with
+#: |u| <= 5, a twist near its bound 0.2 closing at speeds near 2 overruns it: of 40 states drawn
+#: from the bounds' box 37 are feasible at N = 2 and 32 at N = 4 and 8; from half of it (|delta|
+#: <= 0.1 = 2 alpha, |omega| <= 1) 39 at each.
 SAMPLE_BOXES: dict[str, float | tuple[tuple[float, ...], tuple[float, ...]]] = {
-    "pendulum_wall": 0.25, "humanoid_walls": ((-0.4, -2.0), (0.4, 2.0))}
+    "pendulum_wall": 0.25, "humanoid_walls": ((-0.4, -2.0), (0.4, 2.0)), "two_mass_backlash": 0.5}
 
 
 @dataclass(frozen=True)
@@ -124,8 +130,10 @@ def variants_of(problem: str) -> tuple[str, ...]:
 
 
 def is_backlash(problem: str) -> bool:
-    """Whether ``problem`` is a backlash problem (the ``linear`` baseline and the SVD Algorithm's
-    Lyapunov logic apply to it)."""
+    """Whether the ``linear`` baseline and the SVD Algorithm's Lyapunov logic apply to ``problem``:
+    the paper's only. ``dc_motor_servo`` is a backlash too, but on an integrating plant: both rest
+    on the terminal weight (14) of a Schur stable plant (its ``P`` is ``"lqr"``), so its closed
+    loops run as the other problems' do."""
     return problem == PAPER
 
 
@@ -207,7 +215,8 @@ def _seron2005(n: int, seed: int) -> list[Instance]:
 
 
 def _general(name: str, n: int, seed: int) -> list[Instance]:
-    """Uniform states in :func:`sample_box`, ``u_{-1}`` where a rate limit makes it matter."""
+    """Uniform states in :func:`sample_box`, ``u_{-1}`` where a rate limit makes it matter (for a
+    backlash uniform in the input box where ``z_0 = v_{-1}`` is reachable from it, :func:`_u_box`)."""
     check = make_problem("exact", CHECK_HORIZON, name)
     lo, hi = sample_box(check, name)
     u_lo, u_hi = check.u_lo.copy(), check.u_hi.copy()
@@ -221,10 +230,23 @@ def _general(name: str, n: int, seed: int) -> list[Instance]:
         if attempts > 1000 * n:
             raise ModelError(f"instances: could not sample {n} feasible states of {name} (seed {seed})")
         x0 = np.round(rng.uniform(lo, hi), 6)
-        u = tuple(float(v) for v in np.round(rng.uniform(u_lo, u_hi), 6)) if check.has_rate_limit else ()
+        box = _u_box(check, x0, u_lo, u_hi)
+        if box is None:
+            continue
+        u = tuple(float(v) for v in np.round(rng.uniform(*box), 6)) if check.has_rate_limit else ()
         if _feasible([check], x0, u_argument(u)):
             out.append(Instance(len(out), tuple(float(v) for v in x0), u))
     return out
+
+
+def _u_box(p: HorizonProblem, x0: np.ndarray, u_lo: np.ndarray, u_hi: np.ndarray):
+    """The box ``u_{-1}`` is drawn from: the input box, for a backlash intersected with the inputs
+    consistent with ``z_0`` (``m (u - r) <= z_0 <= m (u - l)``); None when that is empty."""
+    if not isinstance(p.system, BacklashSystem):
+        return u_lo, u_hi
+    bl, z0 = p.system.backlash, float(x0[0])
+    lo, hi = np.maximum(u_lo, z0 / bl.slope + bl.left), np.minimum(u_hi, z0 / bl.slope + bl.right)
+    return (lo, hi) if np.all(lo <= hi) else None
 
 
 @lru_cache(maxsize=64)
