@@ -1,0 +1,177 @@
+"""Random discontinuous PWA systems at long horizons (N up to 10), against an oracle of their own.
+
+The oracle of :mod:`test_boundaries` solves one CVXPY problem per mode sequence, too slow past
+N = 3. This one is written from the problem's data alone too, but as one stacked QP per sequence
+(states and inputs as variables, the dynamics as equalities; nothing of the library's condensed
+QPs), solved by DAQP, and a depth-first search that drops a prefix as soon as its own QP (the
+stages fixed so far, the rest left out: the cost is a sum of PSD terms, so a lower bound) is
+infeasible or no better than the best leaf. It is cross-checked against the CVXPY oracle at N = 3.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+import hybridmpc as hm
+from hybridmpc import InfeasibleError
+from hybridmpc.systems import BOUNDARY_MARGIN
+from test_boundaries import check_followed, oracle, random_discontinuous
+
+
+def _stacked_qp(problem, x0, u_prev, seq, margin):
+    """``min 1/2 v'Hv + f'v + const`` over ``v = [u_0 .. u_{k-1}, x_1 .. x_k]`` for the prefix ``seq``
+    (k stages; the terminal cost and constraint only when k = N): ``(H, f, const, A, lo, hi, sense)``."""
+    sys, N, nx, nu = problem.system, problem.horizon, problem.nx, problem.nu
+    k = len(seq)
+    nv = k * (nu + nx)
+    iu = lambda j: slice(j * nu, (j + 1) * nu)  # noqa: E731
+    ix = lambda j: slice(k * nu + (j - 1) * nx, k * nu + j * nx)  # x_j, j >= 1  # noqa: E731
+    weights = [problem.Rm] * k + [problem.Q] * (k - 1) + [problem.P if k == N else problem.Q]
+    H = 2.0 * scipy.linalg.block_diag(*weights)
+    f = np.zeros(nv)
+    const = float(x0 @ problem.Q @ x0)
+    rows, lo, hi, sense = [], [], [], []
+
+    def add(row, a, b, eq=False):
+        rows.append(row), lo.append(a), hi.append(b), sense.append(5 if eq else 0)
+
+    prev = np.atleast_1d(0.0 if u_prev is None else np.asarray(u_prev, dtype=float))
+    for j, i in enumerate(seq):
+        m = sys.modes[i]
+        norms = np.linalg.norm(np.hstack([m.Ex, m.Eum]), axis=1)
+        e = m.e - margin * norms * sys.jumps[i]
+        for r in range(m.e.size):  # region (6) of x_j, u_j
+            row = np.zeros(nv)
+            row[iu(j)] = m.Eum[r]
+            bound = e[r]
+            if j == 0:
+                bound -= m.Ex[r] @ x0
+            else:
+                row[ix(j)] = m.Ex[r]
+            add(row, -1e30, bound)
+        for q in range(nx):  # x_{j+1} = A x_j + B u_j + c
+            row = np.zeros(nv)
+            row[ix(j + 1)] = np.eye(nx)[q]
+            row[iu(j)] = -m.Bm[q]
+            rhs = m.c[q] + (m.A[q] @ x0 if j == 0 else 0.0)
+            if j > 0:
+                row[ix(j)] = -m.A[q]
+            add(row, rhs, rhs, eq=True)
+        for q in range(nu):
+            row = np.zeros(nv)
+            row[iu(j).start + q] = 1.0
+            add(row, problem.u_lo[q], problem.u_hi[q])
+            if np.isfinite(problem.rate[q]):
+                row = row.copy()
+                base = prev[q] if j == 0 else 0.0
+                if j > 0:
+                    row[iu(j - 1).start + q] = -1.0
+                add(row, base - problem.rate[q], base + problem.rate[q])
+        for q in range(nx):
+            row = np.zeros(nv)
+            row[ix(j + 1).start + q] = 1.0
+            add(row, problem.x_lo[q], problem.x_hi[q])
+    if k == N and problem.terminal is not None:
+        for t in problem.terminal:
+            row = np.zeros(nv)
+            row[ix(N)] = t
+            add(row, 0.0, 0.0, eq=True)
+    clip = lambda v: np.clip(np.asarray(v, dtype=float), -1e30, 1e30)  # noqa: E731
+    return H, f, const, np.array(rows), clip(lo), clip(hi), np.array(sense, dtype=np.intc)
+
+
+def _prefix_value(problem, x0, u_prev, seq, margin):
+    import daqp
+
+    H, f, const, A, lo, hi, sense = _stacked_qp(problem, x0, u_prev, seq, margin)
+    x, fval, flag, _ = daqp.solve(H, f, A, hi, lo, sense, primal_tol=1e-10)
+    if flag not in (1, 2):
+        return np.inf
+    return float(fval) + const
+
+
+def oracle_search(problem, x0, u_prev, margin: float = 0.0) -> float:
+    """The optimum of (13) over mode sequences on the closed regions (or with every jump row
+    tightened by ``margin |a|``), by depth-first search with prefix bounds; inf if infeasible."""
+    x0 = np.asarray(x0, dtype=float)
+    best = [np.inf]
+    N, n_modes = problem.horizon, problem.system.n_modes
+
+    def visit(seq):
+        value = _prefix_value(problem, x0, u_prev, seq, margin)
+        if value >= best[0] * (1 - 1e-9):
+            return
+        if len(seq) == N:
+            best[0] = value
+            return
+        for i in range(n_modes):
+            visit(seq + (i,))
+
+    for i in range(n_modes):
+        visit((i,))
+    return best[0]
+
+
+def _check(problem, x0, u_prev, methods):
+    closed = oracle_search(problem, x0, u_prev)
+    strict = oracle_search(problem, x0, u_prev, BOUNDARY_MARGIN)
+    costs = []
+    for method in methods:
+        try:
+            sol = problem.solve(x0, u_prev, method=method, **({"time_limit": 10.0} if method == "miqp" else {}))
+        except InfeasibleError:
+            assert strict == np.inf, (method, closed, strict)
+            costs.append(np.inf)
+            continue
+        check_followed(problem, sol)
+        assert closed * (1 - 1e-7) - 1e-9 <= sol.cost <= strict * (1 + 1e-6) + 1e-9, (method, closed, strict)
+        if sol.status == "optimal":
+            assert sol.cost <= closed * (1 + 2e-6) + 1e-9, (method, sol.cost, closed)
+        costs.append(sol.cost)
+    if strict < np.inf:
+        assert all(np.isfinite(costs)), costs  # feasible: no method fails
+    finite = [c for c in costs if np.isfinite(c)]
+    if finite:
+        assert max(finite) - min(finite) <= 1e-6 * max(1.0, abs(min(finite))), costs
+
+
+def test_the_search_oracle_equals_the_cvxpy_oracle():
+    rng = np.random.default_rng(77)
+    for case in (dict(nu=1, n_modes=2, horizon=3), dict(nu=2, n_modes=3, horizon=2)):
+        problem = random_discontinuous(rng, terminal=bool(rng.integers(0, 2)), soft=False, **case)
+        for _ in range(2):
+            x0, u = rng.uniform(-1, 1, 2), rng.uniform(-0.5, 0.5, problem.nu)
+            u_prev = u if problem.nu > 1 else float(u[0])
+            for margin in (0.0, BOUNDARY_MARGIN):
+                a, b = oracle_search(problem, x0, u_prev, margin), oracle(problem, x0, u_prev, margin)
+                assert a == pytest.approx(b, rel=1e-6, abs=1e-9) or a == b == np.inf
+
+
+@pytest.mark.parametrize("nu, n_modes, horizon, terminal", [(1, 2, 6, False), (2, 2, 10, True)])
+def test_random_discontinuous_long_horizons(nu, n_modes, horizon, terminal):
+    rng = np.random.default_rng(300 + horizon)
+    problem = random_discontinuous(rng, nu=nu, n_modes=n_modes, horizon=horizon, terminal=terminal, soft=False)
+    assert not problem.system.continuous
+    for _ in range(2):
+        x0, u = rng.uniform(-1, 1, 2), rng.uniform(-0.5, 0.5, nu)
+        _check(problem, x0, u if nu > 1 else float(u[0]), ("enumerate", "bnb"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", range(30))
+def test_random_discontinuous_long_sweep(seed):
+    """1-3 inputs, 2-4 modes, N = 1..10 (at most about 1000 leaves for the oracle), with and without
+    the terminal equality; enumerate, bnb and miqp (with a time limit: an unproven answer is
+    checked as feasible, not as optimal). enumerate and bnb: 30 seeds x 2 states pass in 27 s."""
+    rng = np.random.default_rng(9000 + seed)
+    n_modes = int(rng.integers(2, 5))
+    horizon = int(rng.integers(1, {2: 11, 3: 7, 4: 6}[n_modes]))
+    nu = int(rng.integers(1, 4))
+    problem = random_discontinuous(rng, nu=nu, n_modes=n_modes, horizon=horizon,
+                                   terminal=bool(rng.integers(0, 2)), soft=False)
+    methods = ("enumerate", "bnb", "miqp") if n_modes ** horizon <= 256 else ("enumerate", "bnb")
+    for _ in range(2):
+        x0, u = rng.uniform(-1, 1, 2), rng.uniform(-0.5, 0.5, nu)
+        _check(problem, x0, u if nu > 1 else float(u[0]), methods)
