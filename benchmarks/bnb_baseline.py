@@ -45,7 +45,7 @@ def rows(per_problem: int = 5):
     for name, factory in hm.examples.PROBLEMS.items():
         problem = factory()
         for i, inst in enumerate(sample_instances(per_problem, problem=name)):
-            yield _row(name, problem.horizon, i, problem, inst.x0, inst.u_prev)
+            yield _row(f"set:{name}", problem.horizon, i, problem, inst.x0, inst.u_prev)
 
 
 def compare(after: pd.DataFrame, before: pd.DataFrame) -> pd.DataFrame:

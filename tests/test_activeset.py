@@ -346,9 +346,9 @@ def test_node_qps_match_bnb(instances, variant, N, sample):
     counts = {"optimal": 0, "infeasible": 0}
     w = np.empty(T.n)
     for inst in instances:
-        ctx = tree.step(p.theta(np.asarray(inst.x0), inst.u_prev))
+        ctx = tree.terms(p.theta(np.asarray(inst.x0), inst.u_prev))
         for prefix in prefixes:
-            qp = tree.node(prefix) if len(prefix) < N else tree.leaf(prefix, "lifted")
+            qp = tree.leaf(prefix, "lifted")
             ref = qp.solve(ctx)
             # rows without variables, as the library checks them: the blocks' own, and those
             # left by the rewrite of dependent equalities (fix t = 0)
@@ -403,13 +403,13 @@ def test_raw_dependent_equalities_of_the_dead_zone_leaf(instances, N):
     seen = set()
     w = np.empty(T.n)
     for inst in instances:
-        ctx = tree.step(p.theta(np.asarray(inst.x0), inst.u_prev))
+        ctx = tree.terms(p.theta(np.asarray(inst.x0), inst.u_prev))
         for prefix in [tuple([1] * N)] + others:
             C, d, tol, neq = _raw_rows(T, prefix, ctx.t, ctx.scale)
             if prefix == tuple([1] * N):
                 Ae = C[:neq][np.abs(C[:neq]).sum(axis=1) > 0]
                 assert np.linalg.matrix_rank(Ae) < Ae.shape[0]  # really dependent
-            qp = tree.node(prefix) if len(prefix) < N else tree.leaf(prefix, "lifted")
+            qp = tree.leaf(prefix, "lifted")
             ref = qp.solve(ctx)
             st, v, _ = solve_qp(H, J0, ctx.f, C, d, tol, np.arange(C.shape[0], dtype=np.int64), neq, w)
             assert (st == OPTIMAL) == (ref is not None), prefix
@@ -516,7 +516,7 @@ class _Nodes:
         self.tol0 = _tol(self.C, self.Rt)
 
     def at(self, inst):
-        self.ctx = self.tree.step(self.p.theta(np.asarray(inst.x0), inst.u_prev))
+        self.ctx = self.tree.terms(self.p.theta(np.asarray(inst.x0), inst.u_prev))
         self.d = self.Rt @ self.ctx.t
         self.tol = self.tol0 * self.ctx.scale
         fv = self.F @ self.ctx.t
@@ -566,7 +566,7 @@ def test_warm_node_qps_from_the_parent(instances, variant, N, n_parents):
                     continue
                 crows, cneq = cr
                 st, v, it = solve_qp(P.H, P.J0, P.ctx.f, P.C, P.d, P.tol, crows, cneq, w)
-                ref = (tree.node(child) if len(child) < N else tree.leaf(child, "lifted")).solve(P.ctx)
+                ref = tree.leaf(child, "lifted").solve(P.ctx)
                 assert (st == OPTIMAL) == (ref is not None), child
                 if ref is not None:
                     assert v + P.ctx.offset == pytest.approx(ref[0], rel=1e-9, abs=1e-9), child
@@ -636,7 +636,7 @@ def test_resumed_node_qps_match_bnb(instances, variant, N, sample):
         prefixes = [prefixes[i] for i in rng.choice(len(prefixes), sample, replace=False)]
     counts = {"optimal": 0, "infeasible": 0, "resumed": 0}
     for inst in instances[:8]:
-        ctx = tree.step(p.theta(np.asarray(inst.x0), inst.u_prev))
+        ctx = tree.terms(p.theta(np.asarray(inst.x0), inst.u_prev))
         args = _node_qp_args(tree, ctx)
         w, slots = args[19], args[-1]
         for prefix in prefixes:
@@ -655,7 +655,7 @@ def test_resumed_node_qps_match_bnb(instances, variant, N, sample):
                 cold, v_cold, _, _, _, _, _ = nodes.node_qp(full, len(prefix), -1, *args, np.inf)
                 assert st in (OPTIMAL, INFEASIBLE) and st == cold, prefix
                 counts["resumed"] += 1
-            qp = tree.node(prefix) if len(prefix) < N else tree.leaf(prefix, "lifted")
+            qp = tree.leaf(prefix, "lifted")
             ref = qp.solve(ctx)
             assert (st == OPTIMAL) == (ref is not None), prefix  # an infeasible ancestor: infeasible
             if ref is not None:

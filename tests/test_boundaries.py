@@ -164,7 +164,7 @@ def test_overlapping_regions_with_different_dynamics_are_reported_with_a_point()
 # --- the reported case ------------------------------------------------------------------------
 @pytest.mark.parametrize("method, options", [
     ("enumerate", {"solver": "daqp"}), ("enumerate", {"solver": "clarabel"}), ("bnb", {}),
-    ("bnb", {"engine": "python"}), ("miqp", {}),
+    ("bnb", {"leaves": "condensed"}), ("miqp", {}),
 ])
 def test_friction_case_is_attained_in_its_modes(method, options):
     problem = friction()

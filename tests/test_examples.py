@@ -335,11 +335,11 @@ def test_clarabel_enumeration_is_exact_with_inputs_at_their_bounds():
 
 def test_an_infeasible_contact_state_is_infeasible_for_bnb_too():
     """The pendulum against a wall at N = 8 from a state outside its feasible set: DAQP's setup of
-    the (regularised) root QP already reports it infeasible; that is an InfeasibleError from both
-    engines, as from enumeration (it was a SolverError)."""
+    the (regularised) root QP already reports it infeasible; that is an InfeasibleError from
+    'bnb' (also with condensed leaves), as from enumeration (it was a SolverError)."""
     problem = ex.problem("pendulum_wall", 8)
     x0 = [-0.13151915633927286, 0.007914685505548122, -1.4180529521276106, -0.7735557831543535]
-    for kw in ({"method": "enumerate"}, {"method": "bnb"}, {"method": "bnb", "engine": "python"}):
+    for kw in ({"method": "enumerate"}, {"method": "bnb"}, {"method": "bnb", "leaves": "condensed"}):
         with pytest.raises(hm.InfeasibleError, match="no input sequence meets"):
             problem.solve(x0, **kw)
 

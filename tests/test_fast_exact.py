@@ -20,8 +20,9 @@ from hybridmpc.simulate import simulate
 
 #: The methods this file covers (every fast exact method registered by the library).
 FAST = [m for m in hybridmpc.EXACT_METHODS if m not in ("enumerate", "miqp")]
-#: ... with their engines: 'bnb' runs compiled by default; its Python search is checked too.
-CASES = [pytest.param(m, {}, id=m) for m in FAST] + [pytest.param("bnb", {"engine": "python"}, id="bnb-python")]
+#: ... with their options ('bnb' has one engine, the compiled search; its condensed leaves are checked too).
+CASES = [pytest.param(m, {}, id=m) for m in FAST] + [pytest.param("bnb", {"leaves": "condensed"},
+                                                                  id="bnb-condensed")]
 RTOL = 1e-6
 
 
@@ -65,7 +66,7 @@ def _check(problem, method, n, seed, states=None, **options):
             assert mode - 1 in problem.allowed_modes(j)
         assert sol.n_qp >= 1 and sol.extra["nodes"] >= 1
         if method == "bnb":
-            assert sol.extra["engine"] == options.get("engine", "compiled")
+            assert sol.extra["engine"] == "compiled"
     for x0, u_prev in infeasible[:5]:
         with pytest.raises(InfeasibleError):
             problem.solve(x0, u_prev, method=method, **options)
@@ -142,11 +143,10 @@ def test_horizon_one(method, opts):
 
 def test_prepare_changes_timing_not_results():
     problem = examples.seron2005(4)
-    assert prepare(problem) == 1 + 3 + 9 + 27 + 81  # every node and leaf of 3^4
-    assert prepare(examples.seron2005(4), max_qps=10) == 1 + 3
+    prepare(problem)  # the tables and the compiled search
     _check(problem, "bnb", 10, 602)
-    with pytest.raises(ModelError, match="max_qps"):
-        prepare(problem, max_qps=-1)
+    with pytest.raises(ModelError, match="leaves"):
+        prepare(problem, leaves="dense")
 
 
 def test_regularization_only_where_singular():
@@ -190,9 +190,6 @@ def test_warm_and_cold_closed_loops_agree():
                        ("cold", BnBController(problem, warm_start=False)),
                        ("rhc", RecedingHorizonController(problem, "bnb"))]:
         frames[name] = simulate(problem.system, ctrl, [0.0, 2.0, -1.0], 0.0, steps=25, disturbance=dist)
-    frames["python"] = simulate(problem.system, BnBController(problem, engine="python"), [0.0, 2.0, -1.0], 0.0,
-                                steps=25, disturbance=dist)
-    np.testing.assert_allclose(frames["warm"].u, frames["python"].u, atol=1e-8)
     np.testing.assert_allclose(frames["warm"].u, frames["cold"].u, atol=1e-8)
     np.testing.assert_allclose(frames["warm"].u, frames["rhc"].u, atol=1e-8)
     assert (frames["warm"].modes == frames["cold"].modes).all()
@@ -227,11 +224,11 @@ def test_max_nodes():
     limited = problem.solve(x0, u_prev, method="bnb", max_nodes=1)
     assert limited.status in ("user_limit", "optimal")
     assert limited.cost >= exact.cost - 1e-9 * max(1.0, exact.cost)
-    # the Python engine reads the clock at every node (the compiled one: test_compiled_limits...)
-    timed = problem.solve(x0, u_prev, method="bnb", time_limit=1e-9, incumbent=exact.modes, engine="python")
+    # the search reads the clock at every node (more: test_compiled_limits_and_incumbents)
+    timed = problem.solve(x0, u_prev, method="bnb", time_limit=1e-9, incumbent=exact.modes)
     assert timed.status == "user_limit" and timed.cost == pytest.approx(exact.cost, rel=1e-9)
     with pytest.raises(hybridmpc.SolverError, match="time_limit"):
-        problem.solve(x0, u_prev, method="bnb", time_limit=1e-9, engine="python")
+        problem.solve(x0, u_prev, method="bnb", time_limit=1e-9)
 
 
 @pytest.mark.parametrize("options, match", [
@@ -259,12 +256,13 @@ def test_restricted_incumbent_must_be_allowed():
 
 
 # ----------------------------------------------------------------------------------------------
-# the compiled engine of 'bnb'
+# the compiled search of 'bnb'
 # ----------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("kind, kwargs", [("seron2005", {}), ("seron2005", {"restricted": True}),
                                           ("two_mode_pwa", {}), ("saturated_input", {})])
-def test_engines_choose_the_same_sequence(kind, kwargs):
-    """Same tree, bounds and pruning rule: the same optimum (and sequence, up to ties) at N = 2..7."""
+def test_search_finds_the_enumerated_optimum(kind, kwargs):
+    """The compiled search's optimum is enumeration's (DAQP, one QP per sequence) at N = 2..7,
+    also under limits that do not stop it (they switch guessed leaves on)."""
     for N in range(2, 8):
         problem = getattr(examples, kind)(N, **kwargs)
         rng = np.random.default_rng(700 + N)
@@ -272,21 +270,21 @@ def test_engines_choose_the_same_sequence(kind, kwargs):
             x0 = rng.uniform(-2.0, 2.0, problem.system.nx)
             u_prev = float(rng.uniform(-1.5, 1.5))
             try:
-                py = problem.solve(x0, u_prev, method="bnb", engine="python")
+                py = problem.solve(x0, u_prev, method="enumerate", solver="daqp")
             except InfeasibleError:
                 with pytest.raises(InfeasibleError):
                     problem.solve(x0, u_prev, method="bnb", engine="compiled")
                 continue
             co = problem.solve(x0, u_prev, method="bnb", engine="compiled")
             assert co.extra["engine"] == "compiled"
-            assert py.extra["qp_iterations"] is None and co.extra["qp_iterations"] >= 0  # (DAQP's are not counted)
+            assert co.extra["qp_iterations"] >= 0
             assert co.cost == pytest.approx(py.cost, rel=1e-9, abs=1e-12), (N, x0, u_prev)
             # limits that do not stop the search switch guessed leaves on: same answer, no fallback
             for limits in ({"time_limit": 60.0}, {"max_nodes": 10 ** 6}):
                 lim = problem.solve(x0, u_prev, method="bnb", engine="compiled", **limits)
                 assert lim.extra["engine"] == "compiled" and lim.status == "optimal", limits
                 assert lim.cost == pytest.approx(py.cost, rel=1e-9, abs=1e-12), (N, x0, u_prev, limits)
-            if (co.modes != py.modes).any():  # a tie: the other engine's sequence costs the same
+            if (co.modes != py.modes).any():  # a tie: the other method's sequence costs the same
                 assert problem.evaluate(x0, u_prev, co.inputs).cost == pytest.approx(py.cost, rel=1e-9, abs=1e-12)
 
 
@@ -294,7 +292,7 @@ def test_deferred_node_qps_keep_the_nodes_and_the_answer():
     """Node QPs stopped at the next key and pushed back (``extra['deferred']``): on
     ``humanoid_walls`` at N = 10 (infeasible children in its dives) the compiled search defers,
     pops the same nodes as the search without slots (nothing deferred there) and finds the same
-    optimum as it and as the Python engine (DAQP, every QP to the end)."""
+    optimum as it and as enumeration (DAQP, every QP to the end)."""
     from hybridmpc.bench.problems import make_problem, sample_instances
     from hybridmpc.methods.bnb import kernel
     from hybridmpc.methods.bnb.method import PRUNE_TOL, _tree
@@ -305,9 +303,9 @@ def test_deferred_node_qps_keep_the_nodes_and_the_answer():
     deferred = 0
     for inst in sample_instances(5, problem="humanoid_walls")[1:]:
         co = problem.solve(inst.x0, inst.u_prev, method="bnb", engine="compiled")
-        py = problem.solve(inst.x0, inst.u_prev, method="bnb", engine="python")
+        py = problem.solve(inst.x0, inst.u_prev, method="enumerate", solver="daqp")
         assert co.extra["engine"] == "compiled" and co.cost == pytest.approx(py.cost, rel=1e-9)
-        assert co.extra["deferred"] >= 0 and py.extra["deferred"] is None
+        assert co.extra["deferred"] >= 0
         deferred += co.extra["deferred"]
         theta = problem.theta(inst.x0, inst.u_prev) / unit
         runs = [kernel.search(theta, tree.no_seeds, 0, 0.0, 1 << 62, PRUNE_TOL, kernel.CLOCK_ID, slot_bytes,
@@ -325,27 +323,50 @@ def _patched_search(monkeypatch, make):
     monkeypatch.setattr(kernel, "search", lambda *args: make(real(*args)))
 
 
-def test_kernel_failure_falls_back_to_python(monkeypatch):
-    problem = examples.seron2005(5)
-    x0, u_prev = [0.2, 1.5, -0.7], 0.4
-    ref = problem.solve(x0, u_prev, method="bnb", engine="python")
+def _failing_once(fail):
+    """A wrapper of the search's answer that applies ``fail`` to the first call only."""
+    calls = []
+
+    def make(out):
+        calls.append(out)
+        return fail(out) if len(calls) == 1 else out
+
+    return make, calls
+
+
+def test_kernel_failure_is_retried_cold(monkeypatch):
     from hybridmpc.status import SOLVER_ERROR
 
-    _patched_search(monkeypatch, lambda out: (SOLVER_ERROR,) + out[1:])
+    problem = examples.seron2005(5)
+    x0, u_prev = [0.2, 1.5, -0.7], 0.4
+    ref = problem.solve(x0, u_prev, method="enumerate", solver="daqp")
+    make, calls = _failing_once(lambda out: (SOLVER_ERROR,) + out[1:])
+    _patched_search(monkeypatch, make)
     sol = problem.solve(x0, u_prev, method="bnb")
-    assert sol.extra["engine"] == "python (compiled: numerical failure)"
-    assert sol.cost == pytest.approx(ref.cost, rel=1e-12)
+    assert len(calls) == 2 and sol.extra["engine"] == "compiled"
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-9)
+    # failing twice is an error, not a wrong answer
+    _patched_search(monkeypatch, lambda out: (SOLVER_ERROR,) + out[1:])
+    with pytest.raises(hybridmpc.SolverError, match="failed numerically"):
+        problem.solve(x0, u_prev, method="bnb")
 
 
 def test_kernel_answer_is_checked_by_resimulation(monkeypatch):
     # a kernel value that the re-simulated inputs do not reproduce is not trusted
     problem = examples.seron2005(5)
     x0, u_prev = [0.2, 1.5, -0.7], 0.4
-    ref = problem.solve(x0, u_prev, method="bnb", engine="python")
-    _patched_search(monkeypatch, lambda out: out[:3] + (out[3] * 0.99, out[4]))
+    ref = problem.solve(x0, u_prev, method="enumerate", solver="daqp")
+    make, calls = _failing_once(lambda out: out[:3] + (out[3] * 0.99, out[4]))
+    _patched_search(monkeypatch, make)
     sol = problem.solve(x0, u_prev, method="bnb")
-    assert sol.extra["engine"] == "python (compiled: numerical failure)"
-    assert sol.cost == pytest.approx(ref.cost, rel=1e-12)
+    assert len(calls) == 2 and sol.cost == pytest.approx(ref.cost, rel=1e-9)
+
+
+def test_python_engine_removed():
+    problem = examples.seron2005(4)
+    with pytest.raises(ModelError, match="'python' was removed"):
+        problem.solve([0.0, 1.0, 1.0], 0.0, method="bnb", engine="python")
+    assert problem.solve([0.0, 1.0, 1.0], 0.0, method="bnb", engine="auto").extra["engine"] == "compiled"
 
 
 def test_compiled_limits_and_incumbents():
@@ -389,11 +410,10 @@ def test_node_bound_is_the_tree_size_and_bounds_every_search():
     restricted = examples.seron2005(4, restricted=True)
     assert restricted.solve([0.0, 1.0, 1.0], 0.0, method="bnb").extra["node_bound"] == 1 + 2 + 4 + 8 + 16
     problem = examples.seron2005(5)
-    for engine in ("compiled", "python"):
-        for inst in sample_instances(6):
-            sol = problem.solve(inst.x0, inst.u_prev, method="bnb", engine=engine)
-            assert sol.extra["node_bound"] == 364 and sol.extra["nodes"] <= 364
-            assert sol.n_qp <= 2 * sol.extra["node_bound"]
+    for inst in sample_instances(6):
+        sol = problem.solve(inst.x0, inst.u_prev, method="bnb")
+        assert sol.extra["node_bound"] == 364 and sol.extra["nodes"] <= 364
+        assert sol.n_qp <= 2 * sol.extra["node_bound"]
     ctrl = BnBController(problem)
     x, u = np.array([0.0, 2.0, -1.5]), 0.0
     for _ in range(10):

@@ -20,13 +20,12 @@ from numba.core import event
 from hybridmpc.cli import PREPARE_SECONDS, main
 from hybridmpc.methods import COMPILED_PARTS, compile_ahead
 from hybridmpc.methods import _compile
-from hybridmpc.methods.bnb import kernel, method, step
+from hybridmpc.methods.bnb import kernel, step
 from hybridmpc.methods.svd import kernel as svd_kernel
 
 #: (part, seconds, logger) of each compiled part, in the order of ``hybridmpc prepare``.
 PARTS = [(kernel.COMPILING, kernel.COMPILE_SECONDS, "hybridmpc.methods.bnb"),
          (step.COMPILING, step.COMPILE_SECONDS, "hybridmpc.methods.bnb"),
-         (method.PYTHON_COMPILING, method.PYTHON_COMPILE_SECONDS, "hybridmpc.methods.bnb"),
          (svd_kernel.COMPILING, svd_kernel.COMPILE_SECONDS, "hybridmpc.methods.svd")]
 NOTICE = re.compile(r"hybridmpc: compiling (.+?) \(about (\d+) s on 2 idle cores, once; cached in (.+); "
                     r"`hybridmpc prepare` compiles every compiled method ahead\)")
@@ -42,7 +41,6 @@ def _fake_compile() -> None:
 def fresh_process(monkeypatch):
     """As if nothing had been announced in this process yet."""
     monkeypatch.setattr(_compile, "_ANNOUNCED", set())
-    monkeypatch.setattr(method, "_PYTHON_WATCHED", [])
 
 
 def _notices(caplog) -> list[tuple[str, str, str, str]]:
@@ -85,13 +83,11 @@ def test_each_compiled_part_is_announced_with_its_measured_duration(fresh_proces
         kernel.compile_search(())  # the first compiled 'bnb' solve
         kernel.compile_search(())  # ... and a later one in the same process
         step.compile_check()  # the first CompiledStep (BnBController, BnBSolver)
-        with method._python_compiling():  # the first run of the Python engine
-            _fake_compile()
         with svd_kernel.compiling():  # the first 'svd' solve or SVDController
             _fake_compile()
     got = _notices(caplog)
     assert [(part, int(seconds), logger) for part, seconds, _, logger in got] == PARTS
-    assert [where for _, _, where, _ in got] == [kernel.cache_dir()] * 3 + [svd_kernel.cache_dir()]
+    assert [where for _, _, where, _ in got] == [kernel.cache_dir()] * 2 + [svd_kernel.cache_dir()]
 
 
 def test_compile_ahead_reports_each_part():
@@ -112,7 +108,7 @@ def test_compile_ahead_refuses_an_unknown_part():
 
     with pytest.raises(ModelError, match=r"parts: unknown \['bnbb'\]"):
         compile_ahead(parts=["bnbb"])
-    assert list(COMPILED_PARTS) == ["bnb", "bnb-step", "bnb-python", "svd"]
+    assert list(COMPILED_PARTS) == ["bnb", "bnb-step", "svd"]
 
 
 def test_prepare_command_reports_each_part(capsys):
@@ -121,7 +117,7 @@ def test_prepare_command_reports_each_part(capsys):
     assert out[0].startswith("hybridmpc prepare: compiling (or loading from numba's cache)")
     assert [re.fullmatch(r"  (.+): (compiled|loaded from the cache) in \d+\.\d s", line).group(1)
             for line in out[1:-1]] == [part for part, _, _ in PARTS]
-    assert re.fullmatch(r"hybridmpc prepare: ready in \d+\.\d s \(\d of 4 parts compiled; cached in .+\)", out[-1])
+    assert re.fullmatch(r"hybridmpc prepare: ready in \d+\.\d s \(\d of 3 parts compiled; cached in .+\)", out[-1])
 
 
 def test_prepare_help_quotes_the_measured_duration(capsys):
@@ -151,8 +147,8 @@ print("done")
 @pytest.mark.slow
 def test_from_an_empty_cache_each_compilation_is_announced_once(tmp_path):
     """Fresh processes on an empty NUMBA_CACHE_DIR: a first session announces each part it
-    compiles once; ``prepare`` then compiles only what the session did not (the Python engine's
-    helpers); a second ``prepare`` and a second session compile nothing."""
+    compiles once; ``prepare`` then compiles nothing more (the session compiled every part), nor
+    does a second session."""
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
 
     def run(*args):
@@ -162,12 +158,9 @@ def test_from_an_empty_cache_each_compilation_is_announced_once(tmp_path):
         assert all(where.startswith(str(tmp_path / "cache")) for _, _, where in notices), notices
         return res.stdout, [(part, int(seconds)) for part, seconds, _ in notices]
 
-    session = [(part, seconds) for part, seconds, _ in PARTS if part != method.PYTHON_COMPILING]
+    session = [(part, seconds) for part, seconds, _ in PARTS]
     out, notices = run("-c", SESSION)
     assert out.strip() == "done" and notices == session
     out, notices = run("-m", "hybridmpc.cli", "prepare")
-    assert notices == [(method.PYTHON_COMPILING, method.PYTHON_COMPILE_SECONDS)]
-    assert "(1 of 4 parts compiled;" in out
-    out, notices = run("-m", "hybridmpc.cli", "prepare")
-    assert notices == [] and "(0 of 4 parts compiled;" in out
+    assert notices == [] and "(0 of 3 parts compiled;" in out
     assert run("-c", SESSION) == ("done\n", [])

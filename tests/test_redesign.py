@@ -34,6 +34,8 @@ def _check(state: int) -> None:
     x0, u_prev = [first.z0, first.xi1, first.xi2], first.u_prev
     for row in rows.itertuples():
         options = ast.literal_eval(row.options)
+        if options.get("engine") == "python":  # removed (issue 26): its recorded costs checked on the one engine
+            del options["engine"]
         label = f"state {state}, N = {row.horizon} {row.variant}, {row.method} {row.solver} {options}"
         try:
             sol = problem.solve(x0, u_prev, method=row.method, solver=row.solver or None, **options)

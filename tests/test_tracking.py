@@ -76,8 +76,8 @@ def test_multi_input_tracking_agrees():
     a = problem.solve(x0, u_prev, method="enumerate", x_ref=[0.5, -0.2], u_ref=[0.1, 0.0])
     b = problem.solve(x0, u_prev, method="miqp", x_ref=[0.5, -0.2], u_ref=[0.1, 0.0])
     assert a.cost == pytest.approx(b.cost, rel=REL, abs=ABS)
-    for engine in ("compiled", "python"):
-        c = problem.solve(x0, u_prev, method="bnb", engine=engine, x_ref=[0.5, -0.2], u_ref=[0.1, 0.0])
+    for leaves in ("lifted", "condensed"):
+        c = problem.solve(x0, u_prev, method="bnb", leaves=leaves, x_ref=[0.5, -0.2], u_ref=[0.1, 0.0])
         assert c.inputs.shape == (3, 2)
         assert c.cost == pytest.approx(a.cost, rel=REL, abs=ABS)
 

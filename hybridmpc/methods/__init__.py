@@ -219,18 +219,6 @@ def _bnb_step() -> tuple:
     return step.COMPILING, step.COMPILE_SECONDS, kernel.cache_dir()
 
 
-def _bnb_python() -> tuple:
-    """The Python engine of 'bnb' (options max_nodes, leaves, engine; fallback): its tree helpers,
-    on the paper's problem and on a PWA one (whose fixed rows need ``tree.blocks_ok``)."""
-    from .. import examples
-    from .bnb import kernel, method
-
-    for problem, x0 in ((examples.seron2005(5), examples.SERON2005_X0), (examples.two_mode_pwa(), [0.5, 0.5])):
-        prepare(problem, "bnb")  # the node QPs of the first levels
-        solve(problem, x0, 0.0, method="bnb", engine="python")
-    return method.PYTHON_COMPILING, method.PYTHON_COMPILE_SECONDS, kernel.cache_dir()
-
-
 def _svd() -> tuple:
     """The first 'svd' solve or SVDController: the compiled construction."""
     from .. import examples
@@ -245,7 +233,6 @@ def _svd() -> tuple:
 COMPILED_PARTS: dict[str, Callable[[], tuple]] = {
     "bnb": _bnb_search,  # the first problem.solve(..., method='bnb')
     "bnb-step": _bnb_step,  # the first BnBController / BnBSolver
-    "bnb-python": _bnb_python,  # the Python engine (options max_nodes, leaves, engine; fallback)
     "svd": _svd,  # the first problem.solve(..., method='svd') / SVDController
 }
 

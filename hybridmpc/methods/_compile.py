@@ -8,8 +8,7 @@ WARNING record (printed on stderr unless the application configures logging) jus
 starts compiling, once per process and part, quoting the part's measured duration and where
 numba caches it. The parts and their constants: the branch and bound's search
 (:data:`.bnb.kernel.COMPILE_SECONDS`), its compiled control step
-(:data:`.bnb.step.COMPILE_SECONDS`), its Python engine's helpers
-(:data:`.bnb.method.PYTHON_COMPILE_SECONDS`) and the SVD construction
+(:data:`.bnb.step.COMPILE_SECONDS`) and the SVD construction
 (:data:`.svd.kernel.COMPILE_SECONDS`); ``hybridmpc prepare`` compiles all of them ahead
 (:func:`hybridmpc.methods.compile_ahead`).
 """

@@ -6,17 +6,18 @@ children's keys are dual bounds from its optimum, and a relaxed optimum that is 
 trajectory closes it; a leaf is the QP (16)-(17) of its sequence. Modules, one job each:
 
 * :mod:`.method` -- :func:`solve_bnb`, :func:`prepare`: options, incumbents, the per-problem
-  tree cache, engine choice, re-simulation checks;
-* :mod:`.tables` -- the lifted tables of a problem, packed for both engines;
+  per-problem cache, re-simulation checks;
+* :mod:`.tables` -- the lifted tables of a problem, packed for the compiled search;
 * :mod:`.kernel` -- the tree logic (node rows, child bounds, realizability) and the compiled
   search, in numba;
-* :mod:`.search` -- the Python engine: the same tree logic driven from Python, node QPs by DAQP;
+* :mod:`.leaves` -- the QP of one mode prefix by DAQP: the answer's leaf re-solved as the caller
+  asks (``leaves='condensed'``, a regularised Hessian), and the tests' oracle of the node QPs;
 * :mod:`.activeset` -- the Goldfarb–Idnani QP solver of the compiled engine, in numba;
 * :mod:`.step` -- the compiled control step (state in, checked answer out, one compiled call);
 * :mod:`.solver` -- :class:`BnBSolver`, the persistent solver of one problem (the compiled step,
   the full path where it does not apply).
 
-Importing this package loads no numba: :mod:`.kernel`, :mod:`.activeset`, :mod:`.search` and
+Importing this package loads no numba: :mod:`.kernel`, :mod:`.activeset`, :mod:`.leaves` and
 :mod:`.step` are imported by the first solve that needs them.
 """
 

@@ -1,10 +1,9 @@
-"""Methods layer ('bnb'): the compiled best-first search (``engine='compiled'``) and its compilation.
+"""Methods layer ('bnb'): the compiled best-first search (the method's one engine) and its compilation.
 
 :func:`search` is the whole best-first search at one state in one compiled call: the tree
 logic of :mod:`.tree`, its node QPs (the lifted QPs of (13) over the node's rows) solved by
 the Goldfarb-Idnani method of :mod:`.activeset` on the shared Hessian, factored once per
-problem, each resumed from its parent's final state (:mod:`.nodes`). The Python engine
-(:mod:`.search`) runs the same tree with its node QPs by DAQP. Status codes are those of
+problem, each resumed from its parent's final state (:mod:`.nodes`). Status codes are those of
 :mod:`hybridmpc.status`.
 
 numba caches each function with the source file it is in, and a caller's cache holds the code

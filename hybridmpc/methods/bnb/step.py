@@ -421,7 +421,7 @@ class CompiledStep:
         # (HorizonProblem.unit); states that need another unit take the full path
         unit = problem.unit
         tree = method._tree(problem.working_at(unit))
-        self.unavailable = tree.kernel_unavailable
+        self.unavailable = tree.unavailable
         if self.unavailable:
             return
         kernel = method._kernel()

@@ -1,12 +1,12 @@
-"""Methods layer ('bnb'): the tree logic both engines share, in numba.
+"""Methods layer ('bnb'): the tree logic, in numba.
 
-The pieces of the branch and bound that the compiled search (:mod:`.kernel`) and the Python
-engine (:mod:`.search`) share are written here once, as numba functions over the packed
+The pieces of the branch and bound that the compiled search (:mod:`.kernel`) and the DAQP QPs of
+single prefixes (:mod:`.leaves`) share are written here once, as numba functions over the packed
 tables of :class:`.tables.Tables` (``docs/bnb.md``):
 
 * :func:`node_blocks` -- which row blocks a node has: the equalities (4)-(5) of its exact
   stages and (12), the rate limit (10)-(11), the regions (6) of its exact stages, the
-  relaxations of the others (the Python engine's node QPs);
+  relaxations of the others (the DAQP QPs of :mod:`.leaves`);
 * :func:`nested_blocks` -- the same rows in the compiled search's order, a node's rows
   extending its parent's (with the implied relaxations of its exact stages kept);
 * :func:`blocks_ok` -- whether a node's rows without variables hold at the state;

@@ -1,20 +1,22 @@
-"""Methods layer ('bnb'): the Python engine (``engine='python'``), a thin driver over the shared tree logic.
+"""Methods layer ('bnb'): the QPs of single mode prefixes solved by DAQP -- the answer's leaf as the caller asks for it.
 
-The best-first search of ``docs/bnb.md`` with the heap loop in Python: the tree logic is the
-compiled engine's own (:func:`.tree.node_blocks`, :func:`.tree.blocks_ok`,
-:func:`.tree.child_bounds`, :func:`.tree.match`, over the same packed tables of
-:class:`.tables.Tables`), and the node QPs -- the lifted QP of the cost (13) over the node's rows:
-(10)-(11), the regions (6) and dynamics (4)-(5) of its exact stages, the relaxations of the
-others, (12) -- are solved by DAQP, one workspace per node (factorizations done once, a solve
-only updates the linear term and the right-hand side), Clarabel where DAQP fails. A leaf is
-solved as the lifted QP or as the condenser's :class:`~hybridmpc.condense.ModeSequenceQP`
-(16)-(17). This engine is the fallback of the compiled one and the oracle of its tests.
+The compiled search (:mod:`.kernel`) ranks leaves by their lifted QPs, solved by the library's
+Goldfarb-Idnani method; where the caller asks for another leaf QP (``leaves='condensed'``) or
+the lifted Hessian is regularised (``docs/bnb.md``), the winning leaf is solved again here:
+
+* :class:`StateTerms` -- the per-state data shared by every QP of the tree at one ``theta``;
+* :class:`NodeQP` -- the lifted QP of a mode prefix (a leaf when it has N modes) over its rows
+  (:func:`.tree.node_blocks`): (10)-(11), the regions (6) and dynamics (4)-(5) of its exact
+  stages, the relaxations of the others, (12); by DAQP, one workspace per QP (factorizations
+  done once, a solve only updates the linear term and the right-hand side), Clarabel where DAQP
+  fails (the tests' oracle of the compiled node QPs too);
+* :class:`CondensedLeaf` -- a leaf as the condenser's :class:`~hybridmpc.condense.ModeSequenceQP`
+  (16)-(17);
+* :class:`Outcome` -- what a search found.
 """
 
 from __future__ import annotations
 
-import heapq
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,17 +25,16 @@ from ...condense import condenser
 from ...errors import SolverError
 from ...problem import HorizonProblem
 from ...qp import solve_qp
-from ...status import NAMES, OPTIMAL, USER_LIMIT
-from .tree import blocks_ok, child_bounds, match, node_blocks
+from .tree import blocks_ok, node_blocks
 from .tables import Tables, independent, split
 
-__all__ = ["Step", "NodeQP", "CondensedLeaf", "Outcome", "search_python", "PRIMAL_TOL"]
+__all__ = ["StateTerms", "NodeQP", "CondensedLeaf", "Outcome", "PRIMAL_TOL"]
 
 #: DAQP's primal feasibility tolerance (as in :func:`hybridmpc.qp.solve_qp`).
 PRIMAL_TOL = 1e-9
 
 
-class Step:
+class StateTerms:
     """The per-state data shared by every QP of the tree at one ``theta`` (as :func:`.kernel.search`
     computes them): ``t = [theta; 1]``, the linear term ``f``, the constant ``offset``, the scale
     of the tolerances, the right-hand sides ``d``, tolerances ``tol`` and variable-free values
@@ -102,35 +103,35 @@ class NodeQP:
         self.model = None
         self.independent = True
 
-    def solve(self, step: Step):
+    def solve(self, terms: StateTerms):
         """``(value, w)``: the optimal value of (13) over the node's set and the lifted ``w``; None
         if the set is empty."""
         model = self.model
         if model is None or self.has_fix or self.fix is not None:
-            return self._first_or_checked(step)
-        return self._run(step, self.Rt @ step.t)  # the hot path: a workspace and no variable-free rows
+            return self._first_or_checked(terms)
+        return self._run(terms, self.Rt @ terms.t)  # the hot path: a workspace and no variable-free rows
 
-    def _run(self, step: Step, rhs: np.ndarray):
-        """Solve on the set-up workspace with the step's linear term and ``rhs``."""
-        self.model.update(f=step.f, bupper=rhs)
+    def _run(self, terms: StateTerms, rhs: np.ndarray):
+        """Solve on the set-up workspace with the state's linear term and ``rhs``."""
+        self.model.update(f=terms.f, bupper=rhs)
         x, fval, flag, _ = self.model.solve()
         if flag == 1 or flag == 2:
             self.backend = "daqp"
-            return fval + step.offset, x
-        return self._failed(step, rhs, flag)
+            return fval + terms.offset, x
+        return self._failed(terms, rhs, flag)
 
-    def _first_or_checked(self, step: Step):
+    def _first_or_checked(self, terms: StateTerms):
         """:meth:`solve` with the workspace set up on first use and the variable-free rows checked."""
-        t = step.t
+        t = terms.t
         tables = self.tables
         if self.model is None and not self.independent and np.any(self.sense == 5):
             # equalities can be dependent (the all-dead-zone leaf chains v_j = z_j from z_0 to
             # z_N = 0); DAQP only reports that (flag -6) when they disagree, and otherwise drops
             # one silently, so reduce them to an independent set before the first setup
             self._make_independent()
-        if self.has_fix and not blocks_ok(self.ids, self.ids.size, tables.blocks, step.fixv, tables.ftol, step.scale):
+        if self.has_fix and not blocks_ok(self.ids, self.ids.size, tables.blocks, terms.fixv, tables.ftol, terms.scale):
             return None
-        if self.fix is not None and np.any(np.abs(self.fix @ t) > self.fix_tol * step.scale):
+        if self.fix is not None and np.any(np.abs(self.fix @ t) > self.fix_tol * terms.scale):
             return None
         rhs = self.Rt @ t
         model = self.model
@@ -138,22 +139,22 @@ class NodeQP:
             import daqp
 
             model = daqp.Model()
-            flag, _ = model.setup(tables.H, step.f.copy(), self.A, rhs, None, self.sense)
+            flag, _ = model.setup(tables.H, terms.f.copy(), self.A, rhs, None, self.sense)
             if flag == -6 and not self.independent:
                 self._make_independent()
-                return self._first_or_checked(step)
+                return self._first_or_checked(terms)
             if flag == -1:
                 # DAQP's setup already found the QP infeasible (measured: the root QP of the pendulum
                 # against a wall at N = 8 from a state outside its feasible set); decided as a solve's
                 # 'infeasible' is (Clarabel confirms it where the Hessian is regularised)
-                return self._failed(step, rhs, flag)
+                return self._failed(terms, rhs, flag)
             if flag < 0:  # pragma: no cover - H is positive definite by construction
                 raise SolverError(f"DAQP setup failed (flag {flag}) on the QP of {self._name()}")
             model.settings = {"primal_tol": PRIMAL_TOL}
             self.model = model
-        return self._run(step, rhs)
+        return self._run(terms, rhs)
 
-    def _failed(self, step: Step, rhs: np.ndarray, flag: int):
+    def _failed(self, terms: StateTerms, rhs: np.ndarray, flag: int):
         """DAQP did not report an optimum: infeasible (None), or retried / handed to Clarabel."""
         if flag == -1 and not self.tables.regularization:
             return None
@@ -161,28 +162,28 @@ class NodeQP:
         # Clarabel decides (below)
         if flag == -6 and not self.independent:
             self._make_independent()
-            return self._first_or_checked(step)
-        return self._fallback(step, rhs, flag)
+            return self._first_or_checked(terms)
+        return self._fallback(terms, rhs, flag)
 
     def _name(self) -> str:
         kind = "mode sequence" if self.depth == self.tables.N else "mode prefix"
         return f"the {kind} {[s + 1 for s in self.sequence]}"
 
-    def _fallback(self, step: Step, rhs: np.ndarray, flag: int):
+    def _fallback(self, terms: StateTerms, rhs: np.ndarray, flag: int):
         """Clarabel on the same QP (equalities as two inequalities) when DAQP reports a failure."""
         eq = self.sense == 5
         L = np.vstack([self.A, -self.A[eq]])
         b = np.concatenate([rhs, -rhs[eq]])
-        res = solve_qp(self.tables.H, step.f, L, b, solver="clarabel")
+        res = solve_qp(self.tables.H, terms.f, L, b, solver="clarabel")
         if res.status == "optimal":
             self.backend = "clarabel"
-            return res.value + step.offset, res.w
+            return res.value + terms.offset, res.w
         if res.status == "infeasible":
             return None
         raise SolverError(f"DAQP (exit flag {flag}) and Clarabel ({res.status}) failed on the QP of "
                           f"{self._name()}")  # pragma: no cover
 
-    def inputs(self, w: np.ndarray, step: Step) -> np.ndarray:
+    def inputs(self, w: np.ndarray, terms: StateTerms) -> np.ndarray:
         return np.asarray(w[:self.tables.N * self.tables.nu], dtype=float)  # [u_0; ...; u_{N-1}]
 
 
@@ -212,8 +213,8 @@ class CondensedLeaf:
         self.model = None
         self.backend = "daqp"
 
-    def solve(self, step: Step):
-        t = step.t
+    def solve(self, terms: StateTerms):
+        t = terms.t
         out = self.K @ t
         n, m = self.n, self.m
         if self.i_eq > n + m:
@@ -247,8 +248,8 @@ class CondensedLeaf:
         raise SolverError(f"DAQP (exit flag {flag}) and Clarabel ({res.status}) failed on the condensed QP of "
                           f"the mode sequence {[s + 1 for s in self.sequence]}")  # pragma: no cover
 
-    def inputs(self, w: np.ndarray, step: Step) -> np.ndarray:
-        return self.qp.inputs(w, step.t[:-1])
+    def inputs(self, w: np.ndarray, terms: StateTerms) -> np.ndarray:
+        return self.qp.inputs(w, terms.t[:-1])
 
 
 @dataclass
@@ -268,105 +269,3 @@ class Outcome:
     solver: str
     iterations: int | None = None  # the Goldfarb-Idnani steps of the compiled search's QPs
     deferred: int | None = None  # its node QPs stopped at the next node's bound and pushed back
-
-
-def search_python(tree, step: Step, seeds: list, max_nodes: int | None, deadline: float | None, leaf_kind: str,
-                  prune_tol: float) -> Outcome:
-    """The best-first search (``docs/bnb.md``) with the heap loop in Python, node QPs by DAQP.
-
-    ``tree`` is the method's per-problem cache (``tables``, ``allowed``, ``nodes``, ``node()``,
-    ``leaf()``). The order, child bounds, realizability test and pruning rule are those of
-    :func:`.kernel.search`; a guessed leaf is tried from the first node on when ``max_nodes`` or
-    ``deadline`` may stop the search.
-    """
-    tb = tree.tables
-    N, k_allowed = tb.N, tree.allowed
-    Cs, d, tol, fixv, ftol, scale = tb.Cs, step.d, step.tol, step.fixv, tb.ftol, step.scale
-    blocks, ginv, region, gap, allowed = tb.blocks, tb.ginv, tb.region, tb.gap, tb.allowed
-    xt, Xw, A, B, c, reg_ptr, Ex, Eu, e = step.xt, tb.Xw, tb.A, tb.B, tb.c, tb.reg_ptr, tb.Ex, tb.Eu, tb.e
-    modes = np.zeros(N, dtype=np.int64)
-    x_buf, xn_buf = np.empty(xt.shape[1]), np.empty(xt.shape[1])  # match's work arrays
-    cb = np.empty(tb.nm)
-    nodes_cache = tree.nodes
-    best_value, best, cut = np.inf, None, np.inf
-    # a guessed leaf (the modes that best match a relaxed optimum) gives an early incumbent; it
-    # never cuts nodes in best-first order (measured: one QP more per solve), so only a search
-    # that may stop early uses it
-    want_guess = max_nodes is not None or deadline is not None
-    n_qp = nodes = child_pruned = 0
-    solved_leaves: set[tuple[int, ...]] = set()
-
-    def try_leaf(seq):
-        nonlocal best_value, best, cut, n_qp
-        if seq in solved_leaves:
-            return None
-        solved_leaves.add(seq)
-        leaf = tree.leaf(seq, leaf_kind)
-        res = leaf.solve(step)
-        n_qp += 1
-        if res is None:
-            return None
-        if res[0] < best_value:
-            best_value, best = res[0], (leaf, res[1], leaf.backend)
-            cut = best_value - prune_tol * max(1.0, abs(best_value))
-        return res[0]
-
-    for seq in seeds:
-        try_leaf(seq)
-    first_ub = best_value
-    root_bound = None
-    order = 0
-    heap: list[tuple[float, int, tuple[int, ...]]] = [(-np.inf, 0, ())]
-    status = NAMES[OPTIMAL]
-    while heap:
-        bound, _, prefix = heapq.heappop(heap)
-        if bound >= cut:
-            break
-        if max_nodes is not None and nodes >= max_nodes:
-            status = NAMES[USER_LIMIT]
-            break
-        if deadline is not None and time.perf_counter() > deadline:
-            status = NAMES[USER_LIMIT]
-            break
-        nodes += 1
-        k = len(prefix)
-        if k == N:
-            try_leaf(prefix)
-            continue
-        res = (nodes_cache.get(prefix) or tree.node(prefix)).solve(step)
-        n_qp += 1
-        if res is None:
-            continue
-        value, w = res
-        if root_bound is None:
-            root_bound = value
-        if value >= cut:
-            continue
-        realizable = match(w, xt, Xw, k, N, allowed, A, B, c, reg_ptr, Ex, Eu, e, modes, x_buf, xn_buf)
-        tail = tuple(modes[k:].tolist())
-        if realizable or (want_guess and best is None):
-            leaf_value = try_leaf(prefix + tail)
-            if realizable and leaf_value is not None and leaf_value <= value + prune_tol * max(1.0, abs(value)):
-                continue  # the relaxed optimum is a true trajectory: the node is closed
-        guess = tail[0]
-        child_bounds(k, value, w, Cs, d, tol, fixv, ftol, scale, blocks, ginv, region, gap, allowed, cb)
-        bounds = cb.tolist()
-        # ties on the bound pop last-in first (depth first), the guessed mode first
-        later = None
-        for mode in k_allowed[k]:
-            b = bounds[mode]
-            if b >= cut:
-                child_pruned += 1
-            elif mode == guess:
-                later = b
-            else:
-                order += 1
-                heapq.heappush(heap, (b, -order, prefix + (mode,)))
-        if later is not None:
-            order += 1
-            heapq.heappush(heap, (later, -order, prefix + (guess,)))
-    if best is None:
-        return Outcome(status, None, None, best_value, nodes, n_qp, child_pruned, root_bound, first_ub, "daqp")
-    leaf, w, backend = best
-    return Outcome(status, leaf.sequence, leaf.inputs(w, step), best_value, nodes, n_qp, child_pruned, root_bound,
-                   first_ub, backend)
