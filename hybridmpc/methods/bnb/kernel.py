@@ -27,16 +27,12 @@ from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 from . import activeset, gisteps, nodes
 from .nodes import grow_slots, node_qp, release, save, slot_arrays
 from .tree import child_bounds, match
+from . import rules
+from .rules import GUESS_AFTER, GUESS_SHARE  # (re-exported: the search's policy constants)
 
 __all__ = ["search", "HAS_CLOCK", "CLOCK_ID", "GUESS_AFTER", "GUESS_SHARE", "SLOT_BYTES", "compile_search", "cache_dir",
            "COMPILE_SECONDS", "COMPILING"]
 
-#: Under a time limit, guessed leaves (an early feasible answer) start at this node ...
-GUESS_AFTER = 8
-#: ... once this share of the time limit has passed (a search that ends well within its limit
-#: does not pay for them: on ``humanoid_walls`` at N = 10 under the harness's 10 s limit they had
-#: taken the Goldfarb-Idnani steps of one solve from 75 to 203, most guessed leaves infeasible).
-GUESS_SHARE = 0.1
 #: A node's QP is deferred once its dual value passes the next node's bound by this fraction of it
 #: (``docs/bnb.md``, "Search"). Measured on the first 5 harness states at N = 10 (``BnBSolver``):
 #: 0 deferred twice as often on ``humanoid_walls`` (62 against 31) and 9 times as often on
@@ -70,6 +66,10 @@ _clock_gettime = nbt.ExternalFunction("clock_gettime", nbt.intc(nbt.intc, nbt.vo
 # ----------------------------------------------------------------------------------------------
 # the compiled search
 # ----------------------------------------------------------------------------------------------
+_cut = njit(cache=True, inline="always")(rules.cut)
+_closes = njit(cache=True, inline="always")(rules.closes)
+
+
 @njit(cache=True, inline="always")
 def _seconds(clock_id, stamp):
     """``clock_gettime(clock_id)`` in seconds (``stamp``: an int64[2] timespec)."""
@@ -221,7 +221,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
             best_value = value + offset
             _copy(seeds[s], best_seq, N)
             _copy(w, best_w, n)
-            cut = best_value - prune_tol * max(1.0, abs(best_value))
+            cut = _cut(best_value, prune_tol)
     first_ub = best_value
 
     # the arena of nodes: row = [prefix (N), depth, the slot its QP resumes from, the number of
@@ -281,7 +281,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                 best_value = value + offset
                 _copy(prefix, best_seq, N)
                 _copy(w, best_w, n)
-                cut = best_value - prune_tol * max(1.0, abs(best_value))
+                cut = _cut(best_value, prune_tol)
             continue
         if st == USER_LIMIT and qcap == cut:
             continue  # its bound reached the incumbent's
@@ -353,8 +353,8 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                         best_value = leaf_value
                         _copy(seq, best_seq, N)
                         _copy(w, best_w, n)
-                        cut = best_value - prune_tol * max(1.0, abs(best_value))
-                    if realizable and leaf_value <= value + prune_tol * max(1.0, abs(value)):
+                        cut = _cut(best_value, prune_tol)
+                    if realizable and _closes(leaf_value, value, prune_tol):
                         if ms >= 0:
                             free[n_free] = ms
                             n_free += 1

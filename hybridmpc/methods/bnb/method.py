@@ -25,6 +25,8 @@ from ...problem import HorizonProblem, Solution
 from ...status import INFEASIBLE, NAMES, SOLVER_ERROR, USER_LIMIT
 from ...systems import BacklashSystem
 from .._common import finish, raise_infeasible
+from . import rules
+from .rules import PRUNE_TOL  # (re-exported)
 from .tables import Tables
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -32,8 +34,6 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = ["solve_bnb", "prepare", "shift_modes", "PRUNE_TOL", "LEAF_KINDS", "ENGINES"]
 
-#: Relative pruning tolerance: a node is pruned when its bound reaches UB - PRUNE_TOL max(1, |UB|).
-PRUNE_TOL = 1e-9
 _CACHE_KEY = "bnb"
 LEAF_KINDS = ("lifted", "condensed")
 ENGINES = ("auto", "compiled")
@@ -227,7 +227,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         (:mod:`hybridmpc.methods.bnb.kernel`: the search in numba, node QPs by the library's
         Goldfarb–Idnani solver on the shared Hessian). Its answer is re-simulated; a numerical
         failure, no feasible sequence, infeasible inputs or (for the backlash) a re-simulated
-        cost off the search's QP value by more than :data:`.step.COST_TOL` relative run the
+        cost off the search's QP value by more than :data:`.rules.COST_TOL` relative run the
         search once more with every node QP solved cold (``slot_bytes = 0``) before the error is
         raised. 'python' (the former DAQP-driven engine) was removed (issue 26): it duplicated
         the search with policies of its own. With a regularised lifted Hessian
@@ -267,10 +267,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     if max_nodes is not None and (isinstance(max_nodes, (bool, np.bool_))
                                   or not isinstance(max_nodes, (int, np.integer)) or max_nodes < 1):
         raise ModelError(f"max_nodes: expected a positive integer, got {max_nodes!r}")
-    if time_limit is not None:
-        if isinstance(time_limit, bool) or not isinstance(time_limit, (int, float, np.integer, np.floating)) \
-                or not time_limit > 0:
-            raise ModelError(f"time_limit: expected a positive number of seconds, got {time_limit!r}")
+    rules.time_limit_value(time_limit)  # (validated)
     if leaves is not None and leaves not in LEAF_KINDS:
         raise ModelError(f"leaves: expected one of {LEAF_KINDS}, got {leaves!r}")
     if engine == "python":
@@ -332,7 +329,7 @@ def _conclude(problem: HorizonProblem, tree: _Tree, theta: np.ndarray, out: "Out
         if check:
             return None
         raise
-    if check and abs(sol.cost - out.value) > 1e-7 * max(1.0, abs(out.value)):
+    if check and rules.cost_differs(sol.cost, out.value):
         return None
     return sol
 
@@ -342,10 +339,8 @@ def _search_compiled(tree: _Tree, theta: np.ndarray, seeds: list, max_nodes: int
     """The search of :mod:`.kernel` (its status 'solver_error' also when the re-solved leaf failed)."""
     kernel = _kernel()
     seed_arr = np.array(seeds, dtype=np.int64) if seeds else tree.no_seeds
-    # guessed leaves only where the search may stop early: from the root under max_nodes, from
-    # node GUESS_AFTER on under a time limit (a short search does not pay for them)
-    guess_after = 0 if max_nodes is not None else kernel.GUESS_AFTER if time_limit is not None else 1 << 62
-    head = (theta, seed_arr, max_nodes or 0, float(time_limit or 0.0), guess_after, PRUNE_TOL,
+    head = (theta, seed_arr, max_nodes or 0, rules.time_limit_value(time_limit), rules.guess_after(max_nodes, time_limit),
+            PRUNE_TOL,
             kernel.CLOCK_ID, kernel.SLOT_BYTES if slot_bytes is None else slot_bytes)
     if not tree.compiled:  # once per problem: compiled (or loaded) for its tables' types
         kernel.compile_search(lambda: head + tree.kernel_args)  # announced once per process

@@ -21,7 +21,7 @@ at construction (the problem's data, the tables, the compilation), and per state
    contains ``(x_j, u_j)``, as :meth:`PWASystem.step`), with the cost (13), the constraint
    violation and the checks of :func:`hybridmpc.methods.bnb.solve_bnb` (the feasibility
    tolerance of :meth:`HorizonProblem.feasibility_tol`; for the backlash and for a discontinuous
-   system, the re-simulated cost within 1e-7 of the search's QP value, so that an answer on a
+   system, the re-simulated cost within :data:`.rules.COST_TOL` of the search's QP value, so that an answer on a
    boundary its mode does not own takes the full path, which solves it again with margins).
 
 Anything outside that path -- another working unit, a search that did not end optimal, a check
@@ -44,12 +44,12 @@ from ...systems import REGION_TOL, BacklashSystem
 from .._compile import compiling, watch_compilation
 from .kernel import _SEARCH, cache_dir  # the compiled search itself (tests may wrap the module attribute)
 from .method import shift_modes
+from . import rules
+from .rules import COST_TOL  # (re-exported)
 
 __all__ = ["CompiledStep", "control_step", "verify", "check_plan", "plan_data", "compile_check", "pack", "flat",
            "STEP_LAYOUT", "FIRST_TABLE", "FULL_PATH", "COST_TOL", "COMPILE_SECONDS", "COMPILING"]
 
-#: Relative agreement required between the re-simulated cost and the search's QP value (backlash).
-COST_TOL = 1e-7
 #: :func:`control_step`'s code for "take the full path".
 FULL_PATH = -100
 #: Seconds the compilation of the step (:func:`check_plan`, :func:`control_step`) from an empty
@@ -315,6 +315,9 @@ def control_step(x, u_prev, previous, warm, F, I, L):
     return code if ok else FULL_PATH, modes, flat, states, cost, viol, stats
 
 
+_cost_differs = njit(cache=True, inline="always")(rules.cost_differs)
+
+
 @njit(cache=True, _nrt=False)
 def verify(x, u_prev, U, value, states, F, I, L):
     """Re-simulate the inputs ``U`` (N, nu) from ``(x, u_prev)`` with :func:`check_plan` (the states
@@ -340,7 +343,7 @@ def verify(x, u_prev, U, value, states, F, I, L):
     if not ok or viol > 1e-6 * max(big, data_scale):  # HorizonProblem.feasibility_tol
         return False, cost, viol
     cost_w = cost / (unit * unit)  # in the working unit, as the search's value
-    if check_value and abs(cost_w - value) > COST_TOL * max(1.0, abs(value)):
+    if check_value and _cost_differs(cost_w, value):
         return False, cost, viol
     return True, cost, viol
 
@@ -409,9 +412,7 @@ class CompiledStep:
     def __init__(self, problem: HorizonProblem, time_limit: float | None = None) -> None:
         from . import method  # the tree cache and the kernel's compilation
 
-        if time_limit is not None and (isinstance(time_limit, bool) or not isinstance(time_limit, (int, float))
-                                       or not time_limit > 0):
-            raise ModelError(f"time_limit: expected a positive number of seconds, got {time_limit!r}")
+        rules.time_limit_value(time_limit)  # (validated)
         self.time_limit = time_limit
         self.problem = problem
         self.unavailable = _unavailable(problem)
@@ -447,8 +448,8 @@ class CompiledStep:
         values.update(last=np.array(last, dtype=np.int64), auto=bool(p.auto_unit), unit=float(unit),
                       data_scale=float(p.data_scale), rate_matters=bool(p.has_rate_limit),
                       check_value=backlash or not p.system.continuous,
-                      max_nodes=0, time_limit=float(time_limit or 0.0),
-                      guess_after=kernel.GUESS_AFTER if time_limit else 1 << 62, prune_tol=float(method.PRUNE_TOL),
+                      max_nodes=0, time_limit=rules.time_limit_value(time_limit),
+                      guess_after=rules.guess_after(None, time_limit), prune_tol=float(rules.PRUNE_TOL),
                       clock_id=int(kernel.CLOCK_ID), slot_bytes=int(kernel.SLOT_BYTES), resolve=self._resolve)
         self._packed = pack(values)
         args = (np.zeros(nx), np.zeros(nu), self._cold, False) + self._packed

@@ -1,0 +1,78 @@
+"""Methods layer ('bnb'): the rules that the search, the control step and the front door share, written once.
+
+Plain Python (no numba): :mod:`.kernel` and :mod:`.step` compile the same functions
+(``njit(inline='always')`` of them), :mod:`.method` calls them as they are, so each rule has one
+text:
+
+* the pruning cut (:func:`cut`) and the closing rule of a node (:func:`closes`), with
+  :data:`PRUNE_TOL`;
+* the agreement of a re-simulated cost with the search's QP value (:func:`cost_differs`,
+  :data:`COST_TOL`);
+* the ``time_limit`` option (:func:`time_limit_value`) and when guessed leaves start
+  (:func:`guess_after`, :data:`GUESS_AFTER`, :data:`GUESS_SHARE`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ...errors import ModelError
+
+__all__ = ["PRUNE_TOL", "COST_TOL", "GUESS_AFTER", "GUESS_SHARE", "NO_GUESS", "cut", "closes", "cost_differs",
+           "time_limit_value", "guess_after"]
+
+#: Relative pruning tolerance: a node is pruned when its bound reaches UB - PRUNE_TOL max(1, |UB|).
+PRUNE_TOL = 1e-9
+#: Relative agreement required between the re-simulated cost and the search's QP value (the
+#: backlash, and the compiled step on a discontinuous system).
+COST_TOL = 1e-7
+#: Under a time limit, guessed leaves (an early feasible answer) start at this node ...
+GUESS_AFTER = 8
+#: ... once this share of the time limit has passed (a search that ends well within its limit does
+#: not pay for them: on ``humanoid_walls`` at N = 10 under the harness's 10 s limit they had
+#: taken the Goldfarb-Idnani steps of one solve from 75 to 203, most guessed leaves infeasible).
+GUESS_SHARE = 0.1
+#: ``guess_after`` of a search that no limit may stop: never.
+NO_GUESS = 1 << 62
+
+
+def cut(best_value, prune_tol):
+    """The pruning cut of an incumbent ``best_value``: nodes whose bound reaches it are not expanded."""
+    return best_value - prune_tol * max(1.0, abs(best_value))
+
+
+def closes(leaf_value, value, prune_tol):
+    """Whether a leaf of value ``leaf_value`` closes a node of bound ``value`` (its relaxed optimum
+    is that leaf's true trajectory, up to the pruning tolerance)."""
+    return leaf_value <= value + prune_tol * max(1.0, abs(value))
+
+
+def cost_differs(cost, value):
+    """Whether a re-simulated ``cost`` is off the search's QP ``value`` by more than :data:`COST_TOL`
+    relative (then the answer is not trusted)."""
+    return abs(cost - value) > COST_TOL * max(1.0, abs(value))
+
+
+def time_limit_value(time_limit) -> float:
+    """The ``time_limit`` option in seconds, 0.0 for none (the search's "no limit").
+
+    Raises
+    ------
+    ModelError
+        For a value that is not a positive number.
+    """
+    if time_limit is None:
+        return 0.0
+    if isinstance(time_limit, (bool, np.bool_)) or not isinstance(time_limit, (int, float, np.integer, np.floating)) \
+            or not time_limit > 0:
+        raise ModelError(f"time_limit: expected a positive number of seconds, got {time_limit!r}")
+    return float(time_limit)
+
+
+def guess_after(max_nodes, time_limit) -> int:
+    """From which node on the search tries guessed leaves: from the root under ``max_nodes``, from
+    node :data:`GUESS_AFTER` under a time limit alone, never when nothing may stop the search (a
+    short search does not pay for them). ``max_nodes`` None or 0, ``time_limit`` None or 0: none."""
+    if max_nodes:
+        return 0
+    return GUESS_AFTER if time_limit else NO_GUESS
