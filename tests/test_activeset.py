@@ -317,7 +317,7 @@ def _block_ids(tables, prefix):
     p = np.zeros(N, dtype=np.int64)
     p[:k] = prefix
     out = np.empty(2 * N + 2, dtype=np.int64)
-    nb, nqb = node_blocks(p, k, N, tables.common, tables.term, tables.relax, tables.region, tables.gap, out)
+    nb, nqb = node_blocks(p, k, N, tables.common, tables.term, tables.relax, tables.region, tables.dyn_eq, out)
     return out[:nb], nqb
 
 
@@ -610,7 +610,7 @@ def _node_qp_args(tree, ctx):
     from hybridmpc.methods.bnb import activeset, nodes
 
     T = tree.tables
-    N, nm, H, J0, Kf, Yhat, Cs, Rt, tol, Fx, ftol, blocks, ginv, common, term, relax, region, gap = \
+    N, nm, H, J0, Kf, Yhat, Cs, Rt, tol, Fx, ftol, blocks, ginv, common, term, relax, region, dyn_eq = \
         T.kernel_args()[:18]
     n, M = H.shape[0], Rt.shape[0]
     JT, R, dv, z, r, u, act, act_flag, _, norm = activeset.workspace(n, M)
@@ -618,7 +618,7 @@ def _node_qp_args(tree, ctx):
             np.empty(n), np.zeros(n + 1, dtype=np.int64), 0, np.empty(n + 1, dtype=np.int64),
             (JT, R, dv, z, r, u, act, act_flag, norm), nodes.slot_arrays(N + 1, n))
     return (N, H, J0, ctx.f, Cs, ctx.d, ctx.tol, blocks, ctx.fixv, ftol, ctx.scale, common, term, relax, region,
-            gap) + work
+            dyn_eq) + work
 
 
 @pytest.mark.parametrize("variant,N,sample", [("exact", 5, None), ("restricted", 6, None), ("exact", 8, 300)])
@@ -670,14 +670,15 @@ def test_resumed_node_qps_match_bnb(instances, variant, N, sample):
 def test_a_search_without_slots_finds_the_same_optimum(instances):
     """``slot_bytes = 0``: every node cold from its parent's active set, the same answer."""
     from hybridmpc.methods.bnb import kernel
+    from hybridmpc.methods.bnb.rules import limits
 
     for variant, N in (("exact", 6), ("restricted", 6)):
         p = make_problem(variant, N)
         tree = _tree(p)
         for inst in instances[:6]:
             theta = p.theta(np.asarray(inst.x0), inst.u_prev)
-            out = [kernel.search(theta, np.zeros((0, N), dtype=np.int64), 0, 0.0, 1 << 62, 1e-9, kernel.CLOCK_ID,
-                                 slot_bytes, *tree.kernel_args) for slot_bytes in (kernel.SLOT_BYTES, 0)]
+            out = [kernel.search(theta, np.zeros((0, N), dtype=np.int64), limits(None, None, kernel.CLOCK_ID, slot_bytes),
+                                 tree.kernel_args) for slot_bytes in (kernel.SLOT_BYTES, 0)]
             (code_a, seq_a, _, value_a, _), (code_b, seq_b, _, value_b, _) = out
             assert code_a == code_b == OPTIMAL
             assert value_a == pytest.approx(value_b, rel=1e-10) and np.array_equal(seq_a, seq_b)

@@ -295,7 +295,8 @@ def test_deferred_node_qps_keep_the_nodes_and_the_answer():
     optimum as it and as enumeration (DAQP, every QP to the end)."""
     from hybridmpc.bench.problems import make_problem, sample_instances
     from hybridmpc.methods.bnb import kernel
-    from hybridmpc.methods.bnb.method import PRUNE_TOL, _tree
+    from hybridmpc.methods.bnb.method import _tree
+    from hybridmpc.methods.bnb.rules import limits
 
     problem = make_problem("exact", 10, "humanoid_walls")
     unit = problem.unit
@@ -308,8 +309,8 @@ def test_deferred_node_qps_keep_the_nodes_and_the_answer():
         assert co.extra["deferred"] >= 0
         deferred += co.extra["deferred"]
         theta = problem.theta(inst.x0, inst.u_prev) / unit
-        runs = [kernel.search(theta, tree.no_seeds, 0, 0.0, 1 << 62, PRUNE_TOL, kernel.CLOCK_ID, slot_bytes,
-                              *tree.kernel_args) for slot_bytes in (kernel.SLOT_BYTES, 0)]
+        runs = [kernel.search(theta, tree.no_seeds, limits(None, None, kernel.CLOCK_ID, slot_bytes),
+                              tree.kernel_args) for slot_bytes in (kernel.SLOT_BYTES, 0)]
         (code_a, seq_a, _, value_a, stats_a), (code_b, seq_b, _, value_b, stats_b) = runs
         assert code_a == code_b == 0 and np.array_equal(seq_a, seq_b) and value_a == pytest.approx(value_b, rel=1e-10)
         assert stats_b[6] == 0 and stats_a[0] == stats_b[0] == co.extra["nodes"]  # the same nodes popped

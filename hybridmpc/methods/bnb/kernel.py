@@ -118,17 +118,16 @@ def _code(prefix, N, nm):
 
 
 @njit(cache=True)
-def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id, slot_bytes,
-           N, nm, H, J0, Kf, Yhat, Cs, Rt, tol, Fx, ftol, blocks, ginv, common, term, relax, region, gap,
-           Xw, Xt, allowed, A, B, c, reg_ptr, Ex, Eu, e):
+def search(theta, seeds, limits, tables):
     """The best-first search at ``theta`` (see :func:`hybridmpc.methods.bnb.solve_bnb`).
 
-    ``seeds`` (s, N) int64: incumbent sequences (0-based) solved first; ``max_nodes`` <= 0
-    means no node limit; ``time_limit`` seconds (<= 0: none), read from ``clock_gettime(clock_id)``
-    (:data:`CLOCK_ID`) at every node; ``guess_after``: from this many nodes on, while no incumbent
-    is known, solve the leaf that best matches each relaxed optimum (an early feasible answer
-    for a search that may be stopped) -- under a time limit alone only once :data:`GUESS_SHARE`
-    of it has passed.
+    ``seeds`` (s, N) int64: incumbent sequences (0-based) solved first; ``limits`` a
+    :class:`.rules.SearchLimits`: ``max_nodes`` <= 0 means no node limit; ``time_limit`` seconds
+    (<= 0: none), read from ``clock_gettime(clock_id)`` (:data:`CLOCK_ID`) at every node;
+    ``guess_after``: from this many nodes on, while no incumbent is known, solve the leaf that
+    best matches each relaxed optimum (an early feasible answer for a search that may be
+    stopped) -- under a time limit alone only once :data:`GUESS_SHARE` of it has passed;
+    ``tables`` the problem's :class:`.tables.SearchTables`.
 
     Returns ``(code, best_sequence, best_w, best_value, stats)``: ``code`` OPTIMAL, USER_LIMIT,
     INFEASIBLE (no feasible sequence) or SOLVER_ERROR (:mod:`hybridmpc.status`); ``best_w`` the
@@ -142,6 +141,13 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
     resumed, within ``slot_bytes`` of memory, :data:`SLOT_BYTES` for the library's callers;
     past it, or with 0, a node is solved cold from its parent's active set).
     """
+    max_nodes, time_limit, guess_after = limits.max_nodes, limits.time_limit, limits.guess_after
+    prune_tol, clock_id, slot_bytes = limits.prune_tol, limits.clock_id, limits.slot_bytes
+    T = tables
+    N, nm, H, J0, Kf, Yhat, Cs, Rt = T.N, T.nm, T.H, T.J0, T.Kf, T.Yhat, T.Cs, T.Rt
+    tol, Fx, ftol, blocks, ginv = T.tol, T.Fx, T.ftol, T.blocks, T.ginv
+    common, term, relax, region, dyn_eq = T.common, T.term, T.relax, T.region, T.dyn_eq
+    Xw, Xt, allowed, A, B, c, reg_ptr, Ex, Eu, e = T.Xw, T.Xt, T.allowed, T.A, T.B, T.c, T.reg_ptr, T.Ex, T.Eu, T.e
     n = H.shape[0]
     nt1 = theta.shape[0] + 1
     t = np.empty(nt1)
@@ -210,7 +216,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
             continue
         solved.add(code)
         st, value, _, _, _, _, it = node_qp(seeds[s], N, -1, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
-                                            common, term, relax, region, gap, blk, rows, eqrow, w, active, 0, active,
+                                            common, term, relax, region, dyn_eq, blk, rows, eqrow, w, active, 0, active,
                                             ws, slots, cut - offset)
         n_qp += 1
         n_iter += it
@@ -268,7 +274,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
         if new and k < N and len(heap) > 0 and (n_free > 0 or n_slots < max_slots):
             qcap = min(cut, heap[0][0] + DEFER_MARGIN * abs(heap[0][0]))
         st, value, n_act, cnt, iq, nea, it = node_qp(prefix, k, ps, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol,
-                                                     scale, common, term, relax, region, gap, blk, rows, eqrow, w,
+                                                     scale, common, term, relax, region, dyn_eq, blk, rows, eqrow, w,
                                                      guesses[node], n_guess, active, ws, slots, qcap - offset)
         n_qp += new
         n_iter += it
@@ -340,7 +346,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                 # the leaf's QP overwrites w: keep the node's for its children's bounds
                 _copy(w, wk, n)
                 st, leaf_value, _, _, _, _, it = node_qp(seq, N, ms, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol,
-                                                         scale, common, term, relax, region, gap, blk, rows, eqrow,
+                                                         scale, common, term, relax, region, dyn_eq, blk, rows, eqrow,
                                                          w, node_active, n_act, active, ws, slots, cut - offset)
                 n_qp += 1
                 n_iter += it
@@ -360,7 +366,7 @@ def search(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id
                             n_free += 1
                         continue  # the relaxed optimum is a true trajectory: the node is closed
                 _copy(wk, w, n)  # the node's optimum again, for its children's bounds
-        child_bounds(k, value, w, Cs, d, tol, fixv, ftol, scale, blocks, ginv, region, gap, allowed, bounds_buf)
+        child_bounds(k, value, w, Cs, d, tol, fixv, ftol, scale, blocks, ginv, region, dyn_eq, allowed, bounds_buf)
         if used + nm > cap:  # room for the children
             cap *= 2
             tab = _grown(tab, used, cap)
@@ -454,11 +460,10 @@ def compile_search(args, on_compile=None) -> None:
 
 
 def _compile_search(args) -> None:
-    sig = tuple(typeof(a) for a in args)
+    sig = tuple(typeof(a) for a in args)  # (theta, seeds, SearchLimits, SearchTables)
     if sig in _SEARCH.overloads:
         return
-    T = dict(zip(("N", "nm", "H", "J0", "Kf", "Yhat", "Cs", "Rt", "tol", "Fx", "ftol", "blocks", "ginv", "common",
-                  "term", "relax", "region", "gap"), sig[8:]))
+    T = dict(zip(sig[3].fields, sig[3].types))  # the tables' field types, by name
     i, f = nbt.int64, nbt.float64
     I1, F1, F2 = nbt.int64[::1], nbt.float64[::1], nbt.float64[:, ::1]
     B1, I2, F3 = nbt.boolean[::1], nbt.int64[:, ::1], nbt.float64[:, :, ::1]
@@ -483,7 +488,7 @@ def _compile_search(args) -> None:
     _pin(nodes.grow_slots, (slots, i, i))
     _pin(nodes.release, (I2, i, I1, i))
     _pin(nodes.node_qp, (I1, i, i, i, H, J0, F1, Cs, F1, F1, T["blocks"], F1, T["ftol"], f,
-                         T["common"], T["term"], T["relax"], T["region"], T["gap"], I1, I1, B1, F1, I1, i, I1, ws,
+                         T["common"], T["term"], T["relax"], T["region"], T["dyn_eq"], I1, I1, B1, F1, I1, i, I1, ws,
                          slots, f))
     _SEARCH.compile(sig)
 

@@ -73,7 +73,7 @@ class NodeQP:
         p = np.zeros(N, dtype=np.int64)
         p[:k] = prefix
         ids = np.empty(2 * N + 2, dtype=np.int64)
-        nb, nqb = node_blocks(p, k, N, tables.common, tables.term, tables.relax, tables.region, tables.gap, ids)
+        nb, nqb = node_blocks(p, k, N, tables.common, tables.term, tables.relax, tables.region, tables.dyn_eq, ids)
         self.ids = ids[:nb].copy()
         B = tables.blocks[self.ids]
         self.has_fix = bool(np.any(B[:, 3] > B[:, 2]))

@@ -339,13 +339,11 @@ def _search_compiled(tree: _Tree, theta: np.ndarray, seeds: list, max_nodes: int
     """The search of :mod:`.kernel` (its status 'solver_error' also when the re-solved leaf failed)."""
     kernel = _kernel()
     seed_arr = np.array(seeds, dtype=np.int64) if seeds else tree.no_seeds
-    head = (theta, seed_arr, max_nodes or 0, rules.time_limit_value(time_limit), rules.guess_after(max_nodes, time_limit),
-            PRUNE_TOL,
-            kernel.CLOCK_ID, kernel.SLOT_BYTES if slot_bytes is None else slot_bytes)
+    limits = rules.limits(max_nodes, time_limit, kernel.CLOCK_ID, kernel.SLOT_BYTES if slot_bytes is None else slot_bytes)
     if not tree.compiled:  # once per problem: compiled (or loaded) for its tables' types
-        kernel.compile_search(lambda: head + tree.kernel_args)  # announced once per process
+        kernel.compile_search(lambda: (theta, seed_arr, limits, tree.kernel_args))  # announced once per process
         tree.compiled = True
-    code, seq, w, value, stats = kernel.search(*head, *tree.kernel_args)
+    code, seq, w, value, stats = kernel.search(theta, seed_arr, limits, tree.kernel_args)
     nodes, n_qp, child_pruned, root, first_ub, iterations, deferred = stats.tolist()
     root = None if root != root else root
     sequence = inputs = None

@@ -25,7 +25,7 @@ __all__ = ["node_qp", "save", "slot_arrays", "grow_slots", "release"]
 
 
 @njit(cache=True, fastmath=FASTMATH, _nrt=False)
-def node_qp(prefix, k, slot, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale, common, term, relax, region, gap,
+def node_qp(prefix, k, slot, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale, common, term, relax, region, dyn_eq,
             blk, rows, eqrow, w, guess, n_guess, active, ws, slots, cap):
     """Solve the QP of the node ``prefix[:k]`` (a leaf when ``k == N``) over the rows of
     :func:`nested_blocks`: ``(status, value, n_active, n_rows, iq, nea, iterations)``.
@@ -41,7 +41,7 @@ def node_qp(prefix, k, slot, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
     stopped when resumed from a slot it was saved in (no new rows).
     """
     JT, R, dv, z, r, u, act, act_flag, norm = ws
-    nb = nested_blocks(prefix, k, N, common, term, relax, region, gap, blk)
+    nb = nested_blocks(prefix, k, N, common, term, relax, region, dyn_eq, blk)
     if not blocks_ok(blk, nb, blocks, fixv, ftol, scale):
         return INFEASIBLE, np.inf, 0, 0, 0, 0, 0
     cnt = 0

@@ -14,11 +14,13 @@ text:
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 
 from ...errors import ModelError
 
-__all__ = ["PRUNE_TOL", "COST_TOL", "GUESS_AFTER", "GUESS_SHARE", "NO_GUESS", "cut", "closes", "cost_differs",
+__all__ = ["SearchLimits", "limits", "PRUNE_TOL", "COST_TOL", "GUESS_AFTER", "GUESS_SHARE", "NO_GUESS", "cut", "closes", "cost_differs",
            "time_limit_value", "guess_after"]
 
 #: Relative pruning tolerance: a node is pruned when its bound reaches UB - PRUNE_TOL max(1, |UB|).
@@ -34,6 +36,20 @@ GUESS_AFTER = 8
 GUESS_SHARE = 0.1
 #: ``guess_after`` of a search that no limit may stop: never.
 NO_GUESS = 1 << 62
+
+
+#: What may stop the compiled search and how it prunes, by field: ``max_nodes`` (<= 0: no limit),
+#: ``time_limit`` (seconds, <= 0: none), ``guess_after`` (:func:`guess_after`), ``prune_tol``
+#: (:data:`PRUNE_TOL`), ``clock_id`` (the clock of ``clock_gettime``), ``slot_bytes`` (the memory
+#: for node QPs' final states, 0: every node QP cold).
+SearchLimits = namedtuple("SearchLimits", ("max_nodes", "time_limit", "guess_after", "prune_tol", "clock_id",
+                                           "slot_bytes"))
+
+
+def limits(max_nodes, time_limit, clock_id, slot_bytes) -> SearchLimits:
+    """The :class:`SearchLimits` of the options ``max_nodes`` and ``time_limit`` (None: none)."""
+    return SearchLimits(int(max_nodes or 0), time_limit_value(time_limit), guess_after(max_nodes, time_limit),
+                        PRUNE_TOL, int(clock_id), int(slot_bytes))
 
 
 def cut(best_value, prune_tol):

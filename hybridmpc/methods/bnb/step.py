@@ -33,6 +33,7 @@ the same; only the Python around it is gone.
 from __future__ import annotations
 
 import time
+from collections import namedtuple
 
 import numpy as np
 from numba import njit, typeof, types as nbt
@@ -43,6 +44,8 @@ from ...status import NAMES, OPTIMAL, USER_LIMIT
 from ...systems import REGION_TOL, BacklashSystem
 from .._compile import compiling, watch_compilation
 from .kernel import _SEARCH, cache_dir  # the compiled search itself (tests may wrap the module attribute)
+from .rules import SearchLimits
+from .tables import SearchTables
 from .method import shift_modes
 from . import rules
 from .rules import COST_TOL  # (re-exported)
@@ -157,12 +160,15 @@ STEP_LAYOUT = (
     # the search's tables (working unit)
     ("N", 0), ("nm", 0), ("H", 2), ("J0", 2), ("Kf", 2), ("Yhat", 2), ("Cp", 1), ("Ci", 1), ("Cv", 1), ("Rt", 2),
     ("tol", 1), ("Fx", 2), ("ftol", 1), ("blocks", 2), ("ginv", 1), ("common", 0), ("term", 0), ("relax", 1),
-    ("region", 2), ("gap", 2),
+    ("region", 2), ("dyn_eq", 2),
     ("Xw", 3), ("Xt", 3), ("allowed", 2), ("sA", 3), ("sB", 3), ("sc", 2), ("sreg_ptr", 1), ("sEx", 2), ("sEu", 2),
     ("se", 1),
     # the re-simulation (the caller's units)
     ("backlash", 1), ("Ap", 2), ("Bp", 1), ("A", 3), ("B", 3), ("c", 2), ("reg_ptr", 1), ("Ex", 2), ("Eu", 2),
     ("e", 1), ("W", 2), ("Rm", 2), ("rate", 1), ("u_lo", 1), ("u_hi", 1), ("x_lo", 1), ("x_hi", 1), ("T", 2))
+#: The position of each entry of :data:`STEP_LAYOUT`, by name (``K.H`` is the row of ``L`` that
+#: locates ``H``): a named tuple of ints, which numba reads as constants.
+K = namedtuple("StepLayout", [name for name, _ in STEP_LAYOUT])(*range(len(STEP_LAYOUT)))
 
 
 def flat(args: tuple) -> tuple:
@@ -218,6 +224,27 @@ def _v3(buf, L, k):
 
 
 @njit(cache=True, inline="always")
+def _at(buf, L, k):
+    """The scalar of entry ``k`` (``buf``: ``F`` for a float, ``I`` for an integer or a boolean)."""
+    return buf[L[k, 1]]
+
+
+@njit(cache=True, inline="always")
+def _search_data(F, I, L):
+    """The search's :class:`.rules.SearchLimits` and :class:`.tables.SearchTables`, cut from the packed constants."""
+    limits = SearchLimits(_at(I, L, K.max_nodes), _at(F, L, K.time_limit), _at(I, L, K.guess_after),
+                          _at(F, L, K.prune_tol), _at(I, L, K.clock_id), _at(I, L, K.slot_bytes))
+    tables = SearchTables(
+        _at(I, L, K.N), _at(I, L, K.nm), _v2(F, L, K.H), _v2(F, L, K.J0), _v2(F, L, K.Kf), _v2(F, L, K.Yhat),
+        (_v1(I, L, K.Cp), _v1(I, L, K.Ci), _v1(F, L, K.Cv)), _v2(F, L, K.Rt), _v1(F, L, K.tol), _v2(F, L, K.Fx),
+        _v1(F, L, K.ftol), _v2(I, L, K.blocks), _v1(F, L, K.ginv), _at(I, L, K.common), _at(I, L, K.term),
+        _v1(I, L, K.relax), _v2(I, L, K.region), _v2(I, L, K.dyn_eq), _v3(F, L, K.Xw), _v3(F, L, K.Xt),
+        _v2(I, L, K.allowed) != 0, _v3(F, L, K.sA), _v3(F, L, K.sB), _v2(F, L, K.sc), _v1(I, L, K.sreg_ptr),
+        _v2(F, L, K.sEx), _v2(F, L, K.sEu), _v1(F, L, K.se))
+    return limits, tables
+
+
+@njit(cache=True, inline="always")
 def _no_stats():
     """The search's statistics (:func:`.kernel.search`'s ``stats``) when it did not run."""
     return np.array([0.0, 0.0, 0.0, np.nan, np.inf, 0.0, 0.0])
@@ -244,19 +271,12 @@ def control_step(x, u_prev, previous, warm, F, I, L):
     ``states`` not written): the caller re-solves the leaf of ``modes`` and checks its inputs with
     :func:`verify`.
     """
-    # the scalars and arrays of STEP_LAYOUT, by position
-    last = _v1(I, L, 0)
-    auto, unit, data_scale, rate_matters = I[L[1, 1]] != 0, F[L[2, 1]], F[L[3, 1]], I[L[4, 1]] != 0
-    check_value, max_nodes, time_limit, guess_after = I[L[5, 1]] != 0, I[L[6, 1]], F[L[7, 1]], I[L[8, 1]]
-    prune_tol, clock_id, slot_bytes, resolve = F[L[9, 1]], I[L[10, 1]], I[L[11, 1]], I[L[12, 1]] != 0
-    N, nm, H, J0, Kf, Yhat = I[L[13, 1]], I[L[14, 1]], _v2(F, L, 15), _v2(F, L, 16), _v2(F, L, 17), _v2(F, L, 18)
-    Cs, Rt, tol, Fx, ftol, blocks = (_v1(I, L, 19), _v1(I, L, 20), _v1(F, L, 21)), _v2(F, L, 22), _v1(F, L, 23), \
-        _v2(F, L, 24), _v1(F, L, 25), _v2(I, L, 26)
-    ginv, common, term, relax, region, gap = _v1(F, L, 27), I[L[28, 1]], I[L[29, 1]], _v1(I, L, 30), \
-        _v2(I, L, 31), _v2(I, L, 32)
-    Xw, Xt, allowed, sA, sB, sc = _v3(F, L, 33), _v3(F, L, 34), _v2(I, L, 35) != 0, _v3(F, L, 36), \
-        _v3(F, L, 37), _v2(F, L, 38)
-    sreg_ptr, sEx, sEu, se = _v1(I, L, 39), _v2(F, L, 40), _v2(F, L, 41), _v1(F, L, 42)
+    # the entries of STEP_LAYOUT, by name
+    last = _v1(I, L, K.last)
+    auto, unit, data_scale = _at(I, L, K.auto) != 0, _at(F, L, K.unit), _at(F, L, K.data_scale)
+    rate_matters, resolve = _at(I, L, K.rate_matters) != 0, _at(I, L, K.resolve) != 0
+    limits, tables = _search_data(F, I, L)
+    N, nm, allowed = tables.N, tables.nm, tables.allowed
 
     nx, nu = x.shape[0], u_prev.shape[0]
     states = np.empty((N + 1, nx))
@@ -296,10 +316,7 @@ def control_step(x, u_prev, previous, warm, F, I, L):
         for j in range(N - 1):
             seeds[s, j] = previous[j + 1] - 1
         seeds[s, N - 1] = last[s]
-    code, seq, w, value, stats = _SEARCH(theta, seeds, max_nodes, time_limit, guess_after, prune_tol, clock_id,
-                                         slot_bytes,
-                                         N, nm, H, J0, Kf, Yhat, Cs, Rt, tol, Fx, ftol, blocks, ginv, common, term,
-                                         relax, region, gap, Xw, Xt, allowed, sA, sB, sc, sreg_ptr, sEx, sEu, se)
+    code, seq, w, value, stats = _SEARCH(theta, seeds, limits, tables)
     for j in range(N):
         modes[j] = seq[j] + 1
     if code == USER_LIMIT and not value < np.inf:  # the time limit, and no incumbent
@@ -326,13 +343,12 @@ def verify(x, u_prev, U, value, states, F, I, L):
     (``check_value``) the cost within :data:`COST_TOL` of the search's QP value ``value`` (in the
     working unit). Returns ``(ok, cost, violation)``.
     """
-    unit, data_scale, check_value = F[L[2, 1]], F[L[3, 1]], I[L[5, 1]] != 0
-    backlash, Ap, Bp, A, B, c = _v1(F, L, 43), _v2(F, L, 44), _v1(F, L, 45), _v3(F, L, 46), _v3(F, L, 47), \
-        _v2(F, L, 48)
-    reg_ptr, Ex, Eu, e, W, Rm = _v1(I, L, 49), _v2(F, L, 50), _v2(F, L, 51), _v1(F, L, 52), _v2(F, L, 53), \
-        _v2(F, L, 54)
-    rate, u_lo, u_hi, x_lo, x_hi, T = _v1(F, L, 55), _v1(F, L, 56), _v1(F, L, 57), _v1(F, L, 58), _v1(F, L, 59), \
-        _v2(F, L, 60)
+    unit, data_scale, check_value = _at(F, L, K.unit), _at(F, L, K.data_scale), _at(I, L, K.check_value) != 0
+    backlash, Ap, Bp = _v1(F, L, K.backlash), _v2(F, L, K.Ap), _v1(F, L, K.Bp)
+    A, B, c, reg_ptr = _v3(F, L, K.A), _v3(F, L, K.B), _v2(F, L, K.c), _v1(I, L, K.reg_ptr)
+    Ex, Eu, e, W, Rm = _v2(F, L, K.Ex), _v2(F, L, K.Eu), _v1(F, L, K.e), _v2(F, L, K.W), _v2(F, L, K.Rm)
+    rate, u_lo, u_hi = _v1(F, L, K.rate), _v1(F, L, K.u_lo), _v1(F, L, K.u_hi)
+    x_lo, x_hi, T = _v1(F, L, K.x_lo), _v1(F, L, K.x_hi), _v2(F, L, K.T)
     ok, cost, viol = check_plan(x, U, u_prev, backlash, Ap, Bp, A, B, c, reg_ptr, Ex, Eu, e, W, Rm, rate, u_lo,
                                 u_hi, x_lo, x_hi, T, states)
     big = unit

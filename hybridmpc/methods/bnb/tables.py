@@ -9,7 +9,7 @@ node only selects row blocks ``G zeta <= 0`` / ``= 0``:
 
 * the rate limit (10)-(11), the input bounds and the state bounds (``common``),
 * per exact stage ``j`` with mode ``i``: the region (6) (``region[j, i]``) and the equalities
-  ``v_j = S f_i(x_j, u_j)`` of its dynamics (4)-(5) (``gap[j, i]``),
+  ``v_j = S f_i(x_j, u_j)`` of its dynamics (4)-(5) (``dyn_eq[j, i]``),
 * per relaxed stage: the relaxation's rows (``relax[j]``),
 * the terminal equality (12) (``term``).
 
@@ -30,6 +30,7 @@ variables ``Fx t >= 0 / = 0``, every block a range of each. This module imports 
 from __future__ import annotations
 
 import functools
+from collections import namedtuple
 
 import numpy as np
 
@@ -38,7 +39,7 @@ from ...problem import HorizonProblem
 from ...relaxation import relaxation
 from ...stages import bound_rows, reference_map, region_rows, slack_cost, slack_map, successor
 
-__all__ = ["Lifted", "Tables", "independent", "split", "REG_EPS"]
+__all__ = ["SearchTables", "Lifted", "Tables", "independent", "split", "REG_EPS"]
 
 _ZERO_ROW_TOL = 1e-12
 #: Regularization added on the null space of a singular lifted Hessian, relative to the largest
@@ -47,6 +48,21 @@ REG_EPS = 1e-10
 #: Share of the lifted Hessian that the edge terms may take (:func:`edge_weights`): the Hessian
 #: with them is at least ``1 - EDGE_SHARE`` times the one without.
 EDGE_SHARE = 0.99
+
+
+#: The packed tables of one problem as the compiled search reads them, by field (numba types a
+#: named tuple of arrays field by field: the search's signature is ``numba.typeof`` of one).
+#: ``N, nm`` the horizon and the number of modes; ``H, J0, Kf, Yhat`` the lifted cost and the
+#: Goldfarb-Idnani initial factor; ``Cs, Rt, tol`` the global row table (compressed rows, right-hand
+#: side in ``t``, round-off margins) and ``Fx, ftol`` its rows without variables; ``blocks`` the
+#: row ranges of each block and ``ginv`` each row's ``1 / (c'H^-1 c)`` factor; ``common, term,
+#: relax, region, dyn_eq`` block ids (the rows of every node, the terminal equality (12), the
+#: relaxation of stage j, the region (6) and the dynamics equalities (4)-(5) of mode i at stage
+#: j); ``Xw, Xt, allowed, A, B, c, reg_ptr, Ex, Eu, e`` the states as maps of ``w`` and ``t`` and
+#: the modes' data of the realizability test (:func:`.tree.match`).
+SearchTables = namedtuple("SearchTables", (
+    "N", "nm", "H", "J0", "Kf", "Yhat", "Cs", "Rt", "tol", "Fx", "ftol", "blocks", "ginv", "common", "term", "relax",
+    "region", "dyn_eq", "Xw", "Xt", "allowed", "A", "B", "c", "reg_ptr", "Ex", "Eu", "e"))
 
 
 def split(rows: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -104,7 +120,7 @@ class Lifted:
     ``Kf t`` the linear term and ``t' Yhat t`` the constant, all three with the edge terms
     ``mu_j (s_j - lo_j)(hi_j - s_j)`` of two-valued stages (``edge_mu``; empty without them). Row
     blocks are split triples (:func:`split`): ``common``, ``term``, ``relax[j]``, ``region[j][i]``,
-    ``gap[j][i]``.
+    ``dyn_eq[j][i]``.
     """
 
     def __init__(self, problem: HorizonProblem) -> None:
@@ -127,7 +143,7 @@ class Lifted:
         X[0][:, n + nu:n + nu + nx] = np.eye(nx)
         eye = np.eye(D)
         M = np.zeros((D, D))
-        relax, region, gap = [], [], []
+        relax, region, dyn_eq = [], [], []
         for j, r in enumerate(rel):
             Vj = eye[voff[j]:voff[j + 1]]
             Uj = eye[j * nu:(j + 1) * nu]
@@ -143,7 +159,7 @@ class Lifted:
                 # v_j = S f_i(x_j, u_j): nv independent rows (the other directions agree already)
                 gp[i] = r.S @ (X[j + 1] - successor(mode, X[j], Uj, one))
             region.append(reg)
-            gap.append(gp)
+            dyn_eq.append(gp)
         eN = X[N] - reference_map(problem, n, D, "x", N)
         M += eN.T @ problem.P @ eN
         M = 0.5 * (M + M.T)
@@ -191,7 +207,7 @@ class Lifted:
         self.term = split(term, n)
         self.relax = [split(b, n) for b in relax]
         self.region = [{i: split(b, n) for i, b in d.items()} for d in region]
-        self.gap = [{i: split(b, n) for i, b in d.items()} for d in gap]
+        self.dyn_eq = [{i: split(b, n) for i, b in d.items()} for d in dyn_eq]
 
 
 class Tables:
@@ -200,7 +216,7 @@ class Tables:
     Blocks are rows of ``blocks`` (``[start, end, fix_start, fix_end, is_eq]``: a range of the
     global table ``C w <= / = Rt t`` with absolute tolerances ``tol`` (times the state's scale)
     and a range of ``Fx t >= 0 / = 0`` with ``ftol``); ``common``, ``term``, ``relax[j]``,
-    ``region[j, i]`` and ``gap[j, i]`` are block ids (-1 where mode ``i`` is not allowed at stage
+    ``region[j, i]`` and ``dyn_eq[j, i]`` are block ids (-1 where mode ``i`` is not allowed at stage
     ``j``). ``ginv[r] = 1 / (2 C_r H^-1 C_r')`` is the dual gain of a violated row
     (:func:`.tree.child_bounds`). ``Xw, Xt`` split ``X``; ``A, B, c, reg_ptr, Ex, Eu, e`` are
     the system's modes (4)-(6) for the realizability test (:func:`.tree.match`), ``B`` stacked
@@ -236,11 +252,11 @@ class Tables:
         self.term = block(lifted.term, True)
         self.relax = np.array([block(b, False) for b in lifted.relax], dtype=np.int64)
         self.region = np.full((N, nm), -1, dtype=np.int64)
-        self.gap = np.full((N, nm), -1, dtype=np.int64)
+        self.dyn_eq = np.full((N, nm), -1, dtype=np.int64)
         for j in range(N):
             for i in lifted.allowed[j]:
                 self.region[j, i] = block(lifted.region[j][i], False)
-                self.gap[j, i] = block(lifted.gap[j][i], True)
+                self.dyn_eq[j, i] = block(lifted.dyn_eq[j][i], True)
         nt1 = lifted.nt + 1
         self.C = np.ascontiguousarray(np.vstack(C))
         self.Rt = np.ascontiguousarray(np.vstack(Rt))
@@ -288,8 +304,8 @@ class Tables:
 
         return factor(self.H)
 
-    def kernel_args(self) -> tuple:
-        """The tables in the order of :func:`.kernel.search`'s arguments after ``clock_id``."""
-        return (self.N, self.nm, self.H, self.J0, self.Kf, self.Yhat, self.Cs, self.Rt, self.tol, self.Fx,
-                self.ftol, self.blocks, self.ginv, self.common, self.term, self.relax, self.region, self.gap,
+    def kernel_args(self) -> "SearchTables":
+        """The tables as :func:`.kernel.search` reads them (:class:`SearchTables`)."""
+        return SearchTables(self.N, self.nm, self.H, self.J0, self.Kf, self.Yhat, self.Cs, self.Rt, self.tol, self.Fx,
+                self.ftol, self.blocks, self.ginv, self.common, self.term, self.relax, self.region, self.dyn_eq,
                 self.Xw, self.Xt, self.allowed, self.A, self.B, self.c, self.reg_ptr, self.Ex, self.Eu, self.e)

@@ -26,16 +26,16 @@ _REALIZE_TOL = 1e-7
 
 
 @njit(cache=True, inline="always")
-def node_blocks(prefix, k, N, common, term, relax, region, gap, out):
+def node_blocks(prefix, k, N, common, term, relax, region, dyn_eq, out):
     """The row blocks of the node ``prefix[:k]`` (a leaf when ``k == N``), written to ``out``
     (at least ``N + k + 2`` entries): equalities first. Returns ``(n_blocks, n_equality_blocks)``.
 
-    Equalities: ``gap[j, prefix[j]]`` for the exact stages ``j < k`` and ``term``; inequalities:
+    Equalities: ``dyn_eq[j, prefix[j]]`` for the exact stages ``j < k`` and ``term``; inequalities:
     ``common``, ``region[j, prefix[j]]`` for ``j < k`` and ``relax[j]`` for ``j >= k``.
     """
     cnt = 0
     for j in range(k):
-        out[cnt] = gap[j, prefix[j]]
+        out[cnt] = dyn_eq[j, prefix[j]]
         cnt += 1
     out[cnt] = term
     cnt += 1
@@ -52,11 +52,11 @@ def node_blocks(prefix, k, N, common, term, relax, region, gap, out):
 
 
 @njit(cache=True, inline="always")
-def nested_blocks(prefix, k, N, common, term, relax, region, gap, out):
+def nested_blocks(prefix, k, N, common, term, relax, region, dyn_eq, out):
     """The row blocks of the node ``prefix[:k]`` in the compiled search's order, written to ``out``
     (at least ``N + 2 k + 2`` entries); returns their number.
 
-    ``term``, ``common``, ``relax[j]`` for every stage, then ``gap[j, prefix[j]]`` and
+    ``term``, ``common``, ``relax[j]`` for every stage, then ``dyn_eq[j, prefix[j]]`` and
     ``region[j, prefix[j]]`` for ``j < k``: the rows of a node are its parent's and those of its
     new exact stage, so its QP resumes from its parent's optimum (:func:`.activeset.resume`).
     The relaxation rows of exact stages are implied by their stage's rows (the relaxation holds
@@ -69,7 +69,7 @@ def nested_blocks(prefix, k, N, common, term, relax, region, gap, out):
         out[cnt] = relax[j]
         cnt += 1
     for j in range(k):
-        out[cnt] = gap[j, prefix[j]]
+        out[cnt] = dyn_eq[j, prefix[j]]
         out[cnt + 1] = region[j, prefix[j]]
         cnt += 2
     return cnt
@@ -95,7 +95,7 @@ def blocks_ok(ids, n_blocks, blocks, fixv, ftol, scale):
 
 
 @njit(cache=True, _nrt=False)
-def child_bounds(k, value, w, Cs, d, tol, fixv, ftol, scale, blocks, ginv, region, gap, allowed, out):
+def child_bounds(k, value, w, Cs, d, tol, fixv, ftol, scale, blocks, ginv, region, dyn_eq, allowed, out):
     """Lower bounds on the children of a node at depth ``k`` from the node's optimum ``w`` (value
     ``value``), written to ``out[m]`` for every mode ``m`` (inf where not allowed or infeasible);
     ``Cs`` the table's rows compressed (:attr:`.tables.Tables.Cs`).
@@ -116,7 +116,7 @@ def child_bounds(k, value, w, Cs, d, tol, fixv, ftol, scale, blocks, ginv, regio
             continue
         gain = 0.0
         feasible = True
-        for b, two_sided in ((region[k, m], False), (gap[k, m], True)):
+        for b, two_sided in ((region[k, m], False), (dyn_eq[k, m], True)):
             if not _fix_ok(b, blocks, fixv, ftol, scale):
                 feasible = False
                 break
