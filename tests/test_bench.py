@@ -375,8 +375,9 @@ def test_bnb_engine_fallback_is_reported(tmp_path, monkeypatch):
     run_benchmark(tmp_path, spec, progress=False, report=False)
     rows = pd.read_csv(tmp_path / "openloop.csv")
     bnb = rows[rows["method"] == "bnb"]
-    assert len(bnb) == 2 and (bnb["status"] == "optimal").all()
-    assert bnb["message"].str.contains("engine: python (compiled: numerical failure)", regex=False).all()
+    # one engine (issue 26): a search that fails numerically, also cold, is a reported solver error
+    assert len(bnb) == 2 and (bnb["status"] == "solver_error").all()
+    assert bnb["message"].str.contains("failed numerically", regex=False).all()
 
 
 def test_svd_rows_carry_their_interior_rule(tmp_path):
