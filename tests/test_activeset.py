@@ -606,19 +606,19 @@ def test_warm_infeasible_stays_infeasible():
 # node QPs resumed from the parent's final state (the compiled search's nested rows)
 # ----------------------------------------------------------------------------------------------
 def _node_qp_args(tree, ctx):
-    """The arguments of :func:`.nodes.node_qp` after ``(prefix, k, slot)``, and fresh work arrays."""
+    """The arguments of :func:`.nodes.node_qp` after ``(prefix, k, slot)`` and before ``cap``, with
+    fresh work arrays: ``(T, at, work, guess, n_guess, ws, slots)``."""
     from hybridmpc.methods.bnb import activeset, nodes
+    from hybridmpc.methods.bnb.tables import StateData
 
-    T = tree.tables
-    N, nm, H, J0, Kf, Yhat, Cs, Rt, tol, Fx, ftol, blocks, ginv, common, term, relax, region, dyn_eq = \
-        T.kernel_args()[:18]
-    n, M = H.shape[0], Rt.shape[0]
+    T = tree.tables.kernel_args()
+    N, n, M = T.N, T.H.shape[0], T.Rt.shape[0]
     JT, R, dv, z, r, u, act, act_flag, _, norm = activeset.workspace(n, M)
+    at = StateData(ctx.f, ctx.d, ctx.tol, ctx.fixv, float(ctx.scale), ctx.xt)
     work = (np.empty(3 * N + 2, dtype=np.int64), np.empty(M, dtype=np.int64), np.zeros(M, dtype=np.bool_),
-            np.empty(n), np.zeros(n + 1, dtype=np.int64), 0, np.empty(n + 1, dtype=np.int64),
-            (JT, R, dv, z, r, u, act, act_flag, norm), nodes.slot_arrays(N + 1, n))
-    return (N, H, J0, ctx.f, Cs, ctx.d, ctx.tol, blocks, ctx.fixv, ftol, ctx.scale, common, term, relax, region,
-            dyn_eq) + work
+            np.empty(n), np.empty(n + 1, dtype=np.int64))
+    return (T, at, work, np.zeros(n + 1, dtype=np.int64), 0, (JT, R, dv, z, r, u, act, act_flag, norm),
+            nodes.slot_arrays(N + 1, n))
 
 
 @pytest.mark.parametrize("variant,N,sample", [("exact", 5, None), ("restricted", 6, None), ("exact", 8, 300)])
@@ -638,7 +638,7 @@ def test_resumed_node_qps_match_bnb(instances, variant, N, sample):
     for inst in instances[:8]:
         ctx = tree.terms(p.theta(np.asarray(inst.x0), inst.u_prev))
         args = _node_qp_args(tree, ctx)
-        w, slots = args[19], args[-1]
+        w, slots = args[2][3], args[-1]
         for prefix in prefixes:
             full = np.zeros(N, dtype=np.int64)
             full[:len(prefix)] = prefix

@@ -26,6 +26,7 @@ from .._compile import compiling, purge_stale_cache, watch_compilation
 from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 from . import activeset, gisteps, nodes
 from .nodes import grow_slots, node_qp, release, save, slot_arrays
+from .tables import StateData
 from .tree import child_bounds, match
 from . import rules
 from .rules import GUESS_AFTER, GUESS_SHARE  # (re-exported: the search's policy constants)
@@ -144,10 +145,7 @@ def search(theta, seeds, limits, tables):
     max_nodes, time_limit, guess_after = limits.max_nodes, limits.time_limit, limits.guess_after
     prune_tol, clock_id, slot_bytes = limits.prune_tol, limits.clock_id, limits.slot_bytes
     T = tables
-    N, nm, H, J0, Kf, Yhat, Cs, Rt = T.N, T.nm, T.H, T.J0, T.Kf, T.Yhat, T.Cs, T.Rt
-    tol, Fx, ftol, blocks, ginv = T.tol, T.Fx, T.ftol, T.blocks, T.ginv
-    common, term, relax, region, dyn_eq = T.common, T.term, T.relax, T.region, T.dyn_eq
-    Xw, Xt, allowed, A, B, c, reg_ptr, Ex, Eu, e = T.Xw, T.Xt, T.allowed, T.A, T.B, T.c, T.reg_ptr, T.Ex, T.Eu, T.e
+    N, nm, H, Kf, Yhat, Rt, Fx, Xt, allowed = T.N, T.nm, T.H, T.Kf, T.Yhat, T.Rt, T.Fx, T.Xt, T.allowed
     n = H.shape[0]
     nt1 = theta.shape[0] + 1
     t = np.empty(nt1)
@@ -165,7 +163,7 @@ def search(theta, seeds, limits, tables):
     for i in range(nt1):
         offset += t[i] * yt[i]
     d = _matvec(Rt, t)
-    tol = tol * scale
+    tol = T.tol * scale
     fixv = _matvec(Fx, t)
     xt = np.empty((N + 1, Xt.shape[1]))
     for j in range(N + 1):
@@ -174,6 +172,7 @@ def search(theta, seeds, limits, tables):
             for q in range(nt1):
                 acc += Xt[j, i, q] * t[q]
             xt[j, i] = acc
+    at = StateData(f, d, tol, fixv, scale, xt)
     stamp = np.zeros(2, dtype=np.int64)
     t_start = _seconds(clock_id, stamp) if time_limit > 0.0 else 0.0
     elapsed = 0.0
@@ -185,6 +184,7 @@ def search(theta, seeds, limits, tables):
     w = np.empty(n)
     wk = np.empty(n)
     active = np.empty(n + 1, dtype=np.int64)       # the active rows of the last QP
+    work = (blk, rows, eqrow, w, active)
     node_active = np.empty(n + 1, dtype=np.int64)  # ... of the node being expanded
     modes = np.zeros(N, dtype=np.int64)
     x_buf, xn_buf = np.empty(xt.shape[1]), np.empty(xt.shape[1])  # match's work arrays
@@ -215,9 +215,7 @@ def search(theta, seeds, limits, tables):
         if code in solved:
             continue
         solved.add(code)
-        st, value, _, _, _, _, it = node_qp(seeds[s], N, -1, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
-                                            common, term, relax, region, dyn_eq, blk, rows, eqrow, w, active, 0, active,
-                                            ws, slots, cut - offset)
+        st, value, _, _, _, _, it = node_qp(seeds[s], N, -1, T, at, work, active, 0, ws, slots, cut - offset)
         n_qp += 1
         n_iter += it
         if st == SOLVER_ERROR:
@@ -273,9 +271,8 @@ def search(theta, seeds, limits, tables):
         qcap = cut
         if new and k < N and len(heap) > 0 and (n_free > 0 or n_slots < max_slots):
             qcap = min(cut, heap[0][0] + DEFER_MARGIN * abs(heap[0][0]))
-        st, value, n_act, cnt, iq, nea, it = node_qp(prefix, k, ps, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol,
-                                                     scale, common, term, relax, region, dyn_eq, blk, rows, eqrow, w,
-                                                     guesses[node], n_guess, active, ws, slots, qcap - offset)
+        st, value, n_act, cnt, iq, nea, it = node_qp(prefix, k, ps, T, at, work, guesses[node], n_guess, ws, slots,
+                                                     qcap - offset)
         n_qp += new
         n_iter += it
         n_free = release(sinfo, ps, free, n_free)
@@ -335,7 +332,7 @@ def search(theta, seeds, limits, tables):
             continue
         guess = nodes >= guess_after and best_value == np.inf and (time_limit <= 0.0 or max_nodes > 0
                                                                    or elapsed >= GUESS_SHARE * time_limit)
-        realizable = match(w, xt, Xw, k, N, allowed, A, B, c, reg_ptr, Ex, Eu, e, modes, x_buf, xn_buf)
+        realizable = match(w, k, at, T, modes, x_buf, xn_buf)
         guess_mode = modes[k]
         if realizable or guess:
             for j in range(N):
@@ -345,9 +342,8 @@ def search(theta, seeds, limits, tables):
                 solved.add(code)
                 # the leaf's QP overwrites w: keep the node's for its children's bounds
                 _copy(w, wk, n)
-                st, leaf_value, _, _, _, _, it = node_qp(seq, N, ms, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol,
-                                                         scale, common, term, relax, region, dyn_eq, blk, rows, eqrow,
-                                                         w, node_active, n_act, active, ws, slots, cut - offset)
+                st, leaf_value, _, _, _, _, it = node_qp(seq, N, ms, T, at, work, node_active, n_act, ws, slots,
+                                                         cut - offset)
                 n_qp += 1
                 n_iter += it
                 if st == SOLVER_ERROR:
@@ -366,7 +362,7 @@ def search(theta, seeds, limits, tables):
                             n_free += 1
                         continue  # the relaxed optimum is a true trajectory: the node is closed
                 _copy(wk, w, n)  # the node's optimum again, for its children's bounds
-        child_bounds(k, value, w, Cs, d, tol, fixv, ftol, scale, blocks, ginv, region, dyn_eq, allowed, bounds_buf)
+        child_bounds(k, value, w, at, T, bounds_buf)
         if used + nm > cap:  # room for the children
             cap *= 2
             tab = _grown(tab, used, cap)
@@ -487,9 +483,10 @@ def _compile_search(args) -> None:
     _pin(nodes.slot_arrays, (i, i))
     _pin(nodes.grow_slots, (slots, i, i))
     _pin(nodes.release, (I2, i, I1, i))
-    _pin(nodes.node_qp, (I1, i, i, i, H, J0, F1, Cs, F1, F1, T["blocks"], F1, T["ftol"], f,
-                         T["common"], T["term"], T["relax"], T["region"], T["dyn_eq"], I1, I1, B1, F1, I1, i, I1, ws,
-                         slots, f))
+    at = typeof(StateData(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1), 1.0, np.zeros((1, 1))))
+    work = typeof((np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1, np.bool_), np.zeros(1),
+                   np.zeros(1, np.int64)))
+    _pin(nodes.node_qp, (I1, i, i, sig[3], at, work, I1, i, ws, slots, f))
     _SEARCH.compile(sig)
 
 

@@ -25,10 +25,13 @@ __all__ = ["node_qp", "save", "slot_arrays", "grow_slots", "release"]
 
 
 @njit(cache=True, fastmath=FASTMATH, _nrt=False)
-def node_qp(prefix, k, slot, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale, common, term, relax, region, dyn_eq,
-            blk, rows, eqrow, w, guess, n_guess, active, ws, slots, cap):
+def node_qp(prefix, k, slot, T, at, work, guess, n_guess, ws, slots, cap):
     """Solve the QP of the node ``prefix[:k]`` (a leaf when ``k == N``) over the rows of
     :func:`nested_blocks`: ``(status, value, n_active, n_rows, iq, nea, iterations)``.
+
+    ``T`` the :class:`.tables.SearchTables`, ``at`` the :class:`.tables.StateData`; ``work`` =
+    ``(blk, rows, eqrow, w, active)``: the node's blocks and rows (work arrays), whether each row
+    is an equality, the minimiser (written) and the active rows of the optimum (written).
 
     ``slot >= 0``: resume from the final state of an ancestor's QP kept in ``slots`` (its rows
     are the first of this node's; :func:`.activeset.resume`); else a cold solve from the
@@ -41,7 +44,10 @@ def node_qp(prefix, k, slot, N, H, J0, f, Cs, d, tol, blocks, fixv, ftol, scale,
     stopped when resumed from a slot it was saved in (no new rows).
     """
     JT, R, dv, z, r, u, act, act_flag, norm = ws
-    nb = nested_blocks(prefix, k, N, common, term, relax, region, dyn_eq, blk)
+    blk, rows, eqrow, w, active = work
+    N, H, J0, Cs, blocks, ftol = T.N, T.H, T.J0, T.Cs, T.blocks, T.ftol
+    f, d, tol, fixv, scale = at.f, at.d, at.tol, at.fixv, at.scale
+    nb = nested_blocks(prefix, k, N, T.common, T.term, T.relax, T.region, T.dyn_eq, blk)
     if not blocks_ok(blk, nb, blocks, fixv, ftol, scale):
         return INFEASIBLE, np.inf, 0, 0, 0, 0, 0
     cnt = 0

@@ -38,7 +38,7 @@ from collections import namedtuple
 import numpy as np
 from numba import njit, typeof, types as nbt
 
-from ...errors import ModelError, SolverError
+from ...errors import SolverError
 from ...problem import HorizonProblem, Solution
 from ...status import NAMES, OPTIMAL, USER_LIMIT
 from ...systems import REGION_TOL, BacklashSystem

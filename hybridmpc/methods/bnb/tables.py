@@ -39,7 +39,7 @@ from ...problem import HorizonProblem
 from ...relaxation import relaxation
 from ...stages import bound_rows, reference_map, region_rows, slack_cost, slack_map, successor
 
-__all__ = ["SearchTables", "Lifted", "Tables", "independent", "split", "REG_EPS"]
+__all__ = ["SearchTables", "StateData", "Lifted", "Tables", "independent", "split", "REG_EPS"]
 
 _ZERO_ROW_TOL = 1e-12
 #: Regularization added on the null space of a singular lifted Hessian, relative to the largest
@@ -63,6 +63,11 @@ EDGE_SHARE = 0.99
 SearchTables = namedtuple("SearchTables", (
     "N", "nm", "H", "J0", "Kf", "Yhat", "Cs", "Rt", "tol", "Fx", "ftol", "blocks", "ginv", "common", "term", "relax",
     "region", "dyn_eq", "Xw", "Xt", "allowed", "A", "B", "c", "reg_ptr", "Ex", "Eu", "e"))
+#: The search's data at one state ``t = [theta; 1]``: the linear term ``f = Kf t``, the right-hand
+#: sides ``d = Rt t``, the round-off margins ``tol`` (times ``scale``, the state's largest entry
+#: and at least 1), the values ``fixv = Fx t`` of the rows without variables, and the state
+#: offsets ``xt[j] = Xt[j] t``.
+StateData = namedtuple("StateData", ("f", "d", "tol", "fixv", "scale", "xt"))
 
 
 def split(rows: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -95,10 +95,11 @@ def blocks_ok(ids, n_blocks, blocks, fixv, ftol, scale):
 
 
 @njit(cache=True, _nrt=False)
-def child_bounds(k, value, w, Cs, d, tol, fixv, ftol, scale, blocks, ginv, region, dyn_eq, allowed, out):
+def child_bounds(k, value, w, at, T, out):
     """Lower bounds on the children of a node at depth ``k`` from the node's optimum ``w`` (value
     ``value``), written to ``out[m]`` for every mode ``m`` (inf where not allowed or infeasible);
-    ``Cs`` the table's rows compressed (:attr:`.tables.Tables.Cs`).
+    ``at`` the :class:`.tables.StateData`, ``T`` the :class:`.tables.SearchTables` (``T.Cs`` the
+    table's rows compressed, :attr:`.tables.Tables.Cs`).
 
     With the node's multipliers ``lambda*`` the Lagrangian equals ``value + 1/2 (w - w*)'H(w -
     w*)``. A child adds rows ``c'w <= d`` (its mode's region and dynamics at stage ``k``); the
@@ -109,7 +110,9 @@ def child_bounds(k, value, w, Cs, d, tol, fixv, ftol, scale, blocks, ginv, regio
     infeasible. (Combining the rows with the exact small NNQP was measured: no gain on the
     backlash.)
     """
-    ptr, idx, val = Cs
+    ptr, idx, val = T.Cs
+    ftol, blocks, ginv, region, dyn_eq, allowed = T.ftol, T.blocks, T.ginv, T.region, T.dyn_eq, T.allowed
+    d, tol, fixv, scale = at.d, at.tol, at.fixv, at.scale
     for m in range(out.shape[0]):
         out[m] = np.inf
         if not allowed[k, m]:
@@ -136,15 +139,18 @@ def child_bounds(k, value, w, Cs, d, tol, fixv, ftol, scale, blocks, ginv, regio
 
 
 @njit(cache=True, _nrt=False)
-def match(w, xt, Xw, k, N, allowed, A, B, c, reg_ptr, Ex, Eu, e, modes, x, xn):
+def match(w, k, at, T, modes, x, xn):
     """Whether the relaxed trajectory of ``w`` from stage ``k`` on is a true one; its modes.
 
-    ``x_j = Xw[j] w + xt[j]``, ``u_j = w[j nu:(j + 1) nu]`` (``B`` is (nm, nx, nu), ``Eu`` (rows,
-    nu); one input is the case nu = 1). Writes into ``modes[k:]`` the allowed mode of each stage
+    ``x_j = Xw[j] w + xt[j]`` (``T.Xw``, ``at.xt``: :class:`.tables.SearchTables`,
+    :class:`.tables.StateData`), ``u_j = w[j nu:(j + 1) nu]`` (``T.B`` is (nm, nx, nu), ``T.Eu``
+    (rows, nu); one input is the case nu = 1). Writes into ``modes[k:]`` the allowed mode of each stage
     whose region (6) holds ``(x_j, u_j)`` with the smallest dynamics error (the allowed mode with
     the smallest error if no region holds); the trajectory is realizable when each reproduces
     ``x_{j+1} = A_i x_j + B_i u_j + c_i`` up to 1e-7 relative. ``x``, ``xn`` (nx,) are work arrays.
     """
+    xt, Xw, N, allowed, A, B, c = at.xt, T.Xw, T.N, T.allowed, T.A, T.B, T.c
+    reg_ptr, Ex, Eu, e = T.reg_ptr, T.Ex, T.Eu, T.e
     nx = xt.shape[1]
     nm = A.shape[0]
     nu = B.shape[2]
