@@ -12,7 +12,7 @@ daqp = pytest.importorskip("daqp")
 from hybridmpc.bench.suites import make_problem, sample_instances
 from hybridmpc.methods.bnb.activeset import factor, solve_qp, solve_qp_warm
 from hybridmpc.methods.bnb.tree import blocks_ok, node_blocks
-from hybridmpc.methods.bnb.method import _tree
+from hybridmpc.methods.bnb.method import problem_cache
 from hybridmpc.qp import solve_qp as reference_qp
 from hybridmpc.status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 
@@ -335,7 +335,7 @@ def test_node_qps_match_bnb(instances, variant, N, sample):
     """Every node QP (and lifted leaf) of the tree at 20 states: value and feasibility as in
     the library's own DAQP solve (:meth:`NodeQP.solve`)."""
     p = make_problem(variant, N)
-    tree = _tree(p)
+    tree = problem_cache(p)
     T = tree.tables
     H = T.H
     J0 = factor(H)
@@ -395,7 +395,7 @@ def test_raw_dependent_equalities_of_the_dead_zone_leaf(instances, N):
     """The all-dead-zone leaf chains ``v_j = z_j``, ..., ``z_N = 0``: its raw equalities are
     dependent -- consistent when ``z_0 = 0`` (instance 0), contradictory otherwise."""
     p = make_problem("exact", N)
-    tree = _tree(p)
+    tree = problem_cache(p)
     T = tree.tables
     H = T.H
     J0 = factor(H)
@@ -507,7 +507,7 @@ class _Nodes:
     """Node QPs of one problem on the global table (the packed tables of both engines), at one theta."""
 
     def __init__(self, p, N):
-        self.tree = _tree(p)
+        self.tree = problem_cache(p)
         self.T = T = self.tree.tables
         self.p = p
         self.H = np.ascontiguousarray(T.H)
@@ -611,7 +611,7 @@ def _node_qp_args(tree, ctx):
     from hybridmpc.methods.bnb import activeset, nodes
     from hybridmpc.methods.bnb.tables import StateData
 
-    T = tree.tables.kernel_args()
+    T = tree.tables.search_tables()
     N, n, M = T.N, T.H.shape[0], T.Rt.shape[0]
     JT, R, dv, z, r, u, act, act_flag, _, norm = activeset.workspace(n, M)
     at = StateData(ctx.f, ctx.d, ctx.tol, ctx.fixv, float(ctx.scale), ctx.xt)
@@ -629,7 +629,7 @@ def test_resumed_node_qps_match_bnb(instances, variant, N, sample):
     from hybridmpc.methods.bnb import nodes
 
     p = make_problem(variant, N)
-    tree = _tree(p)
+    tree = problem_cache(p)
     prefixes = _prefixes(tree, N, leaves=True)[1:]
     if sample is not None:
         rng = np.random.default_rng(N)
@@ -674,11 +674,11 @@ def test_a_search_without_slots_finds_the_same_optimum(instances):
 
     for variant, N in (("exact", 6), ("restricted", 6)):
         p = make_problem(variant, N)
-        tree = _tree(p)
+        tree = problem_cache(p)
         for inst in instances[:6]:
             theta = p.theta(np.asarray(inst.x0), inst.u_prev)
             out = [kernel.search(theta, np.zeros((0, N), dtype=np.int64), limits(None, None, kernel.CLOCK_ID, slot_bytes),
-                                 tree.kernel_args) for slot_bytes in (kernel.SLOT_BYTES, 0)]
+                                 tree.search_tables) for slot_bytes in (kernel.SLOT_BYTES, 0)]
             (code_a, seq_a, _, value_a, _), (code_b, seq_b, _, value_b, _) = out
             assert code_a == code_b == OPTIMAL
             assert value_a == pytest.approx(value_b, rel=1e-10) and np.array_equal(seq_a, seq_b)

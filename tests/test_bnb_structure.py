@@ -19,7 +19,7 @@ MAX_PARAMS = 12
 #: which take its work arrays one by one (pinned signatures in ``kernel._compile_search``), and the
 #: re-simulation of the control step. The list may only shrink.
 WIDE = {("activeset.py", "_solve_in"), ("activeset.py", "resume"), ("activeset.py", "_loop_and_finish"),
-        ("gisteps.py", "_main_loop"), ("gisteps.py", "_add_row"), ("step.py", "check_plan")}
+        ("gisteps.py", "_main_loop"), ("gisteps.py", "_add_row"), ("compiled_step.py", "check_plan")}
 
 
 def _functions():
@@ -53,6 +53,6 @@ def test_each_tolerance_is_defined_once():
                    for node in ast.walk(ast.parse(p.read_text())) if isinstance(node, ast.Assign)
                    for t in node.targets if isinstance(t, ast.Name) and t.id == name]
         assert defined == ["rules.py"], (name, defined)
-    for module in ("method.py", "step.py", "kernel.py"):
+    for module in ("method.py", "compiled_step.py", "kernel.py"):
         text = (BNB / module).read_text()
         assert "1e-7" not in text and "prune_tol * max(" not in text, module

@@ -1,4 +1,4 @@
-"""The compiled control step (:mod:`hybridmpc.methods.bnb.step`) behind :class:`BnBController`.
+"""The compiled control step (:mod:`hybridmpc.methods.bnb.compiled_step`) behind :class:`BnBController`.
 
 It must give the full path's answers (``problem.solve(..., method='bnb')``), re-simulate through
 the true system exactly as :meth:`HorizonProblem.evaluate_theta` does, and hand every case
@@ -16,7 +16,7 @@ import hybridmpc as hm
 from hybridmpc import examples
 from hybridmpc.bench.suites import sample_instances
 from hybridmpc.control import BnBController, RecedingHorizonController
-from hybridmpc.methods.bnb.step import CompiledStep, check_plan, plan_data
+from hybridmpc.methods.bnb.compiled_step import CompiledStep, check_plan, plan_data
 
 from test_general import random_system
 
@@ -157,13 +157,13 @@ def test_a_time_limit_stays_on_the_compiled_path():
 
 def test_the_packed_constants_are_the_step_data():
     from hybridmpc.methods.bnb import method
-    from hybridmpc.methods.bnb.step import FIRST_TABLE, STEP_LAYOUT, flat, pack
+    from hybridmpc.methods.bnb.compiled_step import FIRST_TABLE, STEP_LAYOUT, flat, pack
 
     problem = examples.humanoid_walls(3)  # 3 inputs: every dimension of the layout is used
     step = CompiledStep(problem)
     F, I, L = step._packed
     assert L.shape == (len(STEP_LAYOUT), 5) and F.dtype == float and I.dtype == np.int64
-    tables = method._tree(problem.working_at(problem.unit)).kernel_args
+    tables = method.problem_cache(problem.working_at(problem.unit)).search_tables
     data = dict(zip([name for name, _ in STEP_LAYOUT[FIRST_TABLE:]], flat(tables + plan_data(problem))))
     for k, (name, ndim) in enumerate(STEP_LAYOUT[FIRST_TABLE:], start=FIRST_TABLE):
         kind, offset, *shape = L[k].tolist()

@@ -295,12 +295,12 @@ def test_deferred_node_qps_keep_the_nodes_and_the_answer():
     optimum as it and as enumeration (DAQP, every QP to the end)."""
     from hybridmpc.bench.problems import make_problem, sample_instances
     from hybridmpc.methods.bnb import kernel
-    from hybridmpc.methods.bnb.method import _tree
+    from hybridmpc.methods.bnb.method import problem_cache
     from hybridmpc.methods.bnb.rules import limits
 
     problem = make_problem("exact", 10, "humanoid_walls")
     unit = problem.unit
-    tree = _tree(problem.working_at(unit))
+    tree = problem_cache(problem.working_at(unit))
     deferred = 0
     for inst in sample_instances(5, problem="humanoid_walls")[1:]:
         co = problem.solve(inst.x0, inst.u_prev, method="bnb", engine="compiled")
@@ -310,7 +310,7 @@ def test_deferred_node_qps_keep_the_nodes_and_the_answer():
         deferred += co.extra["deferred"]
         theta = problem.theta(inst.x0, inst.u_prev) / unit
         runs = [kernel.search(theta, tree.no_seeds, limits(None, None, kernel.CLOCK_ID, slot_bytes),
-                              tree.kernel_args) for slot_bytes in (kernel.SLOT_BYTES, 0)]
+                              tree.search_tables) for slot_bytes in (kernel.SLOT_BYTES, 0)]
         (code_a, seq_a, _, value_a, stats_a), (code_b, seq_b, _, value_b, stats_b) = runs
         assert code_a == code_b == 0 and np.array_equal(seq_a, seq_b) and value_a == pytest.approx(value_b, rel=1e-10)
         assert stats_b[6] == 0 and stats_a[0] == stats_b[0] == co.extra["nodes"]  # the same nodes popped

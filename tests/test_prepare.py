@@ -20,12 +20,12 @@ from numba.core import event
 from hybridmpc.cli import PREPARE_SECONDS, main
 from hybridmpc.methods import COMPILED_PARTS, compile_ahead
 from hybridmpc.methods import _compile
-from hybridmpc.methods.bnb import kernel, step
+from hybridmpc.methods.bnb import compiled_step, kernel
 from hybridmpc.methods.svd import kernel as svd_kernel
 
 #: (part, seconds, logger) of each compiled part, in the order of ``hybridmpc prepare``.
 PARTS = [(kernel.COMPILING, kernel.COMPILE_SECONDS, "hybridmpc.methods.bnb"),
-         (step.COMPILING, step.COMPILE_SECONDS, "hybridmpc.methods.bnb"),
+         (compiled_step.COMPILING, compiled_step.COMPILE_SECONDS, "hybridmpc.methods.bnb"),
          (svd_kernel.COMPILING, svd_kernel.COMPILE_SECONDS, "hybridmpc.methods.svd")]
 NOTICE = re.compile(r"hybridmpc: compiling (.+?) \(about (\d+) s on 2 idle cores, once; cached in (.+); "
                     r"`hybridmpc prepare` compiles every compiled method ahead\)")
@@ -78,11 +78,11 @@ def test_each_compiled_part_is_announced_with_its_measured_duration(fresh_proces
             _fake_compile()
 
     monkeypatch.setattr(kernel, "_compile_search", lambda args: _fake_compile())
-    monkeypatch.setattr(step, "check_plan", Stub())
+    monkeypatch.setattr(compiled_step, "check_plan", Stub())
     with caplog.at_level(logging.WARNING):
         kernel.compile_search(())  # the first compiled 'bnb' solve
         kernel.compile_search(())  # ... and a later one in the same process
-        step.compile_check()  # the first CompiledStep (BnBController, BnBSolver)
+        compiled_step.compile_check()  # the first CompiledStep (BnBController, BnBSolver)
         with svd_kernel.compiling():  # the first 'svd' solve or SVDController
             _fake_compile()
     got = _notices(caplog)

@@ -213,10 +213,10 @@ def _bnb_search() -> tuple:
 def _bnb_step() -> tuple:
     """The first BnBController / BnBSolver: the compiled control step."""
     from .. import examples
-    from .bnb import kernel, step
+    from .bnb import compiled_step, kernel
 
-    step.CompiledStep(examples.seron2005(5))(examples.SERON2005_X0, examples.SERON2005_U_PREV)
-    return step.COMPILING, step.COMPILE_SECONDS, kernel.cache_dir()
+    compiled_step.CompiledStep(examples.seron2005(5))(examples.SERON2005_X0, examples.SERON2005_U_PREV)
+    return compiled_step.COMPILING, compiled_step.COMPILE_SECONDS, kernel.cache_dir()
 
 
 def _svd() -> tuple:

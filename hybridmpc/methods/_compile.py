@@ -8,7 +8,7 @@ WARNING record (printed on stderr unless the application configures logging) jus
 starts compiling, once per process and part, quoting the part's measured duration and where
 numba caches it. The parts and their constants: the branch and bound's search
 (:data:`.bnb.kernel.COMPILE_SECONDS`), its compiled control step
-(:data:`.bnb.step.COMPILE_SECONDS`) and the SVD construction
+(:data:`.bnb.compiled_step.COMPILE_SECONDS`) and the SVD construction
 (:data:`.svd.kernel.COMPILE_SECONDS`); ``hybridmpc prepare`` compiles all of them ahead
 (:func:`hybridmpc.methods.compile_ahead`).
 """
@@ -114,7 +114,7 @@ def purge_stale_cache(dispatcher, module_file: str | Path) -> bool:
 
     numba invalidates a cached function when *its own* file changes, not when a function it
     calls from another file does: after ``kernel.py`` changed, the cached compiled step of
-    ``step.py`` would still run the old kernel. So a hash of the sources the compiled functions
+    ``compiled_step.py`` would still run the old kernel. So a hash of the sources the compiled functions
     of ``module_file``'s directory depend on -- that directory's ``.py`` files, this module (the
     fastmath flags) and ``hybridmpc/status.py`` (the status codes) -- is kept in
     :data:`STAMP_NAME` in the directory where numba caches ``dispatcher`` (a function of that

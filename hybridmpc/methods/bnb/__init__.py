@@ -13,12 +13,12 @@ trajectory closes it; a leaf is the QP (16)-(17) of its sequence. Modules, one j
 * :mod:`.leaves` -- the QP of one mode prefix by DAQP: the answer's leaf re-solved as the caller
   asks (``leaves='condensed'``, a regularised Hessian), and the tests' oracle of the node QPs;
 * :mod:`.activeset` -- the Goldfarb–Idnani QP solver of the compiled engine, in numba;
-* :mod:`.step` -- the compiled control step (state in, checked answer out, one compiled call);
+* :mod:`.compiled_step` -- the compiled control step (state in, checked answer out, one compiled call);
 * :mod:`.solver` -- :class:`BnBSolver`, the persistent solver of one problem (the compiled step,
   the full path where it does not apply).
 
 Importing this package loads no numba: :mod:`.kernel`, :mod:`.activeset`, :mod:`.leaves` and
-:mod:`.step` are imported by the first solve that needs them.
+:mod:`.compiled_step` are imported by the first solve that needs them.
 """
 
 from ...relaxation import StageRelaxation, stage_relaxation

@@ -8,7 +8,7 @@ problem, each resumed from its parent's final state (:mod:`.nodes`). Status code
 
 numba caches each function with the source file it is in, and a caller's cache holds the code
 of the callees it compiled in: after editing :mod:`.activeset`, :mod:`.gisteps`, :mod:`.tree`
-or :mod:`.nodes`, touch this file and :mod:`.step` or use a fresh ``NUMBA_CACHE_DIR``, or the
+or :mod:`.nodes`, touch this file and :mod:`.compiled_step` or use a fresh ``NUMBA_CACHE_DIR``, or the
 cached search keeps the old code.
 """
 
@@ -410,7 +410,7 @@ _SEARCH = search
 #: ``examples.seron2005(5)`` of a process with a fresh ``NUMBA_CACHE_DIR`` took 24.9 s (wall; load
 #: 0.5-0.9), 31.8 s (load 2.4) and 59.5-65.8 s at load 3.7-4.9, 27.9-28.5 s of CPU under that load
 #: (commit 75ac41b; ``docs/bnb.md``, "Compilation"; the compiled control step's comes after it,
-#: :data:`.step.COMPILE_SECONDS`).
+#: :data:`.compiled_step.COMPILE_SECONDS`).
 COMPILE_SECONDS = 25
 #: The part the notice names.
 COMPILING = "the branch and bound's search"

@@ -31,6 +31,7 @@ from .tables import Tables
 
 if TYPE_CHECKING:  # pragma: no cover
     from .leaves import Outcome, StateTerms
+    from .tables import SearchTables
 
 __all__ = ["solve_bnb", "prepare", "shift_modes", "PRUNE_TOL", "LEAF_KINDS", "ENGINES"]
 
@@ -61,8 +62,9 @@ def _leaves():
     return leaves
 
 
-class _Tree:
-    """Everything 'bnb' keeps for one problem (in ``problem.cache['bnb']``)."""
+class ProblemCache:
+    """The per-problem cache of method 'bnb' (in ``problem.cache['bnb']``, :func:`problem_cache`): the tables,
+    the DAQP workspaces of re-solved leaves, the node bound, whether the search is compiled for it."""
 
     def __init__(self, problem: HorizonProblem) -> None:
         self.problem = problem
@@ -104,9 +106,9 @@ class _Tree:
         return ""
 
     @functools.cached_property
-    def kernel_args(self) -> tuple:
+    def search_tables(self) -> "SearchTables":
         """The packed tables as :func:`.kernel.search` takes them (the Hessian factored on first use)."""
-        return self.tables.kernel_args()
+        return self.tables.search_tables()
 
     def terms(self, theta: np.ndarray) -> "StateTerms":
         """The per-state data of every QP of the tree at ``theta``."""
@@ -136,10 +138,11 @@ class _Tree:
         return res[0], leaf.inputs(res[1], terms), leaf.backend
 
 
-def _tree(problem: HorizonProblem) -> _Tree:
+def problem_cache(problem: HorizonProblem) -> ProblemCache:
+    """The :class:`ProblemCache` of ``problem`` (built on first use)."""
     tree = problem.cache.get(_CACHE_KEY)
     if tree is None:
-        tree = problem.cache[_CACHE_KEY] = _Tree(problem)
+        tree = problem.cache[_CACHE_KEY] = ProblemCache(problem)
     return tree
 
 
@@ -151,7 +154,7 @@ def prepare(problem: HorizonProblem, leaves: str | None = None) -> None:
     """
     if leaves is not None and leaves not in LEAF_KINDS:
         raise ModelError(f"leaves: expected one of {LEAF_KINDS}, got {leaves!r}")
-    tree = _tree(problem)
+    tree = problem_cache(problem)
     if not tree.unavailable:
         # the tables, and the search's compilation (once per process; cached on disk)
         _search_compiled(tree, np.zeros(tree.tables.nt), [], None, None, leaves or tree.default_leaves)
@@ -245,7 +248,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         bound without a QP), ``lower_bound`` (the root relaxation), ``qp_value`` (the optimum as
         the QP gives it), ``incumbent_value`` (the upper bound from the ``incumbent`` option
         before the search, inf without one), ``node_bound`` (a proven bound on ``nodes``: the
-        number of allowed prefixes, every one popped at most once; :attr:`_Tree.node_bound`),
+        number of allowed prefixes, every one popped at most once; :attr:`ProblemCache.node_bound`),
         ``regularization`` (``docs/bnb.md``), ``leaves``, ``qp_iterations`` (the Goldfarb-Idnani
         steps -- constraint additions and drops -- of the search's QPs), ``deferred`` (node QPs
         stopped once their dual value passed the next node's bound and pushed back, resumed if
@@ -257,7 +260,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         When no allowed mode sequence is feasible.
     ModelError
         For bad option values, ``engine='python'``, or a problem the compiled search does not
-        apply to (:attr:`_Tree.unavailable`: no ``clock_gettime``, ``n_modes**N >= 2**62``).
+        apply to (:attr:`ProblemCache.unavailable`: no ``clock_gettime``, ``n_modes**N >= 2**62``).
     SolverError
         When the search failed numerically twice, or stopped (``max_nodes``, ``time_limit``)
         before it found a feasible sequence.
@@ -276,7 +279,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     if engine not in ENGINES:
         raise ModelError(f"engine: expected one of {ENGINES}, got {engine!r}")
     seeds = _incumbents(problem, incumbent)
-    tree = _tree(problem)
+    tree = problem_cache(problem)
     if tree.unavailable:
         raise ModelError(f"method 'bnb' does not apply to this problem: {tree.unavailable}")
     leaf_kind = leaves or tree.default_leaves
@@ -300,7 +303,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
                       f"its re-simulation), also with every node QP solved cold")
 
 
-def _conclude(problem: HorizonProblem, tree: _Tree, theta: np.ndarray, out: "Outcome", t0: float,
+def _conclude(problem: HorizonProblem, tree: ProblemCache, theta: np.ndarray, out: "Outcome", t0: float,
               max_nodes: int | None, time_limit: float | None, leaf_kind: str, check: bool):
     """The :class:`Solution` of a search (re-simulated by :func:`finish`), or the error it calls for.
 
@@ -334,16 +337,16 @@ def _conclude(problem: HorizonProblem, tree: _Tree, theta: np.ndarray, out: "Out
     return sol
 
 
-def _search_compiled(tree: _Tree, theta: np.ndarray, seeds: list, max_nodes: int | None,
+def _search_compiled(tree: ProblemCache, theta: np.ndarray, seeds: list, max_nodes: int | None,
                      time_limit: float | None, leaf_kind: str, slot_bytes: int | None = None) -> "Outcome":
     """The search of :mod:`.kernel` (its status 'solver_error' also when the re-solved leaf failed)."""
     kernel = _kernel()
     seed_arr = np.array(seeds, dtype=np.int64) if seeds else tree.no_seeds
     limits = rules.limits(max_nodes, time_limit, kernel.CLOCK_ID, kernel.SLOT_BYTES if slot_bytes is None else slot_bytes)
     if not tree.compiled:  # once per problem: compiled (or loaded) for its tables' types
-        kernel.compile_search(lambda: (theta, seed_arr, limits, tree.kernel_args))  # announced once per process
+        kernel.compile_search(lambda: (theta, seed_arr, limits, tree.search_tables))  # announced once per process
         tree.compiled = True
-    code, seq, w, value, stats = kernel.search(theta, seed_arr, limits, tree.kernel_args)
+    code, seq, w, value, stats = kernel.search(theta, seed_arr, limits, tree.search_tables)
     nodes, n_qp, child_pruned, root, first_ub, iterations, deferred = stats.tolist()
     root = None if root != root else root
     sequence = inputs = None

@@ -1,6 +1,6 @@
 """Methods layer ('bnb'): the rules that the search, the control step and the front door share, written once.
 
-Plain Python (no numba): :mod:`.kernel` and :mod:`.step` compile the same functions
+Plain Python (no numba): :mod:`.kernel` and :mod:`.compiled_step` compile the same functions
 (``njit(inline='always')`` of them), :mod:`.method` calls them as they are, so each rule has one
 text:
 

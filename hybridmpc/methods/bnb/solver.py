@@ -3,7 +3,7 @@
 What a persistent model is to a MIQP solver (built once, only the right-hand sides change per
 state), :class:`BnBSolver` is to method 'bnb': the problem's data, the tables and the
 compilation are prepared once at construction; each call takes a state and returns the exact
-:class:`~hybridmpc.Solution`, through the compiled step (:mod:`.step`) wherever it applies and
+:class:`~hybridmpc.Solution`, through the compiled step (:mod:`.compiled_step`) wherever it applies and
 through the full path (``problem.solve(..., method='bnb')``) otherwise. Both give the same
 answer, re-simulated through the true system. Importing this module loads no numba.
 """
@@ -35,7 +35,7 @@ class BnBSolver:
     ----------
     compiled_unavailable : str
         Why the compiled step does not apply to ``problem`` ('' when it does; see
-        :class:`.step.CompiledStep`).
+        :class:`.compiled_step.CompiledStep`).
     last_path : str
         'compiled' or 'full': which path answered the last call.
 
@@ -64,15 +64,15 @@ class BnBSolver:
         self.compiled_unavailable = "disabled (compiled=False)" if not compiled else (
             f"options {others} act on the full path" if others else "")
         if not self.compiled_unavailable:
-            from .step import CompiledStep
+            from .compiled_step import CompiledStep
 
-            step = CompiledStep(problem, options.get("time_limit"))
-            self.compiled_unavailable = step.unavailable
-            self._step = None if step.unavailable else step
+            compiled = CompiledStep(problem, options.get("time_limit"))
+            self.compiled_unavailable = compiled.unavailable
+            self._step = None if compiled.unavailable else compiled
 
     @property
     def compiled_step(self):
-        """The :class:`.step.CompiledStep` in use, or None where it does not apply."""
+        """The :class:`.compiled_step.CompiledStep` in use, or None where it does not apply."""
         return self._step
 
     def candidates(self, previous) -> list[tuple[int, ...]] | None:

@@ -309,7 +309,7 @@ class Tables:
 
         return factor(self.H)
 
-    def kernel_args(self) -> "SearchTables":
+    def search_tables(self) -> "SearchTables":
         """The tables as :func:`.kernel.search` reads them (:class:`SearchTables`)."""
         return SearchTables(self.N, self.nm, self.H, self.J0, self.Kf, self.Yhat, self.Cs, self.Rt, self.tol, self.Fx,
                 self.ftol, self.blocks, self.ginv, self.common, self.term, self.relax, self.region, self.dyn_eq,

@@ -150,7 +150,7 @@ def check_plan(x0, U, u_prev, backlash, Ap, Bp, A, B, c, reg_ptr, Ex, Eu, e, W, 
 # ----------------------------------------------------------------------------------------------
 #: The index in :data:`STEP_LAYOUT` of the search's first table (after the scalars).
 FIRST_TABLE = 13
-#: The step's constants, in the order of :func:`pack` (scalars, then :meth:`.tables.Tables.kernel_args`
+#: The step's constants, in the order of :func:`pack` (scalars, then :meth:`.tables.Tables.search_tables`
 #: with the compressed rows ``Cs`` as three entries, then :func:`plan_data`), with their number of
 #: dimensions. :func:`control_step` and :func:`verify` read them by position.
 STEP_LAYOUT = (
@@ -173,7 +173,7 @@ K = namedtuple("StepLayout", [name for name, _ in STEP_LAYOUT])(*range(len(STEP_
 
 def flat(args: tuple) -> tuple:
     """``args`` with each tuple among them (the compressed rows ``Cs``) spliced in: the values of
-    ``STEP_LAYOUT[FIRST_TABLE:]`` from ``kernel_args + plan_data(problem)``."""
+    ``STEP_LAYOUT[FIRST_TABLE:]`` from ``search_tables + plan_data(problem)``."""
     return tuple(x for a in args for x in (a if isinstance(a, tuple) else (a,)))
 
 
@@ -437,13 +437,13 @@ class CompiledStep:
         # the search runs on the problem in its working unit for states no larger than the data
         # (HorizonProblem.unit); states that need another unit take the full path
         unit = problem.unit
-        tree = method._tree(problem.working_at(unit))
+        tree = method.problem_cache(problem.working_at(unit))
         self.unavailable = tree.unavailable
         if self.unavailable:
             return
         kernel = method._kernel()
         self._solver = method.ACTIVESET
-        self._tree, self._unit = tree, float(unit)
+        self._cache, self._unit = tree, float(unit)
         self._regularization = tree.tables.regularization
         self._resolve = bool(self._regularization)  # the winning leaf re-solved (condensed)
         # the search compiled (or loaded) for these tables, then the re-simulation and the step
@@ -460,7 +460,7 @@ class CompiledStep:
         self._cold = np.zeros(N, dtype=np.int64)  # (no previous plan: not read)
         self._zero_input = np.zeros(nu)
         self._u_one = np.zeros(1)  # u_{-1} of a one-input call, written in place
-        values = dict(zip([name for name, _ in STEP_LAYOUT[FIRST_TABLE:]], flat(tree.kernel_args + check)))
+        values = dict(zip([name for name, _ in STEP_LAYOUT[FIRST_TABLE:]], flat(tree.search_tables + check)))
         values.update(last=np.array(last, dtype=np.int64), auto=bool(p.auto_unit), unit=float(unit),
                       data_scale=float(p.data_scale), rate_matters=bool(p.has_rate_limit),
                       check_value=backlash or not p.system.continuous,
@@ -541,7 +541,7 @@ class CompiledStep:
         ``(U, states, cost, violation, qp_value, solver)``, or None (the full path decides)."""
         unit = self._unit
         # theta = [u_{-1}; x_0] in the working unit
-        res = self._tree.resolve(np.concatenate([u, x]) / unit, tuple((modes - 1).tolist()), "condensed")
+        res = self._cache.resolve(np.concatenate([u, x]) / unit, tuple((modes - 1).tolist()), "condensed")
         if res is None:
             return None
         value, inputs, backend = float(res[0]), res[1], res[2]
