@@ -368,8 +368,11 @@ def test_bnb_engine_fallback_is_reported(tmp_path, monkeypatch):
     from hybridmpc.methods.bnb import kernel
     from hybridmpc.status import SOLVER_ERROR
 
+    from hybridmpc.methods.bnb import solver
+
     real = kernel.search
     monkeypatch.setattr(kernel, "search", lambda *args: (SOLVER_ERROR,) + real(*args)[1:])
+    monkeypatch.setattr(solver, "front_door", lambda *args: None)  # the full path, whose search fails
     spec = [default_spec("openloop", quick=True, horizons=[2], instances=2, variants=["exact"], methods=["bnb"],
                          problems=PAPER)]
     run_benchmark(tmp_path, spec, progress=False, report=False)

@@ -324,6 +324,10 @@ def _patched_search(monkeypatch, make):
     monkeypatch.setattr(kernel, "search", lambda *args: make(real(*args)))
 
 
+#: An option that takes 'bnb''s full path (solve_bnb) rather than the front door's compiled step.
+FULL = {"leaves": "lifted"}
+
+
 def _failing_once(fail):
     """A wrapper of the search's answer that applies ``fail`` to the first call only."""
     calls = []
@@ -343,13 +347,13 @@ def test_kernel_failure_is_retried_cold(monkeypatch):
     ref = problem.solve(x0, u_prev, method="enumerate", solver="daqp")
     make, calls = _failing_once(lambda out: (SOLVER_ERROR,) + out[1:])
     _patched_search(monkeypatch, make)
-    sol = problem.solve(x0, u_prev, method="bnb")
+    sol = problem.solve(x0, u_prev, method="bnb", **FULL)
     assert len(calls) == 2 and sol.extra["engine"] == "compiled"
     assert sol.cost == pytest.approx(ref.cost, rel=1e-9)
     # failing twice is an error, not a wrong answer
     _patched_search(monkeypatch, lambda out: (SOLVER_ERROR,) + out[1:])
     with pytest.raises(hybridmpc.SolverError, match="failed numerically"):
-        problem.solve(x0, u_prev, method="bnb")
+        problem.solve(x0, u_prev, method="bnb", **FULL)
 
 
 def test_kernel_answer_is_checked_by_resimulation(monkeypatch):
@@ -359,7 +363,7 @@ def test_kernel_answer_is_checked_by_resimulation(monkeypatch):
     ref = problem.solve(x0, u_prev, method="enumerate", solver="daqp")
     make, calls = _failing_once(lambda out: out[:3] + (out[3] * 0.99, out[4]))
     _patched_search(monkeypatch, make)
-    sol = problem.solve(x0, u_prev, method="bnb")
+    sol = problem.solve(x0, u_prev, method="bnb", **FULL)
     assert len(calls) == 2 and sol.cost == pytest.approx(ref.cost, rel=1e-9)
 
 

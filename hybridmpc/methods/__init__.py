@@ -152,13 +152,27 @@ def solve(problem: HorizonProblem, x0, u_prev=None, method: str = "enumerate", s
     SolverError
         A backend failed, or its answer failed the library's checks.
     """
-    from ._common import solve_in_units
-
     record = get(method)
     if options:
         record.check_options(options)
-    if x_ref is not None or u_ref is not None:
+    if x_ref is None and u_ref is None:
+        if method == "bnb" and solver in (None, "daqp") and set(options) <= {"time_limit"}:
+            # the compiled control step of BnBSolver, kept on the problem (None: the full path decides)
+            from .bnb.solver import front_door
+
+            sol = front_door(problem, x0, u_prev, options.get("time_limit"))
+            if sol is not None:
+                return sol
+    else:
         problem = problem.with_tracking()
+    return full_path(problem, x0, u_prev, record, solver, x_ref, u_ref, options)
+
+
+def full_path(problem: HorizonProblem, x0, u_prev, record: Method, solver, x_ref, u_ref, options) -> Solution:
+    """:func:`solve` without the compiled fast path of 'bnb': the state validated, the method run in
+    the problem's working unit (``problem`` already the tracking twin where references are given)."""
+    from ._common import solve_in_units
+
     theta = problem.theta(x0, u_prev, x_ref, u_ref)
     return solve_in_units(problem, theta, record.run, solver=solver, **options)
 

@@ -1,7 +1,7 @@
 """Methods layer ('bnb'): the compiled control step -- one receding-horizon step without Python around the search.
 
-A controller calls 'bnb' at every sampling instant with a new state. Through the front door
-(:func:`hybridmpc.methods.solve`) each call validates the state and the options again, chooses
+A controller calls 'bnb' at every sampling instant with a new state. Through the full path
+(:func:`hybridmpc.methods.full_path`) each call validates the state and the options again, chooses
 the working unit, validates the incumbent sequences and re-simulates the answer in Python: a
 single solve at N = 5 takes 85 us that way against 40 us through this step
 (``benchmarks/control_step/``, commit 031f9de). :class:`CompiledStep` does that work once,
@@ -262,8 +262,9 @@ def control_step(x, u_prev, previous, warm, F, I, L):
     the re-simulation's data (``backlash`` ... ``T``) the caller's. With ``auto``, a state whose
     working unit (:meth:`HorizonProblem.unit_for`) is not ``unit`` takes the full path.
 
-    Returns ``(code, modes, U, states, cost, violation, stats)`` (``modes`` 1-based, ``U`` the
-    inputs stage by stage, flat, ``stats`` the search's, :func:`.kernel.search`): ``code`` OPTIMAL
+    Returns ``(code, modes, U, states, cost, violation, value, stats)`` (``modes`` 1-based, ``U``
+    the inputs stage by stage, flat, ``value`` the search's QP value in the working unit, ``stats``
+    the search's, :func:`.kernel.search`): ``code`` OPTIMAL
     when the answer passed every check, USER_LIMIT when the search stopped at ``time_limit``
     (with the best leaf, checked, when ``cost`` is finite; none found otherwise), else
     :data:`FULL_PATH` (the caller decides with the full path). With ``resolve`` (a regularised
@@ -294,20 +295,20 @@ def control_step(x, u_prev, previous, warm, F, I, L):
         theta[nu + i] = x[i] / unit
         big = max(big, abs(x[i]))
     if not np.isfinite(big):
-        return FULL_PATH, modes, flat, states, np.inf, np.inf, _no_stats()
+        return FULL_PATH, modes, flat, states, np.inf, np.inf, np.inf, _no_stats()
     if auto:
         scale = max(data_scale, big)
         here = 1.0
         if scale != 0.0 and not 2.0 ** -6 <= scale <= 2.0 ** 6:
             here = 2.0 ** np.round(np.log2(scale))
         if here != unit:
-            return FULL_PATH, modes, flat, states, np.inf, np.inf, _no_stats()  # another unit
+            return FULL_PATH, modes, flat, states, np.inf, np.inf, np.inf, _no_stats()  # another unit
     n_seeds = 0
     if warm:
         ok = True
         for j in range(N):
             if not 1 <= previous[j] <= nm:
-                return FULL_PATH, modes, flat, states, np.inf, np.inf, _no_stats()  # not a plan
+                return FULL_PATH, modes, flat, states, np.inf, np.inf, np.inf, _no_stats()  # not a plan
             if j > 0 and not allowed[j - 1, previous[j] - 1]:
                 ok = False
         n_seeds = last.shape[0] if ok else 0
@@ -320,16 +321,16 @@ def control_step(x, u_prev, previous, warm, F, I, L):
     for j in range(N):
         modes[j] = seq[j] + 1
     if code == USER_LIMIT and not value < np.inf:  # the time limit, and no incumbent
-        return USER_LIMIT, modes, flat, states, np.inf, np.inf, stats
+        return USER_LIMIT, modes, flat, states, np.inf, np.inf, np.inf, stats
     if (code != OPTIMAL and code != USER_LIMIT) or not value < np.inf:
-        return FULL_PATH, modes, flat, states, np.inf, np.inf, stats
+        return FULL_PATH, modes, flat, states, np.inf, np.inf, np.inf, stats
     for j in range(N):
         for i in range(nu):
             U[j, i] = w[j * nu + i] * unit
     if resolve:  # the caller re-solves the leaf of ``modes``, then calls verify
-        return code, modes, flat, states, value, nan, stats
+        return code, modes, flat, states, value, nan, value, stats
     ok, cost, viol = verify(x, u_prev, U, value, states, F, I, L)
-    return code if ok else FULL_PATH, modes, flat, states, cost, viol, stats
+    return code if ok else FULL_PATH, modes, flat, states, cost, viol, value, stats
 
 
 _cost_differs = njit(cache=True, inline="always")(rules.cost_differs)
@@ -513,13 +514,14 @@ class CompiledStep:
             if prev.dtype.kind not in "iu" or prev.shape != (self.N,):
                 return None  # the full path validates (and reports) the plan
             prev = np.ascontiguousarray(prev, dtype=np.int64)
-        code, modes, U, states, cost, viol, stats = control_step(x, u, prev, previous is not None, *self._packed)
+        code, modes, U, states, cost, viol, value, stats = control_step(x, u, prev, previous is not None,
+                                                                        *self._packed)
         nodes, n_qp, child_pruned, root, first_ub, iterations, deferred = stats.tolist()
         if code == USER_LIMIT and not cost < np.inf:
             raise SolverError(f"bnb: no feasible mode sequence found within time_limit = {self.time_limit:g} s")
         if code != OPTIMAL and code != USER_LIMIT:
             return None
-        solver, qp_value, leaves = self._solver, None, "lifted"
+        solver, qp_value, leaves = self._solver, value, "lifted"
         if self._resolve:
             resolved = self._resolved(x, u, modes)
             if resolved is None:
@@ -534,7 +536,8 @@ class CompiledStep:
                    "lower_bound": None if root != root else root, "qp_value": qp_value,
                    "incumbent_value": first_ub,
                    "node_bound": self._node_bound, "regularization": self._regularization, "leaves": leaves,
-                   "qp_iterations": int(iterations), "deferred": int(deferred), "engine": "compiled step"})
+                   "qp_iterations": int(iterations), "deferred": int(deferred), "engine": "compiled",
+                   "path": "compiled step"})
 
     def _resolved(self, x: np.ndarray, u: np.ndarray, modes: np.ndarray) -> tuple | None:
         """The leaf of ``modes`` (1-based) re-solved as its condensed QP and checked by :func:`verify`:

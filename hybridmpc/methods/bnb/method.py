@@ -324,7 +324,8 @@ def _conclude(problem: HorizonProblem, tree: ProblemCache, theta: np.ndarray, ou
     extra = {"nodes": out.nodes, "child_pruned": out.child_pruned, "lower_bound": out.root_bound,
              "qp_value": out.value, "incumbent_value": out.first_ub, "node_bound": tree.node_bound,
              "regularization": tree.tables.regularization,
-             "leaves": leaf_kind, "qp_iterations": out.iterations, "deferred": out.deferred, "engine": "compiled"}
+             "leaves": leaf_kind, "qp_iterations": out.iterations, "deferred": out.deferred, "engine": "compiled",
+             "path": "full"}
     try:
         sol = finish(problem, theta, out.inputs, out.sequence, method="bnb", solver=out.solver, status=out.status,
                      solve_time=elapsed, n_sequences=tree.n_sequences, n_qp=out.n_qp, extra=extra)

@@ -4,7 +4,7 @@ What a persistent model is to a MIQP solver (built once, only the right-hand sid
 state), :class:`BnBSolver` is to method 'bnb': the problem's data, the tables and the
 compilation are prepared once at construction; each call takes a state and returns the exact
 :class:`~hybridmpc.Solution`, through the compiled step (:mod:`.compiled_step`) wherever it applies and
-through the full path (``problem.solve(..., method='bnb')``) otherwise. Both give the same
+through the full path (:func:`hybridmpc.methods.full_path`) otherwise. Both give the same
 answer, re-simulated through the true system. Importing this module loads no numba.
 """
 
@@ -16,7 +16,34 @@ from ...errors import ModelError
 from ...problem import HorizonProblem, Solution
 from .method import shift_modes
 
-__all__ = ["BnBSolver"]
+__all__ = ["BnBSolver", "front_door"]
+
+#: The key of the front door's :class:`.compiled_step.CompiledStep` in ``problem.cache`` (per time limit).
+_FRONT_DOOR_KEY = "bnb-front-door"
+
+
+def front_door(problem: HorizonProblem, x0, u_prev, time_limit=None) -> Solution | None:
+    """``problem.solve(x0, u_prev, method='bnb', time_limit=time_limit)`` by the compiled control step
+    (:class:`.compiled_step.CompiledStep`, built once per problem and time limit and kept in
+    ``problem.cache``), or None where the full path must decide: a step that does not apply to
+    the problem, a state it does not take (another working unit, a malformed state: the full
+    path validates it and raises), a search that did not end with a checked answer. The answer
+    is the full path's (the same search, re-simulated by :func:`.compiled_step.check_plan`, tested
+    equal to :meth:`HorizonProblem.evaluate_theta`)."""
+    if not isinstance(problem, HorizonProblem):
+        return None
+    steps = problem.cache.setdefault(_FRONT_DOOR_KEY, {})
+    step = steps.get(time_limit)
+    if step is None:
+        from .compiled_step import CompiledStep
+
+        step = steps[time_limit] = CompiledStep(problem, time_limit)
+    if step.unavailable:
+        return None
+    try:
+        return step(x0, u_prev)
+    except (TypeError, ValueError):  # not a state: the full path says why
+        return None
 
 
 class BnBSolver:
@@ -115,5 +142,8 @@ class BnBSolver:
                 self.last_path = "compiled"
                 return sol
         self.last_path = "full"
-        return self.problem.solve(x0, u_prev, method="bnb", incumbent=self.candidates(previous), x_ref=x_ref,
-                                  u_ref=u_ref, **self.options)
+        from .. import full_path, get
+
+        options = dict(self.options, incumbent=self.candidates(previous))
+        problem = self.problem if x_ref is None and u_ref is None else self.problem.with_tracking()
+        return full_path(problem, x0, u_prev, get("bnb"), None, x_ref, u_ref, options)
