@@ -215,12 +215,12 @@ class Compiled:
 
 
 def _bnb_search() -> tuple:
-    """The first 'bnb' solve: the compiled search (and the tables' factorization)."""
+    """The compiled search of 'bnb' (and the tables' factorization): what the full path needs; the
+    first ``problem.solve(..., method='bnb')`` compiles it, then the control step (the next part)."""
     from .. import examples
     from .bnb import kernel
 
-    problem = examples.seron2005(5)
-    solve(problem, examples.SERON2005_X0, examples.SERON2005_U_PREV, method="bnb")
+    prepare(examples.seron2005(5), "bnb")
     return kernel.COMPILING, kernel.COMPILE_SECONDS, kernel.cache_dir()
 
 
@@ -245,8 +245,8 @@ def _svd() -> tuple:
 
 #: What :func:`compile_ahead` compiles, in order: name -> the solve that compiles the part.
 COMPILED_PARTS: dict[str, Callable[[], tuple]] = {
-    "bnb": _bnb_search,  # the first problem.solve(..., method='bnb')
-    "bnb-step": _bnb_step,  # the first BnBController / BnBSolver
+    "bnb": _bnb_search,  # the search (the first problem.solve(..., method='bnb') compiles both 'bnb' parts)
+    "bnb-step": _bnb_step,  # the compiled control step (BnBController, BnBSolver, the front door)
     "svd": _svd,  # the first problem.solve(..., method='svd') / SVDController
 }
 

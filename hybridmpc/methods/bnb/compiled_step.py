@@ -57,11 +57,12 @@ __all__ = ["CompiledStep", "control_step", "verify", "check_plan", "plan_data", 
 FULL_PATH = -100
 #: Seconds the compilation of the step (:func:`check_plan`, :func:`control_step`) from an empty
 #: cache takes on the development machine, after the search's (:data:`.kernel.COMPILE_SECONDS`),
-#: quoted by its notice (:func:`.._compile.compiling`): ``BnBController(examples.seron2005(5))``
-#: after a first 'bnb' solve in a process with a fresh ``NUMBA_CACHE_DIR`` took 12.6 s (wall; load
-#: 0.9), 16.7 s (load 2.4) and 29.0-32.6 s at load 4.5-4.9, 13.1 s of CPU (commit 75ac41b;
-#: ``docs/bnb.md``, "Compilation").
-COMPILE_SECONDS = 13
+#: quoted by its notice (:func:`.._compile.compiling`): ``BnBSolver(examples.seron2005(5))`` after
+#: ``bnb.prepare`` of it in a process with a fresh ``NUMBA_CACHE_DIR`` took 15.5 s (wall; load
+#: 1.5-1.7), 15.4 s of CPU (issue 26; before it, commit 75ac41b: 12.6 s at load 0.9, 13.1 s of CPU;
+#: ``docs/bnb.md``, "Compilation"). Since issue 26 the first ``problem.solve(..., method='bnb')``
+#: compiles it (the front door takes this step), and the first ``BnBController`` nothing more.
+COMPILE_SECONDS = 15
 #: The part the notice names.
 COMPILING = "the branch and bound's compiled control step"
 

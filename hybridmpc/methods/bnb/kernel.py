@@ -406,12 +406,12 @@ def search(theta, seeds, limits, tables):
 _SEARCH = search
 #: Seconds the compilation of :func:`search` from an empty cache takes on the development machine
 #: (2 shared cores; see :func:`compile_search`), quoted by the first-compilation notice
-#: (:func:`.._compile.compiling`): the first ``problem.solve(x0, u_prev, method='bnb')`` on
-#: ``examples.seron2005(5)`` of a process with a fresh ``NUMBA_CACHE_DIR`` took 24.9 s (wall; load
-#: 0.5-0.9), 31.8 s (load 2.4) and 59.5-65.8 s at load 3.7-4.9, 27.9-28.5 s of CPU under that load
-#: (commit 75ac41b; ``docs/bnb.md``, "Compilation"; the compiled control step's comes after it,
-#: :data:`.compiled_step.COMPILE_SECONDS`).
-COMPILE_SECONDS = 25
+#: (:func:`.._compile.compiling`): ``bnb.prepare(examples.seron2005(5))`` in a process with a fresh
+#: ``NUMBA_CACHE_DIR`` took 29.1 s (wall; load 1.5-1.7), 29.0 s of CPU (issue 26; before it, on
+#: commit 75ac41b, 24.9 s at load 0.5-0.9 and 27.9-28.5 s of CPU under load 3.7-4.9; ``docs/bnb.md``,
+#: "Compilation"). The first ``problem.solve(..., method='bnb')`` compiles the control step after
+#: it (:data:`.compiled_step.COMPILE_SECONDS`: the front door takes that step).
+COMPILE_SECONDS = 29
 #: The part the notice names.
 COMPILING = "the branch and bound's search"
 
