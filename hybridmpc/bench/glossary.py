@@ -26,9 +26,8 @@ from pathlib import Path
 from typing import Iterable, Sequence
 
 from .peers import BUDGET_S, REPEAT
-from .runner import AGREE_TOL
 from .store import CLOSED_COLUMNS, KEY_COLUMNS, OPEN_COLUMNS, PEER_COLUMNS, REF_COLUMNS, TRAJ_COLUMNS
-from .suites import EPS, REPEAT_BUDGET_S, SEQUENCE_CAP, SETTLE_TOL
+from .suites import AGREE_TOL, EPS, REPEAT_BUDGET_S, SEQUENCE_CAP, SETTLE_TOL
 
 __all__ = ["TABLES", "FILES", "PLOTS", "KEYS", "meaning", "describe", "missing", "text", "markdown", "readme",
            "write_readme", "BEGIN", "END", "update"]

@@ -1,8 +1,9 @@
 """Bench layer: summaries of a benchmark directory -- summary and ratio tables, machine.json, the report.
 
 Everything here reads the CSVs the runner wrote, so it can be re-run on its own
-(:func:`write_report`: the tables, the plots of :mod:`hybridmpc.bench.plots` and the folder's
-``README.md`` of :mod:`hybridmpc.bench.glossary`) and from the notebooks. Rows of earlier runs
+(:func:`hybridmpc.bench.runner.write_report`: these tables, the plots of
+:mod:`hybridmpc.bench.plots` and the folder's ``README.md`` of :mod:`hybridmpc.bench.glossary`)
+and from the notebooks. Rows of earlier runs
 are read in the current schema and status vocabulary (:func:`load`: ``time_limit`` is
 ``user_limit``; files without the ``problem`` column hold rows of the paper's ``seron2005``).
 Tables are by problem.
@@ -27,7 +28,7 @@ from ..status import COMPLETED, FEASIBLE, INFEASIBLE, NAMES, OPTIMAL, SKIPPED, U
 from .store import LEGACY_STATUSES
 from .suites import EPS, LEGACY_PROBLEM, SETTLE_TOL
 
-__all__ = ["load", "summarize", "ratios", "machine_info", "write_report", "OK_STATUSES", "RAN_STATUSES", "BASELINE",
+__all__ = ["load", "summarize", "ratios", "machine_info", "OK_STATUSES", "RAN_STATUSES", "BASELINE",
            "ROW_FILES", "source", "read_runs", "has_rows", "check_provenance", "write_machine", "PEERS_BASELINE"]
 
 #: Statuses of rows that produced a valid answer.
@@ -39,7 +40,8 @@ RAN_STATUSES = OK_STATUSES + (NAMES[USER_LIMIT],)
 BASELINE = (("enumerate", "clarabel"), ("bnb", "hybridmpc-activeset"))
 #: The baseline of the peers suite: hybridmpc's branch and bound (whatever its solver label).
 PEERS_BASELINE = (("bnb", None),)
-_SUITES = ("openloop", "closedloop", "scaling", "peers")
+#: The suites whose CSVs the summary, ratio tables and plots read.
+REPORTED_SUITES = ("openloop", "closedloop", "scaling", "peers")
 _PACKAGES = ("hybridmpc", "numpy", "scipy", "pandas", "cvxpy", "clarabel", "daqp", "pyscipopt", "highspy", "numba",
              "gurobipy", "cplex", "xpress", "mosek", "matplotlib", "tqdm", "dask", "distributed", "control")
 
@@ -385,38 +387,3 @@ def _by_problem(df: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
     order = {p: i for i, p in enumerate(_problem_names())}
     names = sorted(set(df["problem"]), key=lambda p: (order.get(p, len(order)), p))
     return [(p, df[df["problem"] == p]) for p in names]
-
-
-def write_report(out: str | os.PathLike, *, plots: bool = True) -> dict[str, Path]:
-    """Write ``summary.csv``, ``ratios.csv``, the PNG plots (:func:`hybridmpc.bench.plots.write_plots`)
-    and ``README.md`` (the folder's files and the glossary of its columns:
-    :func:`hybridmpc.bench.glossary.write_readme`) into ``out`` (``machine.json`` is the runner's:
-    :func:`write_machine`)."""
-    from .glossary import write_readme
-
-    out = Path(out)
-    files: dict[str, Path] = {}
-    frames = {s: load(out, s) for s in _SUITES}
-    frames = {s: f for s, f in frames.items() if f is not None and len(f)}
-    if frames:
-        summary = pd.concat([summarize(f) for f in frames.values()], ignore_index=True)
-        summary.to_csv(out / "summary.csv", index=False)
-        files["summary"] = out / "summary.csv"
-        rt = ratios(summary)
-        rt.to_csv(out / "ratios.csv", index=False)
-        files["ratios"] = out / "ratios.csv"
-    if plots:
-        from .plots import write_plots
-
-        files.update(write_plots(out, frames))
-    files["readme"] = write_readme(out)
-    return files
-
-
-def __getattr__(name: str) -> Any:
-    """The plots, in :mod:`hybridmpc.bench.plots` since the glossary came, under their old names here."""
-    if name in ("plot_time", "plot_gap", "plot_closedloop"):
-        from . import plots
-
-        return getattr(plots, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -37,12 +37,12 @@ from . import worker
 from .backends import backend as _make_backend
 from .store import (CLOSED_COLUMNS, KEY_COLUMNS, OPEN_COLUMNS, REF_COLUMNS, SUITE_COLUMNS, TIMING_COLUMNS,
                     TRAJ_COLUMNS, CsvStore, check_out, fmt, legacy_row, prepare_out, to_float)
-from .suites import EPS, PAPER, SuiteSpec, Task, plan_suite, reference_task, run_order
+from .suites import AGREE_TOL, EPS, PAPER, SuiteSpec, Task, plan_suite, reference_task, run_order
 from .worker import row_base, run_task
 
 __all__ = [
     "OPEN_COLUMNS", "CLOSED_COLUMNS", "REF_COLUMNS", "TRAJ_COLUMNS", "TIMING_COLUMNS", "KEY_COLUMNS",
-    "CsvStore", "run_task", "run_benchmark", "BenchResult", "gap", "join_reference", "AGREE_TOL", "VERDICTS",
+    "CsvStore", "run_task", "run_benchmark", "write_report", "BenchResult", "gap", "join_reference", "AGREE_TOL", "VERDICTS",
 ]
 
 
@@ -104,8 +104,6 @@ def _ref_key(refs: CsvStore, ref: Task) -> tuple[str, ...]:
                      "instance": ref.instance, "seed": ref.seed, "steps": ref.steps})
 
 
-#: Relative gap within which an exact answer agrees with the reference (the library's cross-checks).
-AGREE_TOL = 1e-6
 #: ``verdict`` of a peers row: its answer checked against the exact reference.
 VERDICTS = ("agrees", "wrong", "suboptimal", "no_answer", "unchecked")
 
@@ -317,7 +315,34 @@ def run_benchmark(out: str | os.PathLike, specs: Sequence[SuiteSpec], *, jobs: i
         with contextlib.suppress(OSError):  # the folder explains itself, an interrupted one too
             result.files["readme"] = write_readme(out)
     if report:
-        from .report import write_report
 
         result.files.update(write_report(out, plots=plots))
     return result
+
+
+def write_report(out: str | os.PathLike, *, plots: bool = True) -> dict[str, Path]:
+    """Write ``summary.csv``, ``ratios.csv`` (:mod:`hybridmpc.bench.report`), the PNG plots
+    (:func:`hybridmpc.bench.plots.write_plots`) and ``README.md`` (the folder's files and the glossary
+    of its columns: :func:`hybridmpc.bench.glossary.write_readme`) into ``out`` from the CSVs there
+    (``machine.json`` is :func:`hybridmpc.bench.report.write_machine`'s)."""
+    import pandas as pd
+
+    from . import report
+    from .glossary import write_readme
+
+    out = Path(out)
+    files: dict[str, Path] = {}
+    frames = {s: report.load(out, s) for s in report.REPORTED_SUITES}
+    frames = {s: f for s, f in frames.items() if f is not None and len(f)}
+    if frames:
+        summary = pd.concat([report.summarize(f) for f in frames.values()], ignore_index=True)
+        summary.to_csv(out / "summary.csv", index=False)
+        files["summary"] = out / "summary.csv"
+        report.ratios(summary).to_csv(out / "ratios.csv", index=False)
+        files["ratios"] = out / "ratios.csv"
+    if plots:
+        from .plots import write_plots
+
+        files.update(write_plots(out, frames))
+    files["readme"] = write_readme(out)
+    return files

@@ -40,6 +40,8 @@ __all__ = [
 
 #: Denominator floor of the relative gap: ``gap = (cost - exact_cost) / max(|exact_cost|, EPS)``.
 EPS = 1e-9
+#: Relative gap within which an exact answer agrees with the reference (the library's cross-checks).
+AGREE_TOL = 1e-6
 #: Output band of the settling time: settled at step k when ``|y_j| <= SETTLE_TOL`` for all j >= k
 #: (``y`` the backlash plant's output; ``max_i |x_i|`` on the other problems).
 SETTLE_TOL = 1e-2
