@@ -16,10 +16,10 @@ import hybridmpc
 BNB = pathlib.Path(hybridmpc.__file__).parent / "methods" / "bnb"
 MAX_PARAMS = 12
 #: Functions still wider than MAX_PARAMS (issue 26, left): the Goldfarb-Idnani solver's internals,
-#: which take its work arrays one by one (pinned signatures in ``kernel._compile_search``), and the
-#: re-simulation of the control step. The list may only shrink.
+#: which take its work arrays one by one (pinned signatures in ``kernel._compile_search``). The
+#: list may only shrink.
 WIDE = {("activeset.py", "_solve_in"), ("activeset.py", "resume"), ("activeset.py", "_loop_and_finish"),
-        ("gisteps.py", "_main_loop"), ("gisteps.py", "_add_row"), ("compiled_step.py", "check_plan")}
+        ("gisteps.py", "_main_loop"), ("gisteps.py", "_add_row")}
 
 
 def _functions():

@@ -61,7 +61,7 @@ def _evaluate_both(problem, theta, U):
     states = np.empty((problem.horizon + 1, problem.nx))
     x0, u_prev = problem.split_theta(theta)
     ok, cost, viol = check_plan(np.array(x0), np.ascontiguousarray(U.reshape(problem.horizon, problem.nu)),
-                                np.array(u_prev), *plan_data(problem), states)
+                                np.array(u_prev), plan_data(problem), states)
     return ev, ok, cost, viol, states
 
 

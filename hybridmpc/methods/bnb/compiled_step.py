@@ -36,7 +36,7 @@ import time
 from collections import namedtuple
 
 import numpy as np
-from numba import njit, typeof, types as nbt
+from numba import njit, typeof
 
 from ...errors import SolverError
 from ...problem import HorizonProblem, Solution
@@ -72,12 +72,16 @@ def _compiling():
     return compiling(COMPILING, COMPILE_SECONDS, cache_dir, "hybridmpc.methods.bnb")
 
 
+#: What :func:`check_plan` re-simulates and checks, by field (:func:`plan_data`).
+PlanData = namedtuple("PlanData", ("backlash", "Ap", "Bp", "A", "B", "c", "reg_ptr", "Ex", "Eu", "e", "W", "Rm", "rate",
+                                   "u_lo", "u_hi", "x_lo", "x_hi", "T"))
+
+
 @njit(cache=True)
-def check_plan(x0, U, u_prev, backlash, Ap, Bp, A, B, c, reg_ptr, Ex, Eu, e, W, Rm, rate, u_lo, u_hi, x_lo, x_hi,
-               T, states):
+def check_plan(x0, U, u_prev, plan, states):
     """Re-simulate the inputs ``U`` (N, nu) from ``x0`` through the true system and evaluate them.
 
-    ``backlash`` = ``[slope, left, right]`` for a backlash system (then ``Ap``, ``Bp`` are the
+    ``plan`` a :class:`PlanData`: ``backlash`` = ``[slope, left, right]`` for a backlash system (then ``Ap``, ``Bp`` are the
     plant (1) and ``states`` gets ``[z; xi]``), empty otherwise (then each step takes the first
     mode whose region ``Ex x + Eu u <= e`` contains the point, up to ``REGION_TOL (1 + |e|)``).
     ``W`` is ``blkdiag(Q, ..., Q, P)``; ``T`` the terminal rows (0 rows for none).
@@ -86,6 +90,9 @@ def check_plan(x0, U, u_prev, backlash, Ap, Bp, A, B, c, reg_ptr, Ex, Eu, e, W, 
     cost (13) along the re-simulated states; ``violation`` the largest violation of the rate
     limit (10), the input bounds, the state bounds on ``x_1 .. x_N`` and ``T x_N = 0``.
     """
+    backlash, Ap, Bp, A, B, c = plan.backlash, plan.Ap, plan.Bp, plan.A, plan.B, plan.c
+    reg_ptr, Ex, Eu, e, W, Rm = plan.reg_ptr, plan.Ex, plan.Eu, plan.e, plan.W, plan.Rm
+    rate, u_lo, u_hi, x_lo, x_hi, T = plan.rate, plan.u_lo, plan.u_hi, plan.x_lo, plan.x_hi, plan.T
     N, nu = U.shape
     nx = x0.shape[0]
     for i in range(nx):
@@ -346,13 +353,11 @@ def verify(x, u_prev, U, value, states, F, I, L):
     working unit). Returns ``(ok, cost, violation)``.
     """
     unit, data_scale, check_value = _at(F, L, K.unit), _at(F, L, K.data_scale), _at(I, L, K.check_value) != 0
-    backlash, Ap, Bp = _v1(F, L, K.backlash), _v2(F, L, K.Ap), _v1(F, L, K.Bp)
-    A, B, c, reg_ptr = _v3(F, L, K.A), _v3(F, L, K.B), _v2(F, L, K.c), _v1(I, L, K.reg_ptr)
-    Ex, Eu, e, W, Rm = _v2(F, L, K.Ex), _v2(F, L, K.Eu), _v1(F, L, K.e), _v2(F, L, K.W), _v2(F, L, K.Rm)
-    rate, u_lo, u_hi = _v1(F, L, K.rate), _v1(F, L, K.u_lo), _v1(F, L, K.u_hi)
-    x_lo, x_hi, T = _v1(F, L, K.x_lo), _v1(F, L, K.x_hi), _v2(F, L, K.T)
-    ok, cost, viol = check_plan(x, U, u_prev, backlash, Ap, Bp, A, B, c, reg_ptr, Ex, Eu, e, W, Rm, rate, u_lo,
-                                u_hi, x_lo, x_hi, T, states)
+    plan = PlanData(_v1(F, L, K.backlash), _v2(F, L, K.Ap), _v1(F, L, K.Bp), _v3(F, L, K.A), _v3(F, L, K.B),
+                    _v2(F, L, K.c), _v1(I, L, K.reg_ptr), _v2(F, L, K.Ex), _v2(F, L, K.Eu), _v1(F, L, K.e),
+                    _v2(F, L, K.W), _v2(F, L, K.Rm), _v1(F, L, K.rate), _v1(F, L, K.u_lo), _v1(F, L, K.u_hi),
+                    _v1(F, L, K.x_lo), _v1(F, L, K.x_hi), _v2(F, L, K.T))
+    ok, cost, viol = check_plan(x, U, u_prev, plan, states)
     big = unit
     for i in range(u_prev.shape[0]):
         big = max(big, abs(u_prev[i]))
@@ -366,22 +371,27 @@ def verify(x, u_prev, U, value, states, F, I, L):
     return True, cost, viol
 
 
-def compile_check(on_compile=None) -> None:
-    """Compile :func:`check_plan` for its one signature (or load it from numba's disk cache), so
-    that :func:`control_step` calls that one; ``on_compile()`` runs before a compilation (default:
-    the step's notice, once per process)."""
-    F1, F2, F3, I1 = nbt.float64[::1], nbt.float64[:, ::1], nbt.float64[:, :, ::1], nbt.int64[::1]
-    sig = (F1, F2, F1, F1, F2, F1, F3, F3, F2, I1, F2, F2, F1, F2, F2, F1, F1, F1, F1, F1, F2, F2)
+def compile_check(plan: PlanData | None = None, on_compile=None) -> None:
+    """Compile :func:`check_plan` for its one signature, that of ``plan`` (default: the paper's
+    problem's; every problem's :func:`plan_data` has the same types), or load it from numba's disk
+    cache, so that :func:`control_step` calls that one; ``on_compile()`` runs before a compilation
+    (default: the step's notice, once per process)."""
+    if plan is None:
+        from ... import examples
+
+        plan = plan_data(examples.seron2005(1))
+    F1, F2 = typeof(np.zeros(1)), typeof(np.zeros((1, 1)))
+    sig = (F1, F2, F1, typeof(plan), F2)  # (x0, U, u_prev, plan, states)
     if sig in check_plan.overloads:
         return
     with _compiling() if on_compile is None else watch_compilation(on_compile):
         check_plan.compile(sig)
 
 
-def plan_data(problem: HorizonProblem) -> tuple:
-    """The arguments of :func:`check_plan` after ``(x0, U, u_prev)`` (before ``states``): the true
-    system, the cost (13) and the limits of ``problem``, in the caller's units, as fresh C arrays
-    (the types :func:`check_plan` is compiled for)."""
+def plan_data(problem: HorizonProblem) -> PlanData:
+    """The :class:`PlanData` of ``problem`` (:func:`check_plan`'s ``plan``): the true system, the
+    cost (13) and the limits, in the caller's units, as fresh C arrays (the types
+    :func:`check_plan` is compiled for)."""
     p = problem
     nx, nu = p.nx, p.nu
     if isinstance(p.system, BacklashSystem):
@@ -396,11 +406,12 @@ def plan_data(problem: HorizonProblem) -> tuple:
         return np.array(a, dtype=float, order="C")
 
     assert REGION_TOL == 1e-9  # check_plan writes the region tolerance of PWASystem.mode_of
-    return tuple(map(c_array, (*model, [m.A for m in modes], [m.Bm for m in modes], [m.c for m in modes]))) + (
+    arrays = tuple(map(c_array, (*model, [m.A for m in modes], [m.Bm for m in modes], [m.c for m in modes]))) + (
         np.concatenate([[0], np.cumsum([m.e.size for m in modes])]).astype(np.int64),) + tuple(map(c_array, (
             np.vstack([m.Ex for m in modes]).reshape(-1, nx), np.vstack([m.Eum for m in modes]).reshape(-1, nu),
             np.concatenate([m.e for m in modes]), p._trajectory_weight, p.Rm, p.rate, p.u_lo, p.u_hi,
             p.hard_x_lo, p.hard_x_hi, T)))
+    return PlanData(*arrays)
 
 
 class CompiledStep:
@@ -450,7 +461,7 @@ class CompiledStep:
         self._resolve = bool(self._regularization)  # the winning leaf re-solved (condensed)
         # the search compiled (or loaded) for these tables, then the re-simulation and the step
         method._search_compiled(tree, np.zeros(tree.tables.nt), [], None, None, "lifted")
-        compile_check()
+        compile_check(plan_data(problem))
         p = problem
         self.N, self.nx, self.nu = N, nx, nu = p.horizon, p.nx, p.nu
         self._n_sequences = p.n_sequences
