@@ -17,7 +17,7 @@ import hybridmpc as hm
 from hybridmpc.errors import HybridMPCError
 
 METHODS = [("enumerate", None, {}), ("enumerate", "daqp", {}), ("bnb", None, {}),
-           ("bnb", None, {"engine": "python"}), ("miqp", None, {}), ("svd", None, {})]
+           ("miqp", None, {}), ("svd", None, {})]
 
 
 def states(n: int, seed: int = 11) -> list[tuple[list[float], float]]:

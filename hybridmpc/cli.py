@@ -37,10 +37,11 @@ def _run_reproduce(args, argv) -> int:
 
 
 #: Seconds of ``hybridmpc prepare`` from an empty numba cache on the 2-core development machine when
-#: it is idle: the sum of its parts' constants (25 + 13 + 3 + 15 s). Measured (commit 75ac41b and
-#: this change; ``docs/bnb.md``, "Compilation"): 55.6-60.0 s of CPU, 94.9-142.8 s wall at load
-#: 3.2-6.4 (the machine is shared); 1.6-1.9 s of CPU on a warm cache.
-PREPARE_SECONDS = 55
+#: it is idle: the sum of its parts' constants (search 29 + control step 15 + SVD 15 s; the Python
+#: engine's 3 s part went with the engine). Measured before that (commit 75ac41b; ``docs/bnb.md``,
+#: "Compilation"): 55.6-60.0 s of CPU, 94.9-142.8 s wall at load 3.2-6.4 (the machine is shared);
+#: 1.6-1.9 s of CPU on a warm cache.
+PREPARE_SECONDS = 59
 
 
 def _prepare_parser(sub) -> None:

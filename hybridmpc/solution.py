@@ -79,7 +79,7 @@ class Solution:
     def trusted(cls, **values) -> "Solution":
         """The Solution with these field ``values`` (every field, by name), built without the frozen
         dataclass's ``object.__setattr__`` per field (about 0.3 us instead of 1.9 us): for
-        compiled code that returns at microsecond rates (:mod:`hybridmpc.methods.bnb.step`).
+        compiled code that returns at microsecond rates (:mod:`hybridmpc.methods.bnb.compiled_step`).
         Nothing is checked or converted, as in the dataclass's own ``__init__``.
 
         Raises

@@ -224,9 +224,6 @@ def _solve_once(problem: Any, task: Task, messages: list[str]) -> tuple[dict, fl
                    n_pruned=sol.n_pruned,
                    nodes=sol.extra.get("nodes"), u0=sol.first_input, violation=sol.violation,
                    modes="".join(str(int(m)) for m in sol.modes))
-        engine = sol.extra.get("engine", "")
-        if engine.startswith("python ("):  # 'bnb' fell back from its compiled search: say so
-            messages.append(f"engine: {engine}")
     elif isinstance(err, InfeasibleError):
         out.update(status=NAMES[INFEASIBLE])
         messages.insert(0, str(err))
