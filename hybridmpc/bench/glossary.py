@@ -102,8 +102,7 @@ _OPEN = _CONFIG | _STATE | {
     "violation": "largest constraint violation of the re-simulated answer (rate limit, bounds, terminal set, "
                  "regions; in the problem's units): 0 for a feasible answer",
     "message": "errors, the skip reason, solver warnings; `wrong: ...` first when the row disagrees with its "
-               "reference about feasibility, `engine: python (compiled: ...)` when `bnb` left its compiled "
-               "search; empty: nothing to say",
+               "reference about feasibility; empty: nothing to say",
 }
 _PEERS = {c: v for c, v in _OPEN.items() if c not in ("root_value", "root_gap")} | {
     "verdict": f"the answer checked against the exact reference: `agrees` (|gap| <= {AGREE_TOL:g}, or both "
