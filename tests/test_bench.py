@@ -501,3 +501,31 @@ def test_control_step_script_on_a_tiny_case(tmp_path):
     steps = pd.read_csv(tmp_path / "steps.csv", comment="#")
     assert len(steps) == 2 * 2 * 3 and (steps["method_us"] <= steps["step_us"] * (1 + 1e-9)).all()
     assert json.loads((tmp_path / "machine.json").read_text())["command"].startswith("python benchmarks/control_step.py")
+
+
+def test_a_failed_solver_probe_is_not_remembered(monkeypatch):
+    """The bnb label came out 'default' for every later row of a process after one probe had run
+    while a test made the search fail (CI, session 12): a failure must not be cached."""
+    from hybridmpc.bench import configs
+    from hybridmpc.errors import SolverError
+
+    class Failing:
+        def solve(self, *args, **kwargs):
+            raise SolverError("patched to fail")
+
+    configs._PROBED.pop(("bnb", None), None)
+    with monkeypatch.context() as m:
+        m.setattr(configs.examples, "seron2005", lambda N: Failing())
+        assert configs._probe_solver("bnb", None) == "default"
+    assert configs._probe_solver("bnb", None) == "hybridmpc-activeset"
+
+
+def test_ratios_without_a_baseline_keep_their_header():
+    from hybridmpc.bench.report import ratios
+
+    summary = pd.DataFrame({"suite": ["openloop"], "problem": ["seron2005"], "variant": ["exact"], "horizon": [2],
+                            "method": ["enumerate"], "solver": ["daqp"], "solve_time_median_s": [1e-3],
+                            "status": ["optimal"]})
+    table = ratios(summary)
+    assert table.empty and list(table.columns[:6]) == ["suite", "problem", "variant", "horizon", "method", "solver"]
+    assert "ratio" in table and "speedup" in table

@@ -145,6 +145,8 @@ def test_two_problems_write_the_problem_column(two_problems):
     assert set(refs["problem"]) == {"seron2005", "humanoid_walls"}
     summary = pd.read_csv(two_problems / "summary.csv")
     assert set(summary["problem"]) == {"seron2005", "humanoid_walls"}
+    ratios = (two_problems / "ratios.csv").read_text()
+    assert ratios.strip(), f"ratios.csv is empty; summary.csv:\n{summary.to_string()}"
     assert set(pd.read_csv(two_problems / "ratios.csv")["problem"]) == {"seron2005", "humanoid_walls"}
 
 

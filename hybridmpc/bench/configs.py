@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import difflib
 from dataclasses import dataclass, replace
-from functools import lru_cache
 from typing import Iterable
 
 from .. import examples
@@ -44,15 +43,26 @@ class MethodConfig:
         return f"{self.method}/{self.solver}" + (f":{self.formulation}" if self.formulation else "")
 
 
-@lru_cache(maxsize=64)
+#: The solver labels :func:`_probe_solver` found, by ``(method, solver)``: successes only.
+_PROBED: dict[tuple[str, str | None], str] = {}
+
+
 def _probe_solver(method: str, solver: str | None) -> str:
-    """The solver a method reports using, from one tiny solve (N = 2, the paper's state)."""
-    p = examples.seron2005(2)
-    try:
-        sol = p.solve(examples.SERON2005_X0, examples.SERON2005_U_PREV, method=method, solver=solver)
-    except HybridMPCError:
-        return solver or "default"
-    return str(sol.solver)
+    """The solver a method reports using, from one tiny solve (N = 2, the paper's state).
+
+    A probe that fails gives ``solver`` (or 'default') for this call only: it is not remembered,
+    so a transient failure (a solver patched in a test, an interrupted compile) does not relabel
+    every later row of the process.
+    """
+    key = (method, solver)
+    if key not in _PROBED:
+        p = examples.seron2005(2)
+        try:
+            sol = p.solve(examples.SERON2005_X0, examples.SERON2005_U_PREV, method=method, solver=solver)
+        except HybridMPCError:
+            return solver or "default"
+        _PROBED[key] = str(sol.solver)
+    return _PROBED[key]
 
 
 #: Methods benchmarked by default with each backend of their record (:attr:`Method.solvers`,

@@ -164,6 +164,10 @@ def summarize(df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+_RATIO_COLUMNS = ("suite", "problem", "variant", "horizon", "method", "solver", "solve_time_median_s", "baseline",
+                  "baseline_median_s", "ratio", "speedup")
+
+
 def ratios(summary: pd.DataFrame, baseline: Sequence[tuple[str, str]] = BASELINE) -> pd.DataFrame:
     """Median solve time of every configuration relative to a baseline in the same run.
 
@@ -195,7 +199,8 @@ def ratios(summary: pd.DataFrame, baseline: Sequence[tuple[str, str]] = BASELINE
                 row["formulation"] = r["formulation"]
             out.append(row | {"solve_time_median_s": t, "baseline": name, "baseline_median_s": b,
                               "ratio": t / b, "speedup": b / t if t and t > 0 else np.nan})
-    return pd.DataFrame(out)
+    # no baseline ran: the table is empty but keeps its header (a reader of the CSV gets the columns)
+    return pd.DataFrame(out, columns=None if out else list(_RATIO_COLUMNS))
 
 
 # ----------------------------------------------------------------------------------------------
