@@ -327,6 +327,26 @@ class MLDModel:
             cons.append(x[1:, s] == succ)
         return cons
 
+    def magnitudes(self, bigm: BigM) -> dict[str, np.ndarray]:
+        """How large each variable of the model can be at the state of ``bigm``, by variable name.
+
+        The largest ``|value|`` the reachable boxes of ``bigm`` allow: ``u`` (N, nu) and ``x``
+        (N + 1, nx), and in 'hull' the copies ``u_mode<i>`` and ``x_mode<i>`` (those of ``u`` and
+        of ``x``'s disaggregated columns). A column scaling for a solver whose tolerances are
+        absolute (method 'miqp' on SCIP, :mod:`hybridmpc.methods._scip`); the binaries, the soft
+        bounds' slacks and the solver's own auxiliary variables are not listed.
+        """
+        N, nu = self.hp.horizon, self.hp.nu
+        u = np.maximum(np.abs(np.reshape(bigm.u_lo, (N, nu))), np.abs(np.reshape(bigm.u_hi, (N, nu))))
+        x = np.maximum(np.abs(bigm.x_lo), np.abs(bigm.x_hi))
+        out = {"u": u, "x": x}
+        if self.formulation not in _BIGM:
+            for i in range(self.hp.system.n_modes):
+                out[f"u_mode{i + 1}"] = u
+                if self.hull_columns.size:
+                    out[f"x_mode{i + 1}"] = x[:N, self.hull_columns]
+        return out
+
     def set_state(self, theta: np.ndarray, bigm: BigM) -> None:
         """Set the parameters for ``theta = [u_{-1}; x_0]``: its big-M constants or its boxes."""
         hp = self.hp

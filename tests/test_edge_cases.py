@@ -423,7 +423,9 @@ def test_a_failed_rescaled_miqp_is_an_error_unless_the_cost_is_trusted(monkeypat
     calls.clear()
     monkeypatch.setattr(miqp, "RESCALE_TRUST", 1e-6)
     sol = make().solve(x0, u_prev, method="miqp")
-    assert sol.cost == pytest.approx(1e-8, rel=1e-6) and not sol.extra["rescaled"]
+    # the first answer kept: a sequence SCIP's tolerance cannot tell from the optimum 0 (measured
+    # 1e-8 through CVXPY's interface, 2e-8 on SCIP's own model; which one is the solver's choice)
+    assert 0.0 < sol.cost < 1e-7 and not sol.extra["rescaled"]
 
 
 def test_a_rescaled_miqp_keeps_to_the_time_limit(monkeypatch):
@@ -445,4 +447,4 @@ def test_a_rescaled_miqp_keeps_to_the_time_limit(monkeypatch):
 
     monkeypatch.setattr(miqp, "time", SimpleNamespace(perf_counter=clock))
     sol = make().solve(x0, u_prev, method="miqp", time_limit=60.0)
-    assert sol.status == "user_limit" and not sol.extra["rescaled"] and sol.cost == pytest.approx(1e-8, rel=1e-6)
+    assert sol.status == "user_limit" and not sol.extra["rescaled"] and 0.0 < sol.cost < 1e-7  # the first answer

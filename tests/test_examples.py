@@ -17,17 +17,13 @@ from hybridmpc import examples as ex
 REL, ABS = 1e-6, 1e-9
 #: Seconds one 'miqp' solve may take (default run, slow tier) before it counts as not proven optimal.
 MIQP_TIME_LIMIT = {"default": 3.0, "slow": 10.0}
-#: Problems on which SCIP finds the optimum at once but, from some states, does not prove it
-#: (gap 1e-9) within the limit, in any formulation (10^4-10^5 nodes at N = 3; its dual bound
-#: creeps up by outer approximation of the quadratic objective, spatially branching once every
-#: binary is fixed). The answer is still checked (feasible, never below the optimum) and the
-#: test is marked xfail instead of failing. On the other problems a time-out is a failure.
-#: ``coulomb_friction`` too, for all its 2^N sequences: 'bigm' at N = 3 from x0 = [-0.3326, -1.0188]
-#: (2e5 nodes in 30 s; 'bigm-lp' and 'hull' prove it in 475 and 23), 'bigm-lp' and 'hull' from others.
-#: ``two_mass_backlash`` too, from some states in one formulation or another: N = 3 from x0 = [0.0022, 0.7824,
-#: 0.5511] 'bigm' explores 3.4e4 nodes in 10 s ('bigm-lp' and 'hull' prove it in 2), from [-0.0703, 0.0626,
-#: 0.2367] 'hull' 2.4e4 ('bigm' 67, 'bigm-lp' 1).
-SCIP_UNPROVEN = {"humanoid_walls", "pendulum_wall", "ball_and_paddle", "coulomb_friction", "two_mass_backlash"}
+#: Problems on which SCIP may find the optimum but not prove it (gap 1e-9) within the limit: the
+#: answer is still checked (feasible, never below the optimum) and the test is marked xfail
+#: instead of failing; on the others a time-out is a failure. None since issue #25: humanoid_walls,
+#: pendulum_wall, ball_and_paddle, coulomb_friction and two_mass_backlash were here (1e4-2e5 nodes
+#: at N = 3 through CVXPY's SCIP interface, which passed the cost as nonconvex quadratics);
+#: 'miqp' now gives SCIP a convex model of its own (hybridmpc.methods._scip, tests/test_miqp_scip.py).
+SCIP_UNPROVEN: set[str] = set()
 
 
 def _box(rng, half):

@@ -25,20 +25,21 @@ ROOT = Path(__file__).resolve().parents[1]
 #: The commit the bench records in these tests (the tree's HEAD can move while they run).
 COMMIT = {"commit": "0000000000test", "dirty": False}
 
-# A `hybridmpc` process whose n-th SCIP solve (HMPC_SIGNAL_AT) writes HMPC_MARKER just before SCIP
-# starts, so that the test can send SIGINT while SCIP is solving; it records COMMIT as its commit.
+# A `hybridmpc` process whose n-th SCIP model (HMPC_SIGNAL_AT) writes HMPC_MARKER once built, just
+# before SCIP starts, so that the test can send SIGINT while SCIP is solving; it records COMMIT as its commit.
 SCIP_MARKER_HOOK = r'''
 import os, pathlib, sys
 import hybridmpc.bench.report
 hybridmpc.bench.report._git = lambda: {"commit": "0000000000test", "dirty": False}
-from cvxpy.reductions.solvers.conic_solvers import scip_conif
-_real, _calls = scip_conif.SCIP._solve, [0]
-def _solve(self, model, *args, **kwargs):
+from hybridmpc.methods import _scip
+_real, _calls = _scip._build, [0]
+def _build(*args, **kwargs):
+    built = _real(*args, **kwargs)
     _calls[0] += 1
     if _calls[0] == int(os.environ["HMPC_SIGNAL_AT"]):
         pathlib.Path(os.environ["HMPC_MARKER"]).write_text("SCIP is solving")
-    return _real(self, model, *args, **kwargs)
-scip_conif.SCIP._solve = _solve
+    return built
+_scip._build = _build
 from hybridmpc.cli import main
 sys.exit(main(sys.argv[1:]))
 '''
@@ -119,48 +120,35 @@ def test_a_controller_loop_stops_on_ctrl_c_instead_of_falling_back(monkeypatch):
     assert calls["n"] == 4  # stopped at the interrupted step, no fallback move for it
 
 
-def test_scip_interrupt_status_is_found_where_cvxpy_leaves_it():
-    """'userinterrupt' after a solve with an incumbent (solver_stats) or without one (the SolverError
-    CVXPY raises, whose frames hold SCIP's raw result): both become KeyboardInterrupt."""
-    import cvxpy as cp
+def test_scip_interrupt_status_becomes_keyboard_interrupt(monkeypatch):
+    """SCIP's status 'userinterrupt' (it caught Ctrl-C, ``misc/catchctrlc``) is raised as
+    KeyboardInterrupt, not returned as an answer."""
+    from hybridmpc.methods import _scip
 
-    from hybridmpc.methods import miqp
+    class Interrupted:
+        def setParams(self, params):
+            pass
 
-    class Stats:
-        extra_stats = {"scip_status": "userinterrupt"}
+        def optimize(self):
+            pass
 
-    class Solved:
-        solver_stats = Stats()
+        def getStatus(self):
+            return "userinterrupt"
 
+        def getNTotalNodes(self):
+            return 1
+
+    monkeypatch.setattr(_scip, "_build", lambda *args: (Interrupted(), None, None, None, None))
     with pytest.raises(KeyboardInterrupt, match="SCIP was interrupted"):
-        miqp._raise_if_interrupted("SCIP", Solved())
-    miqp._raise_if_interrupted("GUROBI", Solved())  # only SCIP reports it this way
-
-    # a real failed SCIP solve (time limit before any solution): CVXPY's frames hold SCIP's raw result
-    x = cp.Variable(8, integer=True)
-    A = np.random.default_rng(0).standard_normal((4, 8))
-    prob = cp.Problem(cp.Minimize(cp.sum_squares(x - 0.3)), [A @ x == 0.5])
-    with pytest.raises(cp.error.SolverError) as info:
-        prob.solve(solver="SCIP", scip_params={"limits/time": 0.0})
-    statuses = [v.get("scip_status") for frame in _frames(info.value) for v in frame.f_locals.values()
-                if isinstance(v, dict) and "scip_status" in v]
-    assert set(statuses) == {"timelimit"}, "CVXPY no longer keeps SCIP's status in its frames: see miqp._raise_if_interrupted"
-    miqp._raise_if_interrupted("SCIP", info.value)  # not an interrupt: nothing raised
-
-
-def _frames(exc: BaseException):
-    tb = exc.__traceback__
-    while tb is not None:
-        yield tb.tb_frame
-        tb = tb.tb_next
+        _scip.solve(None, None, scale=1.0, params={})
 
 
 def test_scip_leaves_sigint_alone_under_another_handler(monkeypatch):
-    from hybridmpc.methods import miqp
+    from hybridmpc.methods._miqp_solvers import scip_interrupt_params
 
-    assert miqp._scip_interrupt_params()["scip_params"]["misc/catchctrlc"] is True
+    assert scip_interrupt_params()["scip_params"]["misc/catchctrlc"] is True
     monkeypatch.setattr(signal, "getsignal", lambda sig: signal.SIG_IGN)  # e.g. a benchmark worker
-    assert miqp._scip_interrupt_params()["scip_params"]["misc/catchctrlc"] is False
+    assert scip_interrupt_params()["scip_params"]["misc/catchctrlc"] is False
 
 
 # ------------------------------------------------------------------------------------------------

@@ -1,10 +1,20 @@
-"""Methods layer, method 'miqp': the MLD model (:mod:`hybridmpc.mld`) solved as one MIQP through CVXPY.
+"""Methods layer, method 'miqp': the MLD model (:mod:`hybridmpc.mld`) solved as one MIQP.
 
 SCIP (shipped by the ``pyscipopt`` wheel, no licence) is the default; Gurobi, CPLEX, Xpress and
-MOSEK are used when named and installed. The relative and absolute MIP gaps are tightened to
-1e-9, and SCIP's feasibility tolerance to 1e-7, so that the answer is exact to about 1e-7
-relative: with SCIP's defaults, relative errors of 1e-5 were measured on states near the origin
-(small costs); at 1e-8 SCIP stalls on some states of the two-mode PWA example.
+MOSEK are used when named and installed, through CVXPY. SCIP gets a model of our own
+(:mod:`hybridmpc.methods._scip`: the cost's squares as convex constraints, the model scaled to
+order one), because CVXPY's SCIP interface passes the cost as second-order cones written as
+nonconvex quadratics, on which SCIP branched for minutes on problems of 81 mode sequences
+(issue #25; the measurements are in that module and in ``benchmarks/miqp_scip.py``). The cost
+is divided by an estimate of the optimum (:func:`_cost_estimate`) so that SCIP's absolute
+tolerances are relative to it (:data:`MIQP_SOLVERS` has its parameters). Over more than
+``_scip.SCIP_WARN_SEQUENCES`` mode sequences a solve without a time limit warns first.
+
+Whatever the solver, the answer is the exact QP of the mode sequence it picked (:func:`_polish`),
+re-simulated and checked by :func:`~hybridmpc.methods._common.finish`: the cost is exact
+whenever the solver's sequence is an optimal one (measured with SCIP: within 2e-15 of
+'enumerate', relative, on 110 states of the problem set and the cart of
+``tests/test_miqp_scip.py`` at N = 4), and otherwise within the gap of it.
 
 The model is written in one of :data:`hybridmpc.mld.FORMULATIONS` (``formulation=``: 'bigm', the
 default, 'bigm-lp' or 'hull'); each is built once per problem and cached. Two diagnostics of a
@@ -27,20 +37,13 @@ from ..mld import DEFAULT_FORMULATION, MLDModel, check_formulation, model
 from ..problem import HorizonProblem, Solution
 from ..qp import solve_qp
 from ..status import NAMES, OPTIMAL, USER_LIMIT
+from . import _scip
 from ._common import finish, raise_infeasible
+from ._miqp_solvers import MIQP_SOLVERS, Backend, installed_miqp_solvers, node_count, resolve_solver
+from ._scip import Answer as _Answer
 
 __all__ = ["solve_miqp", "prepare", "MIQP_SOLVERS", "DEFAULT_FORMULATIONS", "default_formulation",
            "installed_miqp_solvers", "model", "constants", "root_relaxation", "root_gap", "node_count"]
-
-#: MIQP solvers known to the library, the options that tighten their gap, and the pip extra.
-MIQP_SOLVERS = {
-    "SCIP": ({"scip_params": {"limits/gap": 1e-9, "limits/absgap": 1e-10, "numerics/feastol": 1e-7}},
-             "pyscipopt"),
-    "GUROBI": ({"MIPGap": 1e-9, "MIPGapAbs": 1e-10}, "gurobipy"),
-    "CPLEX": ({"cplex_params": {"mip.tolerances.mipgap": 1e-9, "mip.tolerances.absmipgap": 1e-10}}, "cplex"),
-    "XPRESS": ({"miprelstop": 1e-9, "mipabsstop": 1e-10}, "xpress"),
-    "MOSEK": ({"mosek_params": {"MSK_DPAR_MIO_TOL_REL_GAP": 1e-9, "MSK_DPAR_MIO_TOL_ABS_GAP": 1e-10}}, "mosek"),
-}
 
 #: The formulation each solver uses when none is named: 'bigm' everywhere (the formulation
 #: validated on the most data). Measured and rejected: SCIP on 'hull' with its aggregation (c-MIR)
@@ -50,119 +53,19 @@ MIQP_SOLVERS = {
 #: N = 3, and on Gurobi 20-25 % slower (benchmarks/formulations).
 DEFAULT_FORMULATIONS: dict[str, str] = {}
 
-_TIME_LIMIT = {
-    "SCIP": lambda t: {"scip_params": {"limits/time": t}},
-    "GUROBI": lambda t: {"TimeLimit": t},
-    "CPLEX": lambda t: {"cplex_params": {"timelimit": t}},
-    "XPRESS": lambda t: {"maxtime": -int(np.ceil(t))},
-    "MOSEK": lambda t: {"mosek_params": {"MSK_DPAR_OPTIMIZER_MAX_TIME": t}},
-}
-
-
-def installed_miqp_solvers() -> list[str]:
-    """The MIQP solvers of :data:`MIQP_SOLVERS` that CVXPY can use here."""
-    have = set(cp.installed_solvers())
-    return [s for s in MIQP_SOLVERS if s in have]
-
-
-def _resolve_solver(solver: str | None) -> str:
-    name = "SCIP" if solver is None else str(solver).upper()
-    if name not in MIQP_SOLVERS:
-        raise ModelError(f"solver: expected one of the MIQP solvers {sorted(MIQP_SOLVERS)}, got {solver!r}; "
-                         f"installed: {installed_miqp_solvers()}")
-    if name not in installed_miqp_solvers():
-        raise ModelError(f"solver: {name} is not installed (installed MIQP solvers: {installed_miqp_solvers()}); "
-                         f"`pip install {MIQP_SOLVERS[name][1]}` provides it")
-    return name
-
-
-def _merge(a: dict, b: dict) -> dict:
-    out = dict(a)
-    for k, v in b.items():
-        out[k] = {**out[k], **v} if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-    return out
-
-
-def _scip_interrupt_params() -> dict:
-    """SCIP's own Ctrl-C handling for this solve (interrupt handling, see :func:`_raise_if_interrupted`).
-
-    SCIP replaces the SIGINT handler while it solves. With Python's default handler in place it
-    may (``misc/catchctrlc``): SCIP then stops within milliseconds with status 'userinterrupt',
-    which :func:`_raise_if_interrupted` turns back into ``KeyboardInterrupt``. Under any other
-    handler (``SIG_IGN`` in benchmark workers, an application's own) SCIP leaves SIGINT alone.
-    """
-    import signal
-
-    return {"scip_params": {"misc/catchctrlc": signal.getsignal(signal.SIGINT) is signal.default_int_handler}}
-
-
-def _raise_if_interrupted(name: str, source) -> None:
-    """Raise ``KeyboardInterrupt`` when SCIP stopped on Ctrl-C (status 'userinterrupt').
-
-    ``source`` is the solved CVXPY problem (an incumbent was found: CVXPY reports
-    'optimal_inaccurate') or the ``cvxpy.error.SolverError`` CVXPY raised (none was: the raw
-    result, with SCIP's status, is a local of CVXPY's frames in the traceback).
-    """
-    if name != "SCIP":
-        return
-    statuses = []
-    if isinstance(source, BaseException):
-        tb = source.__traceback__
-        while tb is not None:
-            statuses += [v.get("scip_status") for v in tb.tb_frame.f_locals.values() if isinstance(v, dict)]
-            tb = tb.tb_next
-    else:
-        extra = getattr(getattr(source, "solver_stats", None), "extra_stats", None)
-        if isinstance(extra, dict):
-            statuses.append(extra.get("scip_status"))
-    if "userinterrupt" in statuses:
-        raise KeyboardInterrupt("SCIP was interrupted (Ctrl-C)") from (source if isinstance(source, BaseException)
-                                                                        else None)
-
-
 def default_formulation(solver: str | None = None) -> str:
     """The formulation ``solve_miqp`` uses for ``solver`` (default SCIP) when none is named."""
     return DEFAULT_FORMULATIONS.get("SCIP" if solver is None else str(solver).upper(), DEFAULT_FORMULATION)
 
 
 def prepare(problem: HorizonProblem, formulation: str | None = None) -> None:
-    """Build the MLD model of ``formulation`` (the default solver's when None) once; 'bigm-lp'
-    also builds the hull model's relaxation that its LP bounds come from."""
+    """Build the MLD model of ``formulation`` (the default solver's when None) once, with its
+    relaxation (SCIP's model and the cost estimate come from it); 'bigm-lp' also builds the hull
+    model's relaxation that its LP bounds come from."""
     formulation = default_formulation() if formulation is None else check_formulation(formulation)
-    model(problem, formulation)
+    _ = model(problem, formulation).relaxation
     if formulation == "bigm-lp":
         _ = model(problem, "hull").relaxation
-
-
-def node_count(solver: str, stats) -> float:
-    """The branch-and-bound node count of the last solve, from CVXPY's ``solver_stats``.
-
-    Parameters
-    ----------
-    solver : str
-        The CVXPY solver name.
-    stats : cvxpy.problems.problem.SolverStats
-
-    Returns
-    -------
-    float
-        SCIP: ``Model.getNTotalNodes()`` of the pyscipopt model that CVXPY keeps in
-        ``extra_stats["model"]`` (nodes of every run, restarts included; the root node counts,
-        so 1 means solved at the root). Gurobi: the model's ``NodeCount`` (CVXPY's
-        ``extra_stats`` is the gurobipy model; the root is not counted, 0 means solved at the
-        root). NaN for CPLEX and Xpress, whose CVXPY interfaces keep no solver object, and for
-        MOSEK, whose ``extra_stats`` holds iteration counts only (``num_iters`` adds the number
-        of relaxations to them), and whenever the count cannot be read.
-    """
-    extra = getattr(stats, "extra_stats", None)
-    try:
-        if solver == "SCIP" and isinstance(extra, dict) and "model" in extra:
-            return float(extra["model"].getNTotalNodes())
-        if solver == "GUROBI" and extra is not None:
-            return float(extra.NodeCount)
-    except Exception:  # a freed or foreign model object: no count, not an error
-        pass
-    return float("nan")
 
 
 def root_gap(cost: float, root_value: float) -> float:
@@ -251,14 +154,15 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
     -----
     ``extra`` carries the formulation, the big-M constants and boxes used
     (:class:`hybridmpc.bounds.BigM`), the native status, the solver's own objective value,
-    ``nodes`` (:func:`node_count`: SCIP and Gurobi; NaN for the others), ``rescaled`` (whether
-    the MIQP was solved again with its cost scaled to 1, below :data:`RESCALE_BELOW`) and, with ``root``,
-    ``root_value`` and ``root_gap = (cost - root_value) / max(|cost|, 1e-12)`` of the returned
-    cost (:func:`root_gap`).
+    ``nodes`` (:func:`node_count`: SCIP and Gurobi; NaN for the others), ``scale`` (the divisor
+    of the cost in the solver's model: SCIP's :func:`_cost_estimate`, 1 for the others),
+    ``rescaled`` (whether the MIQP was solved again with its cost scaled to 1, below
+    :data:`RESCALE_BELOW`, or on SCIP below :data:`RESCALE_OFF` times ``scale``) and, with ``root``, ``root_value`` and ``root_gap = (cost -
+    root_value) / max(|cost|, 1e-12)`` of the returned cost (:func:`root_gap`).
     """
     if not isinstance(root, (bool, np.bool_)):
         raise ModelError(f"root: expected True or False, got {root!r}")
-    name = _resolve_solver(solver)
+    name = resolve_solver(solver)
     formulation = check_formulation(default_formulation(name) if formulation is None else formulation)
     mld = model(problem, formulation)
     t0 = time.perf_counter()
@@ -266,37 +170,17 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
     if bigm.empty:
         raise_infeasible(problem, theta, "the rate limit and the terminal constraint leave no input box")
     _check_resolvable(problem, bigm, name)
-    mld.set_state(theta, bigm)
-    opts = MIQP_SOLVERS[name][0]
     if name == "SCIP":
-        opts = _merge(opts, _scip_interrupt_params())
-    if time_limit is not None:  # the limit is on the whole solve: the LP bounds' time is taken off it
-        opts = _merge(opts, _TIME_LIMIT[name](max(float(time_limit) - (time.perf_counter() - t0), 1e-3)))
-    try:
-        mld.problem.solve(solver=name, **opts)
-    except cp.error.SolverError as exc:
-        _raise_if_interrupted(name, exc)
-        raise SolverError(f"{name} failed on the MIQP at theta = {theta.tolist()}: {exc}") from exc
-    _raise_if_interrupted(name, mld.problem)
+        _scip.warn_if_slow(problem, time_limit)
+    mld.set_state(theta, bigm)
+    backend = Backend(name, mld, bigm, _cost_estimate(problem, theta, mld) if name == "SCIP" else 1.0)
+    limit = None if time_limit is None else max(float(time_limit) - (time.perf_counter() - t0), 1e-3)
+    # the limit is on the whole solve: the LP bounds' (and the estimate's) time is taken off it
+    first = backend.solve((), backend.scale, limit)
     elapsed = time.perf_counter() - t0
-    status = mld.problem.status
-    if status in _INFEASIBLE:  # the cost is bounded below: 'infeasible or unbounded' is infeasible
-        raise_infeasible(problem, theta, f"{name} reports the MIQP {status}")
-    if mld.u.value is None:
-        raise SolverError(f"{name} returned status {status!r} and no inputs at theta = {theta.tolist()}")
-    if status == cp.OPTIMAL:
-        out_status = NAMES[OPTIMAL]
-    elif status == cp.USER_LIMIT or (time_limit is not None and status == cp.OPTIMAL_INACCURATE
-                                     and elapsed >= 0.95 * time_limit):
-        # CVXPY reports SCIP's time limit with an incumbent as 'optimal_inaccurate'; the
-        # incumbent is still re-simulated and checked by `finish` below
-        out_status = NAMES[USER_LIMIT]
-    else:
-        raise SolverError(f"{name} returned status {status!r} at theta = {theta.tolist()}")
-    nodes = node_count(name, mld.problem.solver_stats)
-    sequence = np.argmax(mld.delta.value, axis=1)
-    inputs = np.asarray(mld.u.value, dtype=float)
-    objective = float(mld.problem.value)
+    _raise_unless_answered(first, problem, theta, name)
+    out_status = NAMES[OPTIMAL] if first.kind == "optimal" else NAMES[USER_LIMIT]
+    sequence, inputs, objective = first.sequence, first.inputs, first.objective
     t1 = time.perf_counter()
     polished = _polish(problem, theta, sequence) if polish else None
     excluded: list[tuple[int, ...]] = []
@@ -306,24 +190,26 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
         if len(excluded) > MAX_EXCLUDED:
             raise SolverError(f"{name}: {len(excluded)} mode sequences in a row were feasible only within the "
                               f"solver's tolerance at theta = {theta.tolist()}: {excluded}")
-        sequence, inputs, objective = _resolve_without(mld, excluded, name, opts, problem, theta)
+        sequence, inputs, objective = _resolve_without(backend, excluded, limit, problem, theta)
         polished = _polish(problem, theta, sequence)
     rescaled = None
-    if polish and out_status == NAMES[OPTIMAL] and mld.cost_scale is not None and 0.0 < objective < RESCALE_BELOW:
+    # the answer's own cost decides (the solver's objective can be below it by its tolerance, even 0)
+    cost = _cost(problem, theta, inputs if polished is None else polished) if polish else 0.0
+    if polish and out_status == NAMES[OPTIMAL] and backend.can_rescale and 0.0 < cost and (
+            cost < RESCALE_BELOW or (name == "SCIP" and cost < RESCALE_OFF * backend.scale)):
         left = None if time_limit is None else float(time_limit) - (time.perf_counter() - t0)
         if left is not None and left <= 0.0:
             out_status = NAMES[USER_LIMIT]  # no time left to vouch for a cost this small
         else:
-            again = opts if left is None else _merge(opts, _TIME_LIMIT[name](left))
-            rescaled = _rescaled(mld, name, again, problem, theta, objective, timed=left is not None)
+            rescaled = _rescaled(backend, problem, theta, cost, min(cost, objective), left)
         if rescaled == "user_limit":
             out_status, rescaled = NAMES[USER_LIMIT], None
-        elif rescaled is not None and rescaled[2] < _cost(problem, theta, inputs if polished is None else polished):
+        elif rescaled is not None and rescaled[2] < cost:
             sequence, polished, _, objective = rescaled
     elapsed += time.perf_counter() - t1
-    extra = {"formulation": formulation, "big_m": bigm, "native_status": status, "objective": objective,
-             "nodes": nodes, "polished": polished is not None, "unpolished_inputs": inputs,
-             "excluded_sequences": excluded, "rescaled": rescaled is not None}
+    extra = {"formulation": formulation, "big_m": bigm, "native_status": first.native, "objective": objective,
+             "nodes": first.nodes, "scale": backend.scale, "polished": polished is not None,
+             "unpolished_inputs": inputs, "excluded_sequences": excluded, "rescaled": rescaled is not None}
     sol = finish(problem, theta, inputs if polished is None else polished, sequence, method="miqp", solver=name,
                  status=out_status, solve_time=elapsed, n_sequences=problem.n_sequences, extra=extra)
     if root:
@@ -332,9 +218,65 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
     return sol
 
 
-#: Statuses of an infeasible MIQP (Gurobi reports 'infeasible_or_unbounded'; the cost (13) is
-#: bounded below, so it is infeasible).
-_INFEASIBLE = (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE, getattr(cp, "INFEASIBLE_OR_UNBOUNDED", "infeasible_or_unbounded"))
+def _raise_unless_answered(answer: _Answer, problem: HorizonProblem, theta: np.ndarray, name: str) -> None:
+    """Raise for an answer without a usable sequence: infeasible, a failure, no solution in time."""
+    if answer.kind == "infeasible":  # the cost is bounded below: 'infeasible or unbounded' is infeasible
+        raise_infeasible(problem, theta, f"{name} reports the MIQP {answer.native}")
+    if answer.kind == "failed":
+        raise SolverError(f"{name} failed on the MIQP at theta = {theta.tolist()}: {answer.native}; "
+                          f"'enumerate' and 'bnb' solve the same problem without it")
+
+
+def _resolve_without(backend: Backend, excluded: list[tuple[int, ...]], limit: float | None,
+                     problem: HorizonProblem, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Re-solve the MIQP with no-good cuts ``sum_j delta[j, s_j] <= N - 1`` for each excluded sequence.
+
+    Used when the solver's sequence is infeasible in its exact QP (16)-(17) and its inputs violate
+    the constraints by more than DAQP's tolerance: the solver leaned on its feasibility tolerance
+    (SCIP: 1e-7), and a problem infeasible by less than that, or a cheaper sequence infeasible by
+    less than that, would otherwise come back as 'optimal'. Rare; through CVXPY each re-solve
+    compiles a new problem (the cuts change its structure). Returns the new sequence, inputs and
+    objective.
+    """
+    name = backend.name
+    answer = backend.solve(tuple(excluded), backend.scale, limit)
+    if answer.kind == "infeasible":
+        raise_infeasible(problem, theta, f"{name}'s mode sequences {excluded} meet the constraints only within its "
+                                         f"feasibility tolerance, and none other is feasible")
+    if answer.kind != "optimal":
+        raise SolverError(f"{name} returned status {answer.native!r} with {len(excluded)} sequences excluded")
+    return answer.sequence, answer.inputs, answer.objective
+
+
+def _cost_estimate(problem: HorizonProblem, theta: np.ndarray, mld: MLDModel) -> float:
+    """An estimate of the optimal cost (13) at ``theta``, from below: the divisor of the cost in SCIP's model.
+
+    The value of the continuous relaxation (Clarabel, a few ms), a lower bound on the optimum, or
+    1e-3 times the cost of the sequence it points to (its ``delta`` rounded to the largest entry
+    per stage; that sequence's exact QP, an upper bound) where that is larger: the cost divided
+    by it is then between 1 and 1e3 at the optimum (unless that sequence costs more than 1e3
+    times the optimum). Measured on the problem set at N = 4 with the cost divided by ``F`` times
+    the optimum (5 states each, benchmarks/miqp_scip.py --oracle-scale F): every state optimal
+    and exact for ``F`` from 1e-4 to 20, SCIP's own objective within 9e-7 of the optimum
+    (relative) for ``F`` from 1e-3 to 0.03, 1.8e-6 at 1e-4 and 3.5e-6 at 20: an estimate from
+    above is worse than one from below (:data:`RESCALE_OFF`). An estimate below
+    :data:`RESCALE_BELOW` (or none) gives 1: a cost that small is solved at scale 1 first and
+    then at its own (:func:`_rescaled`).
+    """
+    relaxed = mld.relaxation
+    try:
+        relaxed.solve(solver="CLARABEL")
+    except cp.error.SolverError:
+        return 1.0
+    if relaxed.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+        return 1.0
+    estimate = float(relaxed.value)
+    delta = next(v for v in relaxed.variables() if v.name() == "delta").value
+    planned = _sequence_qp(problem, theta, np.argmax(delta, axis=1)) if delta is not None else None
+    if planned is not None:
+        estimate = max(estimate, 1e-3 * planned[1])
+    return estimate if np.isfinite(estimate) and estimate >= RESCALE_BELOW else 1.0
+
 
 #: The largest big-M constant (or box width of 'hull'), in the working unit of the solve, that
 #: the MIQP solvers' feasibility tolerances (1e-7 .. 1e-6) can resolve: beyond it a constraint
@@ -373,12 +315,19 @@ def _strictly_feasible(problem: HorizonProblem, theta: np.ndarray, inputs: np.nd
     return ev.violation <= 1e-3 * problem.feasibility_tol(theta[1:], theta[0])
 
 
-#: Below this optimal cost (13) (in the working unit) the MIQP is solved again with its cost
+#: Below this cost (13) of its answer (in the working unit) the MIQP is solved again with its cost
 #: scaled to 1 at the answer (:func:`_rescaled`): the solvers' absolute tolerances (SCIP's
-#: feasibility tolerance 1e-7 holds on CVXPY's epigraph of the cost too) are then relative to the
+#: feasibility tolerance 1e-7 holds on the cost's constraint too) are then relative to the
 #: cost. Measured: Q = 0, r = 1e-3, u_(-1) on the rate limit (tests/test_edge_cases.py): SCIP
-#: 'optimal' at 1e-8 where 0 is reachable; with the cost times 1e2 or more it finds 0.
+#: 'optimal' at 1e-8 (through CVXPY; 2e-8 on its own model, objective 0) where 0 is reachable;
+#: with the cost times 1e2 or more it finds 0.
 RESCALE_BELOW = 1e-4
+#: On SCIP, also below this fraction of the estimate its cost was divided by
+#: (:func:`_cost_estimate`): the estimate was too large, and SCIP's objective (to its tolerance
+#: 1e-7 absolute at the scale of the estimate) could not tell the answer from others close to it.
+#: Measured with the cost divided by 20 times the optimum (benchmarks/miqp_scip.py --oracle-scale
+#: 20): SCIP's objective up to 3.5e-6 off the optimum (relative), 9e-7 at 1e-3 to 0.03 times it.
+RESCALE_OFF = 0.05
 #: The largest factor of that re-solve (SCIP refuses the data of a cost times 1e17: 'error in
 #: input data'); a first answer below ``1 / MAX_RESCALE`` (1e-8) is scaled to
 #: ``objective * MAX_RESCALE`` (below 1) rather than to 1.
@@ -393,79 +342,46 @@ def _cost(problem: HorizonProblem, theta: np.ndarray, inputs: np.ndarray) -> flo
     return float(problem.evaluate_theta(theta, inputs).cost)
 
 
-def _rescaled(mld: MLDModel, name: str, opts: dict, problem: HorizonProblem, theta: np.ndarray,
-              objective: float, timed: bool = False) -> tuple[np.ndarray, np.ndarray, float, float] | str | None:
-    """The MIQP solved again with its cost times ``min(1 / objective, MAX_RESCALE)`` (the first
-    answer's cost then 1).
+def _rescaled(backend: Backend, problem: HorizonProblem, theta: np.ndarray, cost: float, objective: float,
+              left: float | None) -> tuple[np.ndarray, np.ndarray, float, float] | str | None:
+    """The MIQP solved again with its cost divided by ``max(objective, 1 / MAX_RESCALE)``: the first
+    answer's ``cost``, or the solver's objective where that is smaller (by its tolerance, down to
+    0), then 1.
 
     Returns the new answer's sequence, its polished inputs, their cost (13) and the solver's
-    objective in the cost's own scale, or None where the re-solve fails (an error, another status,
-    or a sequence without a feasible QP) and the first answer's cost is below
-    :data:`RESCALE_TRUST` (it stands), or ``'user_limit'`` where a ``timed`` re-solve (``opts``
-    holding what is left of the time limit) stopped without a proven optimum (the first answer
-    then stands as 'user_limit').
+    objective, or None where the re-solve fails (an error, another status, or a sequence without
+    a feasible QP) and the first answer's cost is below :data:`RESCALE_TRUST` (it stands), or
+    ``'user_limit'`` where a re-solve under a time limit (``left``: what is left of it, None
+    without one) stopped without a proven optimum (the first answer then stands as 'user_limit').
 
     Raises
     ------
     SolverError
         Where the re-solve fails and the first answer's cost is not below :data:`RESCALE_TRUST`.
     """
-    scale = min(1.0 / objective, MAX_RESCALE)
-    mld.cost_scale.value = scale
-    failure = None
-    try:
-        mld.problem.solve(solver=name, **opts)
-    except Exception as exc:  # a solver's own errors too (SCIP: 'error in input data')
-        _raise_if_interrupted(name, exc)
-        failure = f"{type(exc).__name__}: {exc}"
-    finally:
-        mld.cost_scale.value = 1.0
+    scale = max(objective, 1.0 / MAX_RESCALE)
+    answer = backend.solve((), scale, left)
     sequence = polished = None
-    if failure is None:
-        _raise_if_interrupted(name, mld.problem)
-        if mld.problem.status != cp.OPTIMAL or mld.delta.value is None:
-            failure = f"status {mld.problem.status!r}"
-        else:
-            sequence = np.argmax(mld.delta.value, axis=1)
-            polished = _polish(problem, theta, sequence)
-            if polished is None:
-                failure = f"its mode sequence {(sequence + 1).tolist()} has no feasible QP"
+    failure = None
+    if answer.kind == "failed":
+        failure = answer.native
+    elif answer.kind != "optimal":
+        failure = f"status {answer.native!r}"
+    else:
+        sequence = answer.sequence
+        polished = _polish(problem, theta, sequence)
+        if polished is None:
+            failure = f"its mode sequence {(sequence + 1).tolist()} has no feasible QP"
     if failure is not None:
-        if objective < RESCALE_TRUST:
+        if cost < RESCALE_TRUST:
             return None
-        if timed and mld.problem.status in (cp.USER_LIMIT, cp.OPTIMAL_INACCURATE):
+        if left is not None and (answer.kind == "user_limit" or answer.timed_out):
             return "user_limit"
-        raise SolverError(f"{name}: the MIQP's optimal cost {objective:.3g} is small enough for the solver's "
-                          f"absolute tolerances, and its re-solve with the cost times {scale:.3g} failed "
+        raise SolverError(f"{backend.name}: the MIQP's optimal cost {cost:.3g} is small enough for the solver's "
+                          f"absolute tolerances at the scale it was solved at ({backend.scale:.3g}), and its "
+                          f"re-solve with the cost times {1.0 / scale:.3g} failed "
                           f"({failure}) at theta = {theta.tolist()}; use 'enumerate' or 'bnb'")
-    return sequence, polished, _cost(problem, theta, polished), float(mld.problem.value) / scale
-
-
-def _resolve_without(mld: MLDModel, excluded: list[tuple[int, ...]], name: str, opts: dict,
-                     problem: HorizonProblem, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Re-solve the MIQP with no-good cuts ``sum_j delta[j, s_j] <= N - 1`` for each excluded sequence.
-
-    Used when the solver's sequence is infeasible in its exact QP (16)-(17) and its inputs violate
-    the constraints by more than DAQP's tolerance: the solver leaned on its feasibility tolerance
-    (SCIP: 1e-7), and a problem infeasible by less than that, or a cheaper sequence infeasible by
-    less than that, would otherwise come back as 'optimal'. Rare; each re-solve compiles a new
-    CVXPY problem (the cuts change its structure). Returns the new sequence, inputs and objective.
-    """
-    N = problem.horizon
-    cuts = [cp.sum(cp.hstack([mld.delta[j, s - 1] for j, s in enumerate(seq)])) <= N - 1 for seq in excluded]
-    cut_problem = cp.Problem(mld.problem.objective, mld.problem.constraints + cuts)
-    try:
-        cut_problem.solve(solver=name, **opts)
-    except cp.error.SolverError as exc:
-        _raise_if_interrupted(name, exc)
-        raise SolverError(f"{name} failed on the MIQP with {len(excluded)} sequences excluded: {exc}") from exc
-    _raise_if_interrupted(name, cut_problem)
-    if cut_problem.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
-        raise_infeasible(problem, theta, f"{name}'s mode sequences {excluded} meet the constraints only within its "
-                                         f"feasibility tolerance, and none other is feasible")
-    if cut_problem.status != cp.OPTIMAL or mld.u.value is None:
-        raise SolverError(f"{name} returned status {cut_problem.status!r} with {len(excluded)} sequences excluded")
-    return (np.argmax(mld.delta.value, axis=1), np.asarray(mld.u.value, dtype=float), float(cut_problem.value))
+    return sequence, polished, _cost(problem, theta, polished), answer.objective
 
 
 def _polish(problem: HorizonProblem, theta: np.ndarray, sequence) -> np.ndarray | None:
@@ -477,8 +393,14 @@ def _polish(problem: HorizonProblem, theta: np.ndarray, sequence) -> np.ndarray 
     answer leaned on its tolerance; unless its inputs are feasible to 1e-9 anyway, the sequence
     is then excluded and the MIQP solved again (:func:`_resolve_without`).
     """
+    out = _sequence_qp(problem, theta, sequence)
+    return None if out is None else out[0]
+
+
+def _sequence_qp(problem: HorizonProblem, theta: np.ndarray, sequence) -> tuple[np.ndarray, float] | None:
+    """The inputs and the planned cost of ``sequence``'s (0-based) condensed QP; None when infeasible."""
     qp = condenser(problem).qp(tuple(int(s) for s in sequence))
     if not qp.admits(theta):
         return None
     res = solve_qp(qp.H, qp.linear_term(theta), qp.L, qp.rhs(theta), solver="daqp")
-    return qp.inputs(res.w, theta) if res.status == NAMES[OPTIMAL] else None
+    return (qp.inputs(res.w, theta), qp.value(res.w, theta)) if res.status == NAMES[OPTIMAL] else None
