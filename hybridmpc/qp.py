@@ -38,7 +38,37 @@ def _value(H, f, w) -> float:
     return float(0.5 * w @ H @ w + f @ w)
 
 
+#: A Clarabel answer whose largest entry is below this is solved again in the variables ``w / s``
+#: (:func:`_clarabel`).
+SMALL_ANSWER = 1.0 / 64.0
+
+
 def _clarabel(H, f, L, rhs, time_limit):
+    """Clarabel, and again at the answer's own scale where that is small.
+
+    Clarabel's gap tolerances are absolute as well as relative: a QP whose answer is of size
+    ``s`` has a value of size ``s^2``, and below ``s`` of about 1e-4 the absolute test (1e-9)
+    passes early. Measured on the two-mode example of notebooks/03 at a state of 6e-5 (a cost of
+    4.8e-9): 'enumerate' picked a sequence 4.4e-4 (relative) above the optimum that DAQP, 'bnb'
+    and 'miqp' found. So an answer whose largest entry is below :data:`SMALL_ANSWER` is solved
+    again in ``y = w / s`` (``s`` that entry as a power of two: ``min 1/2 y'Hy + (f/s)'y`` subject
+    to ``(s L) y <= rhs``, the same QP divided by ``s^2``), where the tests are relative to it.
+    """
+    first = _clarabel_once(H, f, L, rhs, time_limit)
+    if first.w is None or first.w.size == 0:
+        return first
+    size = float(np.max(np.abs(first.w)))
+    if not 0.0 < size < SMALL_ANSWER:
+        return first
+    s = float(np.exp2(np.round(np.log2(size))))
+    again = _clarabel_once(H, f / s, s * L, rhs, time_limit)
+    if again.status != _OPTIMAL:  # the first answer stands
+        return first
+    w = s * again.w
+    return QPResult(_OPTIMAL, w, _value(H, f, w))
+
+
+def _clarabel_once(H, f, L, rhs, time_limit):
     import clarabel
 
     settings = clarabel.DefaultSettings()

@@ -448,3 +448,41 @@ def test_a_rescaled_miqp_keeps_to_the_time_limit(monkeypatch):
     monkeypatch.setattr(miqp, "time", SimpleNamespace(perf_counter=clock))
     sol = make().solve(x0, u_prev, method="miqp", time_limit=60.0)
     assert sol.status == "user_limit" and not sol.extra["rescaled"] and 0.0 < sol.cost < 1e-7  # the first answer
+
+
+# ------------------------------------------------------------------------------------------------
+# small answers: Clarabel's absolute tolerance
+# ------------------------------------------------------------------------------------------------
+def _rotations(horizon: int = 4) -> hm.HorizonProblem:
+    """The two-mode example of notebooks/03 (rotations by +-pi/3, x1 = 0 between them)."""
+    def rot(a):
+        return 0.8 * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+
+    B = np.array([0.0, 1.0])
+    modes = [hm.PWAMode(rot(np.pi / 3), B, np.zeros(2), [[-1.0, 0.0]], [0.0], [0.0]),
+             hm.PWAMode(rot(-np.pi / 3), B, np.zeros(2), [[1.0, 0.0]], [0.0], [0.0])]
+    return hm.HorizonProblem(hm.PWASystem(modes), horizon, np.eye(2), 0.1, rate_limit=1.0, input_bounds=(-1, 1), P=0)
+
+
+def test_a_small_answer_is_exact_with_clarabel():
+    """The notebook's closed loop at step 5 (a state of 6e-5, a cost of 4.8e-9): 'enumerate' with
+    Clarabel returned a sequence 4.4e-4 above the optimum as 'optimal' (Clarabel's absolute gap
+    test passed early); it now solves small answers again at their own scale (qp.SMALL_ANSWER)."""
+    problem = _rotations()
+    x0, u_prev = np.array([6.104457435821064e-05, 2.768398453454994e-05]), -0.00026012465575593656
+    ref = problem.solve(x0, u_prev, method="enumerate", solver="daqp")
+    sol = problem.solve(x0, u_prev, method="enumerate", solver="clarabel")
+    assert sol.modes.tolist() == ref.modes.tolist() == [1, 1, 2, 1]
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-9)
+    assert problem.solve(x0, u_prev, method="bnb").cost == pytest.approx(ref.cost, rel=1e-9)
+
+
+@pytest.mark.parametrize("k", [2, 3, 4, 5, 6])
+def test_states_down_to_1e_6_give_the_same_optimum_from_both_qp_solvers(k):
+    problem = _rotations()
+    rng = np.random.default_rng(k)
+    for _ in range(3):
+        x0, u_prev = rng.uniform(-1, 1, 2) * 10.0 ** -k, float(rng.uniform(-1, 1)) * 10.0 ** -k
+        ref = problem.solve(x0, u_prev, method="enumerate", solver="daqp")
+        sol = problem.solve(x0, u_prev, method="enumerate", solver="clarabel")
+        assert sol.cost == pytest.approx(ref.cost, rel=1e-7), (x0, u_prev)

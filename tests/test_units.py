@@ -76,9 +76,10 @@ def test_solutions_come_back_in_the_callers_units():
 def test_unscaled_interior_point_qps_are_wrong_and_the_library_recovers():
     """Why the unit (and enumeration's DAQP polish) exist: at data scale 1e-4 Clarabel's absolute
     tolerances stop the sequence QPs early (measured: relative cost errors of 3e-5 .. 7e-4); the
-    working unit makes them exact, and without it (unit=None) the polish of the winner does."""
+    working unit makes them exact, and without it (unit=None) the polish of the winner does (and
+    ``solve_qp`` itself, which solves a small answer again at its own scale)."""
     from hybridmpc.condense import condenser
-    from hybridmpc.qp import solve_qp
+    from hybridmpc.qp import _clarabel_once, solve_qp
 
     s = 1e-4
     make = lambda unit: hm.HorizonProblem(  # noqa: E731
@@ -93,8 +94,12 @@ def test_unscaled_interior_point_qps_are_wrong_and_the_library_recovers():
     assert raw.cost == pytest.approx(exact, rel=1e-8) and raw.extra["polished"]
     qp = condenser(raw_problem).qp(tuple(raw.modes - 1))
     theta = raw_problem.theta(x0, u_prev)
-    res = solve_qp(qp.H, qp.linear_term(theta), qp.L, qp.rhs(theta), solver="clarabel")
-    assert abs(res.value + qp.offset(theta) - exact) / exact > 1e-6  # Clarabel alone, at scale 1e-4
+    data = qp.H, qp.linear_term(theta), qp.L, qp.rhs(theta)
+    once = _clarabel_once(*data, None)
+    assert abs(once.value + qp.offset(theta) - exact) / exact > 1e-6  # one Clarabel solve, at scale 1e-4
+    # solve_qp solves an answer that small again at its own scale (qp.SMALL_ANSWER): exact
+    res = solve_qp(*data, solver="clarabel")
+    assert abs(res.value + qp.offset(theta) - exact) / exact < 1e-9
 
 
 def test_infeasible_in_scaled_units_names_the_callers_state():
