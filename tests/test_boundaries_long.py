@@ -126,6 +126,7 @@ def _check(problem, x0, u_prev, methods):
             costs.append(np.inf)
             continue
         check_followed(problem, sol)
+        assert sol.status in ("optimal", "feasible"), (method, sol.status)  # miqp proves it within 10 s too
         assert closed * (1 - 1e-7) - 1e-9 <= sol.cost <= strict * (1 + 1e-6) + 1e-9, (method, closed, strict)
         if sol.status == "optimal":
             assert sol.cost <= closed * (1 + 2e-6) + 1e-9, (method, sol.cost, closed)
@@ -163,15 +164,15 @@ def test_random_discontinuous_long_horizons(nu, n_modes, horizon, terminal):
 @pytest.mark.parametrize("seed", range(30))
 def test_random_discontinuous_long_sweep(seed):
     """1-3 inputs, 2-4 modes, N = 1..10 (at most about 1000 leaves for the oracle), with and without
-    the terminal equality; enumerate, bnb and miqp (with a time limit: an unproven answer is
-    checked as feasible, not as optimal). enumerate and bnb: 30 seeds x 2 states pass in 27 s."""
+    the terminal equality; enumerate, bnb and miqp (SCIP, each solve proven within a time limit of
+    10 s). 30 seeds x 2 states: 76 s on 2 workers (enumerate and bnb alone: 27 s)."""
     rng = np.random.default_rng(9000 + seed)
     n_modes = int(rng.integers(2, 5))
     horizon = int(rng.integers(1, {2: 11, 3: 7, 4: 6}[n_modes]))
     nu = int(rng.integers(1, 4))
     problem = random_discontinuous(rng, nu=nu, n_modes=n_modes, horizon=horizon,
                                    terminal=bool(rng.integers(0, 2)), soft=False)
-    methods = ("enumerate", "bnb", "miqp") if n_modes ** horizon <= 256 else ("enumerate", "bnb")
+    methods = ("enumerate", "bnb", "miqp")
     for _ in range(2):
         x0, u = rng.uniform(-1, 1, 2), rng.uniform(-0.5, 0.5, nu)
         _check(problem, x0, u if nu > 1 else float(u[0]), methods)
