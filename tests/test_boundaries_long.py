@@ -20,18 +20,23 @@ from hybridmpc.systems import BOUNDARY_MARGIN
 from test_boundaries import check_followed, oracle, random_discontinuous
 
 
-def _stacked_qp(problem, x0, u_prev, seq, margin):
+def _stacked_qp(problem, x0, u_prev, seq, margin, xr=None, ur=None):
     """``min 1/2 v'Hv + f'v + const`` over ``v = [u_0 .. u_{k-1}, x_1 .. x_k]`` for the prefix ``seq``
-    (k stages; the terminal cost and constraint only when k = N): ``(H, f, const, A, lo, hi, sense)``."""
+    (k stages; the terminal cost and constraint only when k = N): ``(H, f, const, A, lo, hi, sense)``.
+    ``xr`` (N + 1, nx) and ``ur`` (N, nu): references (zero when None), the cost
+    ``sum (x_j - xr_j)'Q(x_j - xr_j) + (u_j - ur_j)'R(u_j - ur_j) + (x_N - xr_N)'P(x_N - xr_N)``."""
     sys, N, nx, nu = problem.system, problem.horizon, problem.nx, problem.nu
+    xr = np.zeros((N + 1, nx)) if xr is None else xr
+    ur = np.zeros((N, nu)) if ur is None else ur
     k = len(seq)
     nv = k * (nu + nx)
     iu = lambda j: slice(j * nu, (j + 1) * nu)  # noqa: E731
     ix = lambda j: slice(k * nu + (j - 1) * nx, k * nu + j * nx)  # x_j, j >= 1  # noqa: E731
     weights = [problem.Rm] * k + [problem.Q] * (k - 1) + [problem.P if k == N else problem.Q]
     H = 2.0 * scipy.linalg.block_diag(*weights)
-    f = np.zeros(nv)
-    const = float(x0 @ problem.Q @ x0)
+    target = np.concatenate([ur[:k].ravel(), xr[1:k + 1].ravel()])
+    f = -H @ target  # (v - target)' W (v - target) = 1/2 v'Hv - (H target)'v + target' W target
+    const = float(0.5 * target @ H @ target + (x0 - xr[0]) @ problem.Q @ (x0 - xr[0]))
     rows, lo, hi, sense = [], [], [], []
 
     def add(row, a, b, eq=False):
@@ -82,25 +87,26 @@ def _stacked_qp(problem, x0, u_prev, seq, margin):
     return H, f, const, np.array(rows), clip(lo), clip(hi), np.array(sense, dtype=np.intc)
 
 
-def _prefix_value(problem, x0, u_prev, seq, margin):
+def _prefix_value(problem, x0, u_prev, seq, margin, xr=None, ur=None):
     import daqp
 
-    H, f, const, A, lo, hi, sense = _stacked_qp(problem, x0, u_prev, seq, margin)
+    H, f, const, A, lo, hi, sense = _stacked_qp(problem, x0, u_prev, seq, margin, xr, ur)
     x, fval, flag, _ = daqp.solve(H, f, A, hi, lo, sense, primal_tol=1e-10)
     if flag not in (1, 2):
         return np.inf
     return float(fval) + const
 
 
-def oracle_search(problem, x0, u_prev, margin: float = 0.0) -> float:
+def oracle_search(problem, x0, u_prev, margin: float = 0.0, xr=None, ur=None) -> float:
     """The optimum of (13) over mode sequences on the closed regions (or with every jump row
-    tightened by ``margin |a|``), by depth-first search with prefix bounds; inf if infeasible."""
+    tightened by ``margin |a|``), by depth-first search with prefix bounds; inf if infeasible.
+    ``xr``, ``ur``: per-stage references of a tracking problem (:func:`_stacked_qp`)."""
     x0 = np.asarray(x0, dtype=float)
     best = [np.inf]
     N, n_modes = problem.horizon, problem.system.n_modes
 
     def visit(seq):
-        value = _prefix_value(problem, x0, u_prev, seq, margin)
+        value = _prefix_value(problem, x0, u_prev, seq, margin, xr, ur)
         if value >= best[0] * (1 - 1e-9):
             return
         if len(seq) == N:
@@ -114,13 +120,22 @@ def oracle_search(problem, x0, u_prev, margin: float = 0.0) -> float:
     return best[0]
 
 
-def _check(problem, x0, u_prev, methods):
-    closed = oracle_search(problem, x0, u_prev)
-    strict = oracle_search(problem, x0, u_prev, BOUNDARY_MARGIN)
+def _check(problem, x0, u_prev, methods, x_ref=None, u_ref=None):
+    """Every method against the oracle; with constant references ``x_ref`` (nx,), ``u_ref`` (nu,)
+    the problem is solved as a tracking problem."""
+    refs = {}
+    xr = ur = None
+    if x_ref is not None:
+        N = problem.horizon
+        refs = dict(x_ref=x_ref, u_ref=u_ref if problem.nu > 1 else float(u_ref[0]))
+        xr, ur = np.tile(x_ref, (N + 1, 1)), np.tile(u_ref, (N, 1))
+    closed = oracle_search(problem, x0, u_prev, 0.0, xr, ur)
+    strict = oracle_search(problem, x0, u_prev, BOUNDARY_MARGIN, xr, ur)
     costs = []
     for method in methods:
         try:
-            sol = problem.solve(x0, u_prev, method=method, **({"time_limit": 10.0} if method == "miqp" else {}))
+            sol = problem.solve(x0, u_prev, method=method, **refs,
+                                **({"time_limit": 10.0} if method == "miqp" else {}))
         except InfeasibleError:
             assert strict == np.inf, (method, closed, strict)
             costs.append(np.inf)
@@ -148,23 +163,31 @@ def test_the_search_oracle_equals_the_cvxpy_oracle():
             for margin in (0.0, BOUNDARY_MARGIN):
                 a, b = oracle_search(problem, x0, u_prev, margin), oracle(problem, x0, u_prev, margin)
                 assert a == pytest.approx(b, rel=1e-6, abs=1e-9) or a == b == np.inf
+            r = rng.uniform(-0.5, 0.5, 2)  # a state reference (the CVXPY oracle has no input reference)
+            N = problem.horizon
+            a = oracle_search(problem, x0, u_prev, 0.0, np.tile(r, (N + 1, 1)), np.zeros((N, problem.nu)))
+            b = oracle(problem, x0, u_prev, 0.0, x_ref=r)
+            assert a == pytest.approx(b, rel=1e-6, abs=1e-9) or a == b == np.inf
 
 
-@pytest.mark.parametrize("nu, n_modes, horizon, terminal", [(1, 2, 6, False), (2, 2, 10, True)])
-def test_random_discontinuous_long_horizons(nu, n_modes, horizon, terminal):
+@pytest.mark.parametrize("nu, n_modes, horizon, terminal, tracking",
+                         [(1, 2, 6, False, False), (2, 2, 10, True, False), (2, 3, 5, False, True)])
+def test_random_discontinuous_long_horizons(nu, n_modes, horizon, terminal, tracking):
     rng = np.random.default_rng(300 + horizon)
     problem = random_discontinuous(rng, nu=nu, n_modes=n_modes, horizon=horizon, terminal=terminal, soft=False)
     assert not problem.system.continuous
     for _ in range(2):
         x0, u = rng.uniform(-1, 1, 2), rng.uniform(-0.5, 0.5, nu)
-        _check(problem, x0, u if nu > 1 else float(u[0]), ("enumerate", "bnb"))
+        refs = dict(x_ref=rng.uniform(-0.5, 0.5, 2), u_ref=rng.uniform(-0.3, 0.3, nu)) if tracking else {}
+        _check(problem, x0, u if nu > 1 else float(u[0]), ("enumerate", "bnb", "miqp") if tracking else
+               ("enumerate", "bnb"), **refs)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", range(30))
 def test_random_discontinuous_long_sweep(seed):
     """1-3 inputs, 2-4 modes, N = 1..10 (at most about 1000 leaves for the oracle), with and without
-    the terminal equality; enumerate, bnb and miqp (SCIP, each solve proven within a time limit of
+    the terminal equality, half of them tracking constant references; enumerate, bnb and miqp (SCIP, each solve proven within a time limit of
     10 s). 30 seeds x 2 states: 76 s on 2 workers (enumerate and bnb alone: 27 s)."""
     rng = np.random.default_rng(9000 + seed)
     n_modes = int(rng.integers(2, 5))
@@ -173,6 +196,8 @@ def test_random_discontinuous_long_sweep(seed):
     problem = random_discontinuous(rng, nu=nu, n_modes=n_modes, horizon=horizon,
                                    terminal=bool(rng.integers(0, 2)), soft=False)
     methods = ("enumerate", "bnb", "miqp")
+    tracking = bool(rng.integers(0, 2))
     for _ in range(2):
         x0, u = rng.uniform(-1, 1, 2), rng.uniform(-0.5, 0.5, nu)
-        _check(problem, x0, u if nu > 1 else float(u[0]), methods)
+        refs = dict(x_ref=rng.uniform(-0.5, 0.5, 2), u_ref=rng.uniform(-0.3, 0.3, nu)) if tracking else {}
+        _check(problem, x0, u if nu > 1 else float(u[0]), methods, **refs)
