@@ -69,8 +69,11 @@ def test_sigint_during_a_scip_solve_stops_the_bench_and_the_rerun_finishes_it(tm
     args = ["bench", "--suite", "openloop", "--methods", "miqp:SCIP", "--horizons", "5", "--instances", "2",
             "--variants", "exact", "--no-plots", "--no-progress", "--verbose-solvers", "--out", str(out)]
     env = dict(os.environ, HMPC_SIGNAL_AT="3", HMPC_MARKER=str(marker))  # 1: warm-up, 2, 3: instances 0, 1
+    # the child starts as from a terminal, SIGINT at its default: pytest started in the background by
+    # a non-interactive shell (`(python -m pytest &)`) runs with SIGINT ignored, which a child inherits
     proc = subprocess.Popen([sys.executable, "-c", SCIP_MARKER_HOOK, *args], env=env, cwd=tmp_path, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 120
     while not marker.exists() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.01)
@@ -146,6 +149,7 @@ def test_scip_interrupt_status_becomes_keyboard_interrupt(monkeypatch):
 def test_scip_leaves_sigint_alone_under_another_handler(monkeypatch):
     from hybridmpc.methods._miqp_solvers import scip_interrupt_params
 
+    monkeypatch.setattr(signal, "getsignal", lambda sig: signal.default_int_handler)  # an interactive session
     assert scip_interrupt_params()["scip_params"]["misc/catchctrlc"] is True
     monkeypatch.setattr(signal, "getsignal", lambda sig: signal.SIG_IGN)  # e.g. a benchmark worker
     assert scip_interrupt_params()["scip_params"]["misc/catchctrlc"] is False
