@@ -486,3 +486,15 @@ def test_states_down_to_1e_6_give_the_same_optimum_from_both_qp_solvers(k):
         ref = problem.solve(x0, u_prev, method="enumerate", solver="daqp")
         sol = problem.solve(x0, u_prev, method="enumerate", solver="clarabel")
         assert sol.cost == pytest.approx(ref.cost, rel=1e-7), (x0, u_prev)
+
+
+def test_bnb_prunes_relative_to_a_small_cost():
+    """The same loop one step on (a state of 5e-6, a cost of 3.9e-11): 'bnb' pruned with the
+    floor max(1, |UB|) on its tolerance, every node was within 1e-9 of the first leaf, and that
+    leaf came back 'optimal' 2.3e-4 above the optimum; the cut is relative now (bnb.rules.cut)."""
+    problem = _rotations()
+    x0, u_prev = np.array([5.23780263536765e-06, 3.0240467614916415e-06]), -5.034246877826319e-05
+    ref = problem.solve(x0, u_prev, method="enumerate", solver="daqp")
+    sol = problem.solve(x0, u_prev, method="bnb")
+    assert sol.modes.tolist() == ref.modes.tolist() == [1, 1, 2, 2]
+    assert sol.cost == pytest.approx(ref.cost, rel=1e-9)

@@ -23,7 +23,10 @@ from ...errors import ModelError
 __all__ = ["SearchLimits", "limits", "PRUNE_TOL", "COST_TOL", "GUESS_AFTER", "GUESS_SHARE", "NO_GUESS", "cut", "closes", "cost_differs",
            "time_limit_value", "guess_after"]
 
-#: Relative pruning tolerance: a node is pruned when its bound reaches UB - PRUNE_TOL max(1, |UB|).
+#: Relative pruning tolerance: a node is pruned when its bound reaches UB - PRUNE_TOL |UB| (UB the
+#: incumbent's cost (13), never negative). Relative only: with the floor max(1, |UB|) it had, at
+#: a cost of 3.9e-11 (notebooks/03's two-mode loop near the origin) every node was within the
+#: tolerance of the first leaf, which was returned 'optimal' 2.3e-4 above the optimum.
 PRUNE_TOL = 1e-9
 #: Relative agreement required between the re-simulated cost and the search's QP value (the
 #: backlash, and the compiled step on a discontinuous system).
@@ -54,13 +57,13 @@ def limits(max_nodes, time_limit, clock_id, slot_bytes) -> SearchLimits:
 
 def cut(best_value, prune_tol):
     """The pruning cut of an incumbent ``best_value``: nodes whose bound reaches it are not expanded."""
-    return best_value - prune_tol * max(1.0, abs(best_value))
+    return best_value - prune_tol * abs(best_value)
 
 
 def closes(leaf_value, value, prune_tol):
     """Whether a leaf of value ``leaf_value`` closes a node of bound ``value`` (its relaxed optimum
     is that leaf's true trajectory, up to the pruning tolerance)."""
-    return leaf_value <= value + prune_tol * max(1.0, abs(value))
+    return leaf_value <= value + prune_tol * abs(value)
 
 
 def cost_differs(cost, value):
