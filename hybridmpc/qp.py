@@ -8,6 +8,7 @@ names of :mod:`hybridmpc.status`.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -54,14 +55,18 @@ def _clarabel(H, f, L, rhs, time_limit):
     again in ``y = w / s`` (``s`` that entry as a power of two: ``min 1/2 y'Hy + (f/s)'y`` subject
     to ``(s L) y <= rhs``, the same QP divided by ``s^2``), where the tests are relative to it.
     """
+    t0 = time.perf_counter()
     first = _clarabel_once(H, f, L, rhs, time_limit)
     if first.w is None or first.w.size == 0:
         return first
     size = float(np.max(np.abs(first.w)))
     if not 0.0 < size < SMALL_ANSWER:
         return first
+    left = None if time_limit is None else float(time_limit) - (time.perf_counter() - t0)
+    if left is not None and left <= 0.0:  # no time for the second solve: the first answer stands
+        return first
     s = float(np.exp2(np.round(np.log2(size))))
-    again = _clarabel_once(H, f / s, s * L, rhs, time_limit)
+    again = _clarabel_once(H, f / s, s * L, rhs, left)
     if again.status != _OPTIMAL:  # the first answer stands
         return first
     w = s * again.w
