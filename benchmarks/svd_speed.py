@@ -63,7 +63,7 @@ BUDGET_S = 0.05
 def _kernel():
     from numba import njit
 
-    from hybridmpc.methods.bnb.activeset import solve_qp
+    from hybridmpc.backends.activeset import solve_qp
     from hybridmpc.methods.svd.kernel import state_terms
     from hybridmpc.status import OPTIMAL
 
@@ -124,7 +124,7 @@ def exact_compiled(work, x0, u_prev, run, extra):
 
 
 def exact_setup(work):
-    from hybridmpc.methods.bnb.activeset import factor
+    from hybridmpc.backends.activeset import factor
 
     data = sequence_data(work)
     tabs = svd_tables(work, data)

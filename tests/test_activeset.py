@@ -1,4 +1,4 @@
-"""The numba Goldfarb-Idnani QP solver (:mod:`hybridmpc.methods.bnb.activeset`) against DAQP and
+"""The numba Goldfarb-Idnani QP solver (:mod:`hybridmpc.backends.activeset`) against DAQP and
 Clarabel: random QPs, degenerate and dependent rows, and the node QPs of the branch and bound."""
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from numba import njit
 daqp = pytest.importorskip("daqp")
 
 from hybridmpc.bench.suites import make_problem, sample_instances
-from hybridmpc.methods.bnb.activeset import factor, solve_qp, solve_qp_warm
+from hybridmpc.backends.activeset import factor, solve_qp, solve_qp_warm
 from hybridmpc.methods.bnb.tree import blocks_ok, node_blocks
 from hybridmpc.methods.bnb.method import problem_cache
 from hybridmpc.qp import solve_qp as reference_qp
@@ -608,17 +608,16 @@ def test_warm_infeasible_stays_infeasible():
 def _node_qp_args(tree, ctx):
     """The arguments of :func:`.nodes.node_qp` after ``(prefix, k, slot)`` and before ``cap``, with
     fresh work arrays: ``(T, at, work, guess, n_guess, ws, slots)``."""
-    from hybridmpc.methods.bnb import activeset, nodes
+    from hybridmpc.backends import activeset
+    from hybridmpc.methods.bnb import nodes
     from hybridmpc.methods.bnb.tables import StateData
 
     T = tree.tables.search_tables()
     N, n, M = T.N, T.H.shape[0], T.Rt.shape[0]
-    JT, R, dv, z, r, u, act, act_flag, _, norm = activeset.workspace(n, M)
     at = StateData(ctx.f, ctx.d, ctx.tol, ctx.fixv, float(ctx.scale), ctx.xt)
     work = (np.empty(3 * N + 2, dtype=np.int64), np.empty(M, dtype=np.int64), np.zeros(M, dtype=np.bool_),
             np.empty(n), np.empty(n + 1, dtype=np.int64))
-    return (T, at, work, np.zeros(n + 1, dtype=np.int64), 0, (JT, R, dv, z, r, u, act, act_flag, norm),
-            nodes.slot_arrays(N + 1, n))
+    return (T, at, work, np.zeros(n + 1, dtype=np.int64), 0, activeset.workspace(n, M), nodes.slot_arrays(N + 1, n))
 
 
 @pytest.mark.parametrize("variant,N,sample", [("exact", 5, None), ("restricted", 6, None), ("exact", 8, 300)])
@@ -687,7 +686,7 @@ def test_a_search_without_slots_finds_the_same_optimum(instances):
 def test_resume_adds_rows_and_equalities_to_a_solved_qp():
     """Random QPs: solve the first rows, then resume with more -- inequalities, equalities, an
     equality that repeats an earlier row (dependent) -- and compare with a cold solve and Clarabel."""
-    from hybridmpc.methods.bnb import activeset
+    from hybridmpc.backends import activeset
 
     rng = np.random.default_rng(11)
     seen = {"optimal": 0, "infeasible": 0}
@@ -707,17 +706,14 @@ def test_resume_adds_rows_and_equalities_to_a_solved_qp():
         tol = _tol(C)
         rows = np.arange(k, dtype=np.int64)
         ws = activeset.workspace(n, k)
-        JT, R, dv, z, r, u, act, act_flag, _, norm = ws
         w = np.empty(n)
         out = np.empty(n + 1, dtype=np.int64)
         none = np.empty(0, dtype=np.int64)
-        Cs = activeset.sparse_rows(C)
-        st0, v0, _, _, iq, nea = activeset._solve_in(H, J0, f, Cs, d, tol, rows, m_old, eq, w, none, 0, out, JT, R,
-                                                     dv, z, r, u, act, act_flag, norm, np.inf)
+        qp = activeset.QP(H, J0, f, activeset.sparse_rows(C), d, tol)
+        st0, v0, _, _, iq, nea = activeset.solve_in(qp, rows, m_old, eq, w, none, 0, out, ws, np.inf)
         if st0 != OPTIMAL:
             continue
-        st, v, _, _, _, _ = activeset.resume(H, f, Cs, d, tol, rows, m_old, k, eq, w, out, JT, R, dv, z, r, u, act,
-                                             act_flag, norm, iq, nea, v0, np.inf)
+        st, v, _, _, _, _ = activeset.resume(qp, rows, m_old, k, eq, w, out, ws, iq, nea, v0, np.inf)
         order = np.concatenate([np.flatnonzero(eq), np.flatnonzero(~eq)])
         st_cold, v_cold, w_cold, _ = _ours(H, f, C[order], d[order], int(eq.sum()))
         ok, ref = _clarabel(H, f, C[order], d[order], int(eq.sum()))
@@ -736,7 +732,7 @@ def test_a_qp_stopped_at_its_cap_is_bounded_and_resumes_to_its_optimum():
     returned lies between the cap and the optimum (a lower bound, as the search uses it), and the
     state left behind resumes (no new rows) to the optimum or the infeasibility of an uncapped
     solve (random QPs, Clarabel's verdict beside)."""
-    from hybridmpc.methods.bnb import activeset
+    from hybridmpc.backends import activeset
 
     rng = np.random.default_rng(12)
     seen = {"stopped": 0, "stopped, infeasible": 0, "not stopped": 0}
@@ -752,15 +748,13 @@ def test_a_qp_stopped_at_its_cap_is_bounded_and_resumes_to_its_optimum():
         eq[:int(rng.integers(0, min(n, m)))] = True
         tol = _tol(C)
         rows = np.arange(m, dtype=np.int64)
-        Cs = activeset.sparse_rows(C)
+        qp = activeset.QP(H, J0, f, activeset.sparse_rows(C), d, tol)
         none = np.empty(0, dtype=np.int64)
 
         def solve(cap):
-            JT, R, dv, z, r, u, act, act_flag, _, norm = ws = activeset.workspace(n, m)
+            ws = activeset.workspace(n, m)
             w, out = np.empty(n), np.empty(n + 1, dtype=np.int64)
-            res = activeset._solve_in(H, J0, f, Cs, d, tol, rows, m, eq, w, none, 0, out, JT, R, dv, z, r, u, act,
-                                      act_flag, norm, cap)
-            return res, ws, w, out
+            return activeset.solve_in(qp, rows, m, eq, w, none, 0, out, ws, cap), ws, w, out
 
         (st_ref, v_ref, *_), _, _, _ = solve(np.inf)
         ok, ref = _clarabel(H, f, C, d, int(eq.sum()))
@@ -775,9 +769,7 @@ def test_a_qp_stopped_at_its_cap_is_bounded_and_resumes_to_its_optimum():
             continue
         assert v >= cap and (not ok or v <= v_ref + 1e-9 * (1.0 + abs(v_ref)))
         assert v == pytest.approx(0.5 * w @ H @ w + f @ w, rel=1e-12, abs=1e-12)
-        JT, R, dv, z, r, u, act, act_flag, _, norm = ws
-        st2, v2, _, _, _, _ = activeset.resume(H, f, Cs, d, tol, rows, m, m, eq, w, out, JT, R, dv, z, r, u, act,
-                                               act_flag, norm, iq, nea, v, np.inf)
+        st2, v2, _, _, _, _ = activeset.resume(qp, rows, m, m, eq, w, out, ws, iq, nea, v, np.inf)
         assert st2 == st_ref
         if ok:
             assert v2 == pytest.approx(v_ref, rel=1e-8, abs=1e-8)

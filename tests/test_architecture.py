@@ -16,11 +16,11 @@ HEAVY = ("cvxpy", "pyscipopt", "numba", "gurobipy", "highspy", "dask")
 #: Each module's layer, lowest first (docs/architecture.md). A module may import its own layer
 #: or a lower one; a package's modules share the layer of the package.
 LAYERS = {
-    "base": ("errors", "status", "_validate"),
+    "base": ("errors", "status", "_validate", "_compile"),
     "systems": ("systems", "plant", "boundaries", "terminal"),
     "problem": ("solution", "problem", "examples"),
     "formulations": ("stages", "condense", "mld", "bounds", "relaxation"),
-    "backends": ("qp",),
+    "backends": ("qp", "backends"),
     "methods": ("methods",),
     "control": ("control", "svd_control"),
     "simulate": ("simulate", "plotting"),

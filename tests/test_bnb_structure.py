@@ -1,9 +1,8 @@
-"""The structure of method 'bnb' (issue 26): one search loop, each rule once, named interfaces.
+"""The structure of method 'bnb': one search loop, each rule once, named interfaces.
 
 Read from the sources with :mod:`ast` (nothing is compiled): no function under
-``hybridmpc/methods/bnb/`` takes more than :data:`MAX_PARAMS` parameters except the listed ones
-still to be narrowed, one best-first loop in the package, the shared tolerances defined in one
-place.
+``hybridmpc/methods/bnb/`` or ``hybridmpc/backends/`` takes more than :data:`MAX_PARAMS`
+parameters, one best-first loop in the package, the shared tolerances defined in one place.
 """
 
 from __future__ import annotations
@@ -13,17 +12,14 @@ import pathlib
 
 import hybridmpc
 
-BNB = pathlib.Path(hybridmpc.__file__).parent / "methods" / "bnb"
+PKG = pathlib.Path(hybridmpc.__file__).parent
+BNB = PKG / "methods" / "bnb"
+BACKENDS = PKG / "backends"
 MAX_PARAMS = 12
-#: Functions still wider than MAX_PARAMS (issue 26, left): the Goldfarb-Idnani solver's internals,
-#: which take its work arrays one by one (pinned signatures in ``kernel._compile_search``). The
-#: list may only shrink.
-WIDE = {("activeset.py", "_solve_in"), ("activeset.py", "resume"), ("activeset.py", "_loop_and_finish"),
-        ("gisteps.py", "_main_loop"), ("gisteps.py", "_add_row")}
 
 
 def _functions():
-    for path in sorted(BNB.glob("*.py")):
+    for path in sorted(BNB.glob("*.py")) + sorted(BACKENDS.glob("*.py")):
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
@@ -34,11 +30,20 @@ def _functions():
 
 
 def test_no_function_takes_more_than_twelve_parameters():
-    wide = {(f, name) for f, name, count in _functions() if count > MAX_PARAMS}
-    assert wide <= WIDE, sorted(wide - WIDE)
+    """The search, the node QPs and the active-set solver pass named bundles (the tables, a
+    :class:`hybridmpc.backends.activeset.QP` and its ``Workspace``), not their arrays one by one."""
+    wide = sorted((f, name, count) for f, name, count in _functions() if count > MAX_PARAMS)
+    assert not wide, wide
     counts = {(f, name): count for f, name, count in _functions()}
-    assert counts[("kernel.py", "search")] <= 4 and counts[("nodes.py", "node_qp")] <= MAX_PARAMS
-    assert counts[("tree.py", "child_bounds")] <= MAX_PARAMS and counts[("tree.py", "match")] <= MAX_PARAMS
+    assert counts[("kernel.py", "search")] <= 4
+
+
+def test_the_active_set_solver_is_a_backend():
+    """The Goldfarb-Idnani solver lives in ``hybridmpc/backends`` (usable by other methods), and
+    the search pins its callees' signatures from example arguments, not from typed lists."""
+    assert (BACKENDS / "activeset.py").exists() and not (BNB / "activeset.py").exists()
+    assert not (BNB / "gisteps.py").exists()
+    assert "nbt.float64[" not in (BNB / "kernel.py").read_text()
 
 
 def test_one_search_loop():

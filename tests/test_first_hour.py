@@ -161,7 +161,7 @@ def test_scip_leaves_sigint_alone_under_another_handler(monkeypatch):
 def test_first_compilation_notice_fires_once_and_only_for_a_compilation():
     from numba import njit
 
-    from hybridmpc.methods._compile import watch_compilation
+    from hybridmpc._compile import watch_compilation
 
     calls = []
 
@@ -179,7 +179,7 @@ def test_first_compilation_notice_fires_once_and_only_for_a_compilation():
 
 
 def test_first_compilation_notice_text(caplog, monkeypatch):
-    from hybridmpc.methods import _compile
+    from hybridmpc import _compile
     from hybridmpc.methods.bnb import kernel
 
     monkeypatch.setattr(_compile, "_ANNOUNCED", set())  # once per process: this one may have announced already
@@ -340,7 +340,7 @@ def test_a_numba_cache_from_other_sources_is_purged(tmp_path):
     ``purge_stale_cache`` drops the cache files when the stamped sources differ (or are unknown)."""
     from types import SimpleNamespace
 
-    from hybridmpc.methods._compile import STAMP_NAME, purge_stale_cache
+    from hybridmpc._compile import STAMP_NAME, purge_stale_cache
 
     pkg = tmp_path / "hybridmpc" / "methods" / "pkg"
     pkg.mkdir(parents=True)

@@ -1,5 +1,5 @@
 """First-use compilations (issue 25): every compilation announced once per process with its
-measured duration, by one mechanism (:func:`hybridmpc.methods._compile.compiling`), and
+measured duration, by one mechanism (:func:`hybridmpc._compile.compiling`), and
 ``hybridmpc prepare`` (:func:`hybridmpc.methods.compile_ahead`) compiling each part ahead.
 
 The fast tests use stub "numba:compile" events; the one from an empty cache runs in fresh
@@ -19,7 +19,7 @@ from numba.core import event
 
 from hybridmpc.cli import PREPARE_SECONDS, main
 from hybridmpc.methods import COMPILED_PARTS, compile_ahead
-from hybridmpc.methods import _compile
+from hybridmpc import _compile
 from hybridmpc.methods.bnb import compiled_step, kernel
 from hybridmpc.methods.svd import kernel as svd_kernel
 

@@ -256,7 +256,7 @@ def compile_ahead(parts=None, progress: Callable[[Compiled], None] | None = None
 
     Each part runs the solve that compiles it on the paper's problem (``examples.seron2005(5)``;
     the compiled code serves every problem: its types do not depend on the problem's sizes).
-    A part that compiles logs its notice first (:func:`._compile.compiling`); on a warm cache the
+    A part that compiles logs its notice first (:func:`hybridmpc._compile.compiling`); on a warm cache the
     whole takes about a second. This is ``hybridmpc prepare``.
 
     Parameters
@@ -273,7 +273,7 @@ def compile_ahead(parts=None, progress: Callable[[Compiled], None] | None = None
     """
     import time
 
-    from ._compile import watch_compilation
+    from .._compile import watch_compilation
 
     names = list(COMPILED_PARTS) if parts is None else list(parts)
     unknown = [n for n in names if n not in COMPILED_PARTS]

@@ -42,7 +42,7 @@ from ...errors import SolverError
 from ...problem import HorizonProblem, Solution
 from ...status import NAMES, OPTIMAL, USER_LIMIT
 from ...systems import REGION_TOL, BacklashSystem
-from .._compile import compiling, watch_compilation
+from ..._compile import compiling, watch_compilation
 from .kernel import _SEARCH, cache_dir  # the compiled search itself (tests may wrap the module attribute)
 from .rules import SearchLimits
 from .tables import SearchTables
@@ -57,7 +57,7 @@ __all__ = ["CompiledStep", "control_step", "verify", "check_plan", "plan_data", 
 FULL_PATH = -100
 #: Seconds the compilation of the step (:func:`check_plan`, :func:`control_step`) from an empty
 #: cache takes on the development machine, after the search's (:data:`.kernel.COMPILE_SECONDS`),
-#: quoted by its notice (:func:`.._compile.compiling`): ``BnBSolver(examples.seron2005(5))`` after
+#: quoted by its notice (:func:`hybridmpc._compile.compiling`): ``BnBSolver(examples.seron2005(5))`` after
 #: ``bnb.prepare`` of it in a process with a fresh ``NUMBA_CACHE_DIR`` took 15.5 s (wall; load
 #: 1.5-1.7), 15.4 s of CPU (issue 26; before it, commit 75ac41b: 12.6 s at load 0.9, 13.1 s of CPU;
 #: ``docs/bnb.md``, "Compilation"). Since issue 26 the first ``problem.solve(..., method='bnb')``

@@ -2,29 +2,30 @@
 
 :func:`search` is the whole best-first search at one state in one compiled call: the tree
 logic of :mod:`.tree`, its node QPs (the lifted QPs of (13) over the node's rows) solved by
-the Goldfarb-Idnani method of :mod:`.activeset` on the shared Hessian, factored once per
+the Goldfarb-Idnani method of :mod:`hybridmpc.backends.activeset` on the shared Hessian, factored once per
 problem, each resumed from its parent's final state (:mod:`.nodes`). Status codes are those of
 :mod:`hybridmpc.status`.
 
 numba caches each function with the source file it is in, and a caller's cache holds the code
-of the callees it compiled in: after editing :mod:`.activeset`, :mod:`.gisteps`, :mod:`.tree`
-or :mod:`.nodes`, touch this file and :mod:`.compiled_step` or use a fresh ``NUMBA_CACHE_DIR``, or the
-cached search keeps the old code.
+of the callees it compiled in; the cache of this directory is dropped when any source of it or
+of :mod:`hybridmpc.backends` changed (:func:`hybridmpc._compile.purge_stale_cache`, on import).
 """
 
 from __future__ import annotations
 
 import ctypes
 import heapq
+import pathlib
 import time
 
 import numpy as np
 from numba import njit, typeof
 from numba import types as nbt
-from .._compile import compiling, purge_stale_cache, watch_compilation
+from ..._compile import compiling, purge_stale_cache, watch_compilation
 
 from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
-from . import activeset, gisteps, nodes
+from ...backends import activeset, gisteps
+from . import nodes
 from .nodes import grow_slots, node_qp, release, save, slot_arrays
 from .tables import StateData
 from .tree import child_bounds, match
@@ -179,8 +180,8 @@ def search(theta, seeds, limits, tables):
     M = Rt.shape[0]
     blk = np.empty(3 * N + 2, dtype=np.int64)  # (nested_blocks)
     rows = np.empty(M, dtype=np.int64)
-    JT, R, dv, z, r, u, act, act_flag, eqrow, norm = activeset.workspace(n, M)
-    ws = (JT, R, dv, z, r, u, act, act_flag, norm)
+    eqrow = np.zeros(M, dtype=np.bool_)
+    ws = activeset.workspace(n, M)
     w = np.empty(n)
     wk = np.empty(n)
     active = np.empty(n + 1, dtype=np.int64)       # the active rows of the last QP
@@ -406,7 +407,7 @@ def search(theta, seeds, limits, tables):
 _SEARCH = search
 #: Seconds the compilation of :func:`search` from an empty cache takes on the development machine
 #: (2 shared cores; see :func:`compile_search`), quoted by the first-compilation notice
-#: (:func:`.._compile.compiling`): ``bnb.prepare(examples.seron2005(5))`` in a process with a fresh
+#: (:func:`hybridmpc._compile.compiling`): ``bnb.prepare(examples.seron2005(5))`` in a process with a fresh
 #: ``NUMBA_CACHE_DIR`` took 29.1 s (wall; load 1.5-1.7), 29.0 s of CPU (issue 26; before it, on
 #: commit 75ac41b, 24.9 s at load 0.5-0.9 and 27.9-28.5 s of CPU under load 3.7-4.9; ``docs/bnb.md``,
 #: "Compilation"). The first ``problem.solve(..., method='bnb')`` compiles the control step after
@@ -416,11 +417,12 @@ COMPILE_SECONDS = 29
 COMPILING = "the branch and bound's search"
 
 
-def _pin(fn, sig) -> None:
-    """Compile (or load) ``fn`` for ``sig`` only: later calls with other (e.g. literal) argument
-    types are converted to it instead of compiling another specialization."""
+def _pin(fn, *example) -> None:
+    """Compile (or load) ``fn`` for the types of the ``example`` arguments only (``typeof`` of
+    each: a Python int is an int64, never a literal); later calls with other (e.g. literal)
+    argument types are converted to it instead of compiling another specialization."""
     fn.disable_compile(False)  # (another problem's tables may have other types)
-    fn.compile(sig)
+    fn.compile(tuple(typeof(a) for a in example))
     fn.disable_compile()
 
 
@@ -438,7 +440,7 @@ def compile_search(args, on_compile=None) -> None:
     """Compile :func:`search` for the types of ``args`` (its arguments, or a function returning
     them, called once the compilation is watched: the tables' factorization is compiled too), or
     load it from numba's on-disk cache; ``on_compile()`` is called once, before anything is
-    actually compiled (default: the notice of :func:`.._compile.compiling`, once per process,
+    actually compiled (default: the notice of :func:`hybridmpc._compile.compiling`, once per process,
     quoting :data:`COMPILE_SECONDS`).
 
     Calling :func:`search` cold would compile its callees several times: numba types a call as
@@ -459,36 +461,35 @@ def _compile_search(args) -> None:
     sig = tuple(typeof(a) for a in args)  # (theta, seeds, SearchLimits, SearchTables)
     if sig in _SEARCH.overloads:
         return
-    T = dict(zip(sig[3].fields, sig[3].types))  # the tables' field types, by name
-    i, f = nbt.int64, nbt.float64
-    I1, F1, F2 = nbt.int64[::1], nbt.float64[::1], nbt.float64[:, ::1]
-    B1, I2, F3 = nbt.boolean[::1], nbt.int64[:, ::1], nbt.float64[:, :, ::1]
-    Cs, H, J0 = T["Cs"], T["H"], T["J0"]
-    # the solver, bottom up (a literal 0 or -1 for an int argument compiled a specialization of
-    # its own at each call site: 115 functions, 27-32 s, before these pins)
-    _pin(gisteps._project, (F2, Cs, i, f, i, F2, F1, F1, F1))
-    _pin(gisteps._add_constraint, (F2, F2, F1, i))
-    _pin(gisteps._drop_constraint, (F2, F2, I1, F1, i, i))
-    _pin(gisteps._full_step, (F2, F2, F1, F1, F1, F1, F1, I1, f, i, i))
-    _pin(gisteps._add_row, (Cs, F1, F1, F1, F2, F2, F1, F1, F1, F1, I1, B1, B1, i, i, i, i, f, i, i))
-    _pin(gisteps._main_loop, (Cs, F1, F1, I1, i, B1, F1, F1, F2, F2, F1, F1, F1, F1, I1, B1, i, i, i, i, f, f))
-    _pin(activeset._norms, (Cs, I1, i, i, F1, F1, F1, B1))
-    _pin(activeset._finish, (H, F1, I1, F1, I1, I1, i, i, i, i))
-    _pin(activeset._loop_and_finish, (H, F1, Cs, F1, F1, I1, i, B1, F1, I1, F2, F2, F1, F1, F1, F1, I1, B1, F1, i, i,
-                                      i, i, f, f))
-    _pin(activeset._solve_in, (H, J0, F1, Cs, F1, F1, I1, i, B1, F1, I1, i, I1, F2, F2, F1, F1, F1, F1, I1, B1, F1, f))
-    _pin(activeset.resume, (H, F1, Cs, F1, F1, I1, i, i, B1, F1, I1, F2, F2, F1, F1, F1, F1, I1, B1, F1, i, i, f, f))
-    ws = nbt.Tuple((F2, F2, F1, F1, F1, F1, I1, B1, F1))
-    slots = nbt.Tuple((F3, F3, F2, F2, I2, I2, F1))
-    _pin(nodes.slot_arrays, (i, i))
-    _pin(nodes.grow_slots, (slots, i, i))
-    _pin(nodes.release, (I2, i, I1, i))
-    at = typeof(StateData(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1), 1.0, np.zeros((1, 1))))
-    work = typeof((np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1, np.bool_), np.zeros(1),
-                   np.zeros(1, np.int64)))
-    _pin(nodes.node_qp, (I1, i, i, sig[3], at, work, I1, i, ws, slots, f))
+    # The callees, bottom up, each for the arguments the search passes, given as arrays of the
+    # kinds it allocates (a literal 0 or -1 for an int argument compiled a specialization of its
+    # own at each call site: 115 functions, 27-32 s, before these pins).
+    T = args[3]
+    n, M = T.H.shape[0], T.Rt.shape[0]
+    F1, I1, B1 = np.zeros(n + 1), np.zeros(n + 1, dtype=np.int64), np.zeros(M, dtype=np.bool_)
+    ws = activeset.workspace(n, M)
+    qp = activeset.QP(T.H, T.J0, np.zeros(n), T.Cs, np.zeros(M), np.zeros(M))
+    w, rows = np.zeros(n), np.zeros(M, dtype=np.int64)
+    _pin(gisteps._project, ws.JT, T.Cs, 0, 1.0, 0, ws.R, ws.dv, ws.z, ws.r)
+    _pin(gisteps._add_constraint, ws.JT, ws.R, ws.dv, 0)
+    _pin(gisteps._drop_constraint, ws.JT, ws.R, ws.act, ws.u, 0, 0)
+    _pin(gisteps._full_step, ws.JT, ws.R, ws.dv, ws.z, ws.r, ws.u, w, ws.act, 1.0, 0, 0)
+    _pin(gisteps._add_row, qp, B1, w, ws, 0, 0, 0, 0, 1.0, 0, 0)
+    _pin(gisteps._main_loop, qp, rows, 0, B1, w, ws, 0, 0, 0, 0, 1.0, 1.0)
+    _pin(activeset._norms, T.Cs, rows, 0, 0, ws.norm, qp.d, qp.tol, B1)
+    _pin(activeset._finish, T.H, w, rows, w, ws.act, I1, 0, 0, 0, 0)
+    _pin(activeset._loop_and_finish, qp, rows, 0, B1, w, I1, ws, 0, 0, 0, 1.0, 1.0)
+    _pin(activeset.solve_in, qp, rows, 0, B1, w, I1, 0, I1, ws, 1.0)
+    _pin(activeset.resume, qp, rows, 0, 0, B1, w, I1, ws, 0, 0, 1.0, 1.0)
+    slots = nodes.slot_arrays(1, n)
+    _pin(nodes.slot_arrays, 0, 0)
+    _pin(nodes.grow_slots, slots, 0, 0)
+    _pin(nodes.release, slots[5], 0, I1, 0)
+    at = StateData(np.zeros(n), np.zeros(M), np.zeros(M), np.zeros(1), 1.0, np.zeros((1, 1)))
+    work = (np.zeros(1, np.int64), rows, B1, w, I1)
+    _pin(nodes.node_qp, I1, 0, 0, T, at, work, I1, 0, ws, slots, 1.0)
     _SEARCH.compile(sig)
 
 
 # numba does not see a change in another file that this directory's compiled functions call
-purge_stale_cache(_SEARCH, __file__)
+purge_stale_cache(_SEARCH, __file__, also=(pathlib.Path(activeset.__file__).parent,))

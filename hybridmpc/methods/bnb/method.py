@@ -241,7 +241,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     -------
     Solution
         ``solver`` names the QP solver of the answer: 'hybridmpc-activeset' (compiled engine,
-        lifted leaves: every QP by :mod:`hybridmpc.methods.bnb.activeset`),
+        lifted leaves: every QP by :mod:`hybridmpc.backends.activeset`),
         'hybridmpc-activeset+daqp' (compiled search, the winning leaf re-solved by DAQP as
         ``leaves`` asks; '+clarabel' in the rare case that DAQP failed on it and Clarabel solved it). ``n_qp`` QPs solved (nodes and leaves);
         ``extra``: ``nodes`` (nodes popped), ``child_pruned`` (children discarded by their dual

@@ -1,7 +1,7 @@
 """Methods layer ('bnb'): the node QPs of the compiled search, and the slots that keep a parent's final state.
 
 A node's rows (:func:`.tree.nested_blocks`) are its parent's and those of its new exact
-stage, so its QP resumes from its parent's optimum (:func:`.activeset.resume`, a dual warm
+stage, so its QP resumes from its parent's optimum (:func:`hybridmpc.backends.activeset.resume`, a dual warm
 start): the parent's final state -- ``JT``, ``R``, the multipliers, the active positions and
 the minimiser -- is kept in a slot until the last of its children has resumed from it. Slots
 live in arrays that grow by doubling up to the search's memory budget (``slot_bytes`` of
@@ -16,9 +16,9 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from .._compile import FASTMATH
+from ..._compile import FASTMATH
 from ...status import INFEASIBLE
-from . import activeset
+from ...backends import activeset
 from .tree import blocks_ok, nested_blocks
 
 __all__ = ["node_qp", "save", "slot_arrays", "grow_slots", "release"]
@@ -34,7 +34,7 @@ def node_qp(prefix, k, slot, T, at, work, guess, n_guess, ws, slots, cap):
     is an equality, the minimiser (written) and the active rows of the optimum (written).
 
     ``slot >= 0``: resume from the final state of an ancestor's QP kept in ``slots`` (its rows
-    are the first of this node's; :func:`.activeset.resume`); else a cold solve from the
+    are the first of this node's; :func:`hybridmpc.backends.activeset.resume`); else a cold solve from the
     unconstrained minimiser, ``guess[:n_guess]`` (global row ids, e.g. the parent's active set)
     taken as active first. The active inequalities of the optimum are written to ``active``;
     ``iq``, ``nea`` describe the final state left in ``ws`` (:func:`save`).
@@ -43,12 +43,10 @@ def node_qp(prefix, k, slot, T, at, work, guess, n_guess, ws, slots, cap):
     then the lower bound it reached; the state left in ``ws`` is valid, and the QP goes on where it
     stopped when resumed from a slot it was saved in (no new rows).
     """
-    JT, R, dv, z, r, u, act, act_flag, norm = ws
     blk, rows, eqrow, w, active = work
-    N, H, J0, Cs, blocks, ftol = T.N, T.H, T.J0, T.Cs, T.blocks, T.ftol
-    f, d, tol, fixv, scale = at.f, at.d, at.tol, at.fixv, at.scale
+    N, blocks = T.N, T.blocks
     nb = nested_blocks(prefix, k, N, T.common, T.term, T.relax, T.region, T.dyn_eq, blk)
-    if not blocks_ok(blk, nb, blocks, fixv, ftol, scale):
+    if not blocks_ok(blk, nb, blocks, at.fixv, T.ftol, at.scale):
         return INFEASIBLE, np.inf, 0, 0, 0, 0, 0
     cnt = 0
     for i in range(nb):
@@ -57,10 +55,11 @@ def node_qp(prefix, k, slot, T, at, work, guess, n_guess, ws, slots, cap):
             rows[cnt] = r_
             eqrow[cnt] = blocks[b, 4] == 1
             cnt += 1
+    qp = activeset.QP(T.H, T.J0, at.f, T.Cs, at.d, at.tol)
     if slot < 0:
-        st, value, it, n_act, iq, nea = activeset._solve_in(H, J0, f, Cs, d, tol, rows, cnt, eqrow, w, guess, n_guess,
-                                                           active, JT, R, dv, z, r, u, act, act_flag, norm, cap)
+        st, value, it, n_act, iq, nea = activeset.solve_in(qp, rows, cnt, eqrow, w, guess, n_guess, active, ws, cap)
         return st, value, n_act, cnt, iq, nea, it
+    JT, R, u, act = ws.JT, ws.R, ws.u, ws.act
     sJT, sR, sw, su, sact, sinfo, sval = slots
     iq, nea, k_old = sinfo[slot, 0], sinfo[slot, 1], sinfo[slot, 2]
     n = w.shape[0]
@@ -76,15 +75,15 @@ def node_qp(prefix, k, slot, T, at, work, guess, n_guess, ws, slots, cap):
     for i in range(iq, n + 1):
         u[i] = 0.0
         act[i] = -1
-    st, value, it, n_act, iq, nea = activeset.resume(H, f, Cs, d, tol, rows, k_old, cnt, eqrow, w, active, JT, R, dv,
-                                                    z, r, u, act, act_flag, norm, iq, nea, sval[slot], cap)
+    st, value, it, n_act, iq, nea = activeset.resume(qp, rows, k_old, cnt, eqrow, w, active, ws, iq, nea, sval[slot],
+                                                    cap)
     return st, value, n_act, cnt, iq, nea, it
 
 
 @njit(cache=True, fastmath=FASTMATH, _nrt=False)
 def save(slots, slot, ws, w, iq, nea, cnt, value):
     """Keep the final state of the last QP (``ws``, ``w``; its objective ``value``) in ``slots[slot]``."""
-    JT, R, dv, z, r, u, act, act_flag, norm = ws
+    JT, R, u, act = ws.JT, ws.R, ws.u, ws.act
     sJT, sR, sw, su, sact, sinfo, sval = slots
     n = w.shape[0]
     for i in range(n):

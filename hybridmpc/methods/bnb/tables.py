@@ -298,14 +298,14 @@ class Tables:
         """The rows of ``C`` compressed, ``(ptr, idx, val)`` (:func:`.activeset.sparse_rows`, numba, on
         first use): the node QPs' row format (a lifted row has a few coefficients: two or fewer on
         the backlash)."""
-        from .activeset import sparse_rows
+        from ...backends.activeset import sparse_rows
 
         return sparse_rows(self.C)
 
     @functools.cached_property
     def J0(self) -> np.ndarray:
         """``inv(L).T`` with ``H = L L'``, the Goldfarb–Idnani solver's initial factor (numba, on first use)."""
-        from .activeset import factor
+        from ...backends.activeset import factor
 
         return factor(self.H)
 

@@ -29,7 +29,7 @@ EVALUATED, NOT_ADMISSIBLE, FAILED = 1, 2, 4
 _FEAS_TOL = 1e-11
 #: A row depends on the active ones when its part outside their span is at most this fraction
 #: of its norm; multiplier changes below this fraction of the largest count as zero (as in
-#: :mod:`hybridmpc.methods.bnb.activeset`).
+#: :mod:`hybridmpc.backends.activeset`).
 _DEP_TOL = 1e-10
 _R_TOL = 1e-12
 
@@ -40,7 +40,7 @@ def _nearest(L, m, d, tol, norms, u, w, ws):
     or SOLVER_ERROR.
 
     The dual active-set method of Goldfarb and Idnani for ``H = I`` (the algorithm of
-    :mod:`hybridmpc.methods.bnb.activeset`, with the QR factors of the active rows recomputed by modified
+    :mod:`hybridmpc.backends.activeset`, with the QR factors of the active rows recomputed by modified
     Gram-Schmidt, twice, at every step instead of updated): from ``w = u``, repeatedly take the
     most violated row (violation over ``||L_i||``) and step until it is active, dropping active
     rows whose multiplier reaches zero; a violated row that no step can reach proves

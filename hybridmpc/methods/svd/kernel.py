@@ -48,7 +48,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
-from .._compile import compiling as _compiling, purge_stale_cache, watch_compilation
+from ..._compile import compiling as _compiling, purge_stale_cache, watch_compilation
 
 from ...status import INFEASIBLE, OPTIMAL
 from .centres import EVALUATED, FAILED, NOT_ADMISSIBLE, _analytic, _project, _strict, _tightened, _workspace
@@ -368,7 +368,7 @@ COMPILING = "the SVD construction"
 
 def compiling():
     """A context manager under which the first compilation is announced, once per process
-    (:func:`.._compile.compiling`; a WARNING of the logger ``hybridmpc.methods.svd``)."""
+    (:func:`hybridmpc._compile.compiling`; a WARNING of the logger ``hybridmpc.methods.svd``)."""
     return _compiling(COMPILING, COMPILE_SECONDS, cache_dir, "hybridmpc.methods.svd")
 
 

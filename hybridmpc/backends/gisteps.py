@@ -1,4 +1,4 @@
-"""Methods layer ('bnb'): the steps of the Goldfarb-Idnani dual method on its factors, for :mod:`.activeset`.
+"""Backends layer: the steps of the Goldfarb-Idnani dual method on its factors, for :mod:`.activeset`.
 
 Factors
 -------
@@ -26,7 +26,8 @@ product ``J_2 d_2`` run over contiguous rows. The constraint rows come compresse
 row's coefficients, not ``n``.
 
 Every function works in place on the caller's arrays (:func:`.activeset.workspace`) and is
-called from the solves of :mod:`.activeset`, inside the compiled search.
+called from the solves of :mod:`.activeset` (in the library, inside the compiled search of
+method 'bnb').
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ import numpy as np
 from numba import njit
 
 from .._compile import FASTMATH
-from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
+from ..status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 
 #: A new constraint is linearly dependent on the active ones when the part of ``J' a`` outside the
 #: active range is at most this fraction of ``|J' a|`` (``|a|`` in the ``H^{-1}`` norm).
@@ -200,9 +201,10 @@ def _objective(H, f, w):
 
 
 @njit(cache=True, fastmath=FASTMATH, _nrt=False)
-def _main_loop(Cs, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, u, act, active, iq, nea, it, max_iter, value,
-               cap):
-    """The Goldfarb-Idnani main loop: add the most violated row until none is; ``(status, iq, it,
+def _main_loop(qp, rows, k, eqrow, w, ws, iq, nea, it, max_iter, value, cap):
+    """The Goldfarb-Idnani main loop over the positions ``rows[:k]`` of the QP ``qp``
+    (:class:`.activeset.QP`; equalities where ``eqrow``), in the work arrays ``ws``
+    (:class:`.activeset.Workspace`): add the most violated row until none is; ``(status, iq, it,
     value)``.
 
     The violation of an inactive equality is ``|C_r w - d_r|`` (made active with the sign of its
@@ -212,7 +214,7 @@ def _main_loop(Cs, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, u, act, act
     bound on the QP's (it only grows): once it reaches ``cap`` the loop stops with USER_LIMIT, the
     state left valid for another call (the caller may prune the QP, or resume it later).
     """
-    n = w.shape[0]
+    Cs, d, tol, norm, active = qp.Cs, qp.d, qp.tol, ws.norm, ws.active
     while True:
         ip = -1
         best = 0.0
@@ -234,8 +236,7 @@ def _main_loop(Cs, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, u, act, act
                     sign = sg
         if ip < 0:
             return OPTIMAL, iq, it, value
-        status, iq, it, gain = _add_row(Cs, d, tol, w, JT, R, dv, z, r, u, act, active, eqrow, iq, nea, ip,
-                                        rows[ip], sign, it, max_iter)
+        status, iq, it, gain = _add_row(qp, eqrow, w, ws, iq, nea, ip, rows[ip], sign, it, max_iter)
         if status != OPTIMAL:
             return status, iq, it, value
         value += gain
@@ -244,7 +245,7 @@ def _main_loop(Cs, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, u, act, act
 
 
 @njit(cache=True, fastmath=FASTMATH, _nrt=False)
-def _add_row(Cs, d, tol, w, JT, R, dv, z, r, u, act, active, eqrow, iq, nea, ip, rp, sign, it, max_iter):
+def _add_row(qp, eqrow, w, ws, iq, nea, ip, rp, sign, it, max_iter):
     """Step 2 of Goldfarb-Idnani: make position ``ip`` (row ``rp`` as ``sign (C_rp w - d_rp) <= 0``)
     active, moving along ``z`` (primal) and / or the multipliers, dropping the active
     inequalities whose multipliers reach zero on the way; ``(status, iq, it, gain)``, ``gain`` the
@@ -255,6 +256,8 @@ def _add_row(Cs, d, tol, w, JT, R, dv, z, r, u, act, active, eqrow, iq, nea, ip,
     equality that cannot be added (dependent on the active rows, none of which may drop) is
     skipped when it holds to ``tol_rp`` (it is implied) and infeasible otherwise.
     """
+    Cs, d, tol = qp.Cs, qp.d, qp.tol
+    JT, R, dv, z, r, u, act, active = ws.JT, ws.R, ws.dv, ws.z, ws.r, ws.u, ws.act, ws.active
     n = w.shape[0]
     inf = np.inf
     sp = sign * (d[rp] - row_dot(Cs, rp, w))  # a'w + sign d_rp with the normal a = -sign C_rp

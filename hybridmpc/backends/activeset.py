@@ -1,4 +1,4 @@
-"""Methods layer ('bnb'): a numba-compiled dense dual active-set QP solver (Goldfarb-Idnani) for the node QPs.
+"""Backends layer: a numba-compiled dense dual active-set QP solver (Goldfarb-Idnani), the node QP solver of method 'bnb'.
 
 Solves
 
@@ -17,14 +17,22 @@ provably cannot be satisfied (infeasible).
 
 The factorisation and its updates, and the steps of the method, are :mod:`.gisteps`.
 
-Every function is a plain ``numba.njit`` function with array arguments, so it can be called from
-other jitted code (a branch and bound that solves thousands of tiny QPs sharing one Hessian:
-factor ``H`` once with :func:`factor`, then call :func:`solve_qp` per QP). :func:`solve_qp_warm`
-starts from a guessed active set (e.g. the parent node's) instead of the unconstrained minimiser
-and returns the final active set; it reaches the same optimum. In the branch and bound
-(:mod:`.kernel`) every node QP is the lifted QP of the cost (13) over the node's rows: the rate
-limit (10)-(11), the regions (6) and dynamics (4)-(5) of its exact stages, the relaxations of the
-others and the terminal equality (12) (``docs/bnb.md``).
+Every function is a plain ``numba.njit`` function, so it can be called from other jitted code (a
+branch and bound that solves thousands of tiny QPs sharing one Hessian: factor ``H`` once with
+:func:`factor`, then call :func:`solve_qp` per QP). :func:`solve_qp_warm` starts from a guessed
+active set (e.g. the parent node's) instead of the unconstrained minimiser and returns the final
+active set; it reaches the same optimum.
+
+For a caller that solves a chain of QPs, each with the rows of the one before and more (the
+nodes of a branch and bound), :func:`solve_in` and :func:`resume` work on named bundles: a
+:class:`QP` (the objective and a global row table, compressed by :func:`sparse_rows`), the
+positions ``rows[:k]`` of the table that belong to this QP with ``eqrow`` marking its
+equalities, and a :class:`Workspace` (:func:`workspace`) that holds the method's factors and
+multipliers; :func:`resume` continues from the final state :func:`solve_in` (or itself) left
+there. In method 'bnb' (:mod:`hybridmpc.methods.bnb.nodes`) every node QP is the lifted QP of
+the cost (13) over the node's rows: the rate limit (10)-(11), the regions (6) and dynamics
+(4)-(5) of its exact stages, the relaxations of the others and the terminal equality (12)
+(``docs/bnb.md``).
 
 Statuses are the codes of :mod:`hybridmpc.status`: ``OPTIMAL``, ``INFEASIBLE`` and
 ``SOLVER_ERROR`` (iteration limit or numerical failure).
@@ -32,14 +40,30 @@ Statuses are the codes of :mod:`hybridmpc.status`: ``OPTIMAL``, ``INFEASIBLE`` a
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 from numba import njit
 
-from .._compile import FASTMATH
-from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
+from .._compile import FASTMATH, purge_stale_cache
+from ..status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 from .gisteps import DEP_TOL, R_TOL, _add_row, _drop_constraint, _full_step, _main_loop, _objective, _project, row_dot
 
-__all__ = ["DEP_TOL", "factor", "solve_qp", "solve_qp_warm", "sparse_rows", "workspace", "resume"]
+__all__ = ["DEP_TOL", "QP", "Workspace", "factor", "solve_qp", "solve_qp_warm", "sparse_rows", "workspace",
+           "solve_in", "resume"]
+
+#: A QP over rows of a global table, as :func:`solve_in` and :func:`resume` take it: ``H`` the
+#: (n, n) symmetric positive definite Hessian, ``J0`` its factor (:func:`factor`), ``f`` the (n,)
+#: linear term, ``Cs`` the table's rows compressed (:func:`sparse_rows`), ``d`` and ``tol`` (M,)
+#: their right-hand sides and absolute feasibility tolerances. Which rows belong to the QP is
+#: passed beside it (``rows``, ``k``, ``eqrow``).
+QP = namedtuple("QP", ["H", "J0", "f", "Cs", "d", "tol"])
+#: The work arrays of the dual method for ``n`` variables and up to ``m`` rows (:func:`workspace`):
+#: ``JT`` (n, n) the factor ``J'``, ``R`` (n, n) the triangle of the active normals, ``dv``, ``z``
+#: (n,) and ``r`` (n + 1,) a step's ``J' a``, primal direction and multiplier change, ``u`` (n + 1,)
+#: the multipliers of the active positions ``act`` (n + 1,), ``active`` (m,) whether each position
+#: is active, ``norm`` (m,) the row norms per position. After a solve they hold its final state.
+Workspace = namedtuple("Workspace", ["JT", "R", "dv", "z", "r", "u", "act", "active", "norm"])
 
 
 
@@ -185,23 +209,21 @@ def sparse_rows(C):
 
 @njit(cache=True, fastmath=FASTMATH)
 def workspace(n, m):
-    """The work arrays of one solve with ``n`` variables and up to ``m`` rows:
-    ``(JT, R, dv, z, r, u, act, active, eqrow, norm)`` (see :func:`_solve_in`)."""
-    return (np.empty((n, n)), np.zeros((n, n)), np.empty(n), np.empty(n), np.empty(n + 1), np.zeros(n + 1),
-            np.full(n + 1, -1), np.zeros(m, dtype=np.bool_), np.zeros(m, dtype=np.bool_), np.empty(m))
+    """The :class:`Workspace` of solves with ``n`` variables and up to ``m`` rows."""
+    return Workspace(np.empty((n, n)), np.zeros((n, n)), np.empty(n), np.empty(n), np.empty(n + 1), np.zeros(n + 1),
+                     np.full(n + 1, -1), np.zeros(m, dtype=np.bool_), np.empty(m))
 
 
 @njit(cache=True, fastmath=FASTMATH)
 def _solve(H, J0, f, C, d, tol, rows, neq, w, guess, n_guess, active_out):
     """The solver behind :func:`solve_qp` and :func:`solve_qp_warm` (see there);
     returns ``(status, value, iterations, n_active)``."""
-    n = H.shape[0]
     k = rows.shape[0]
-    JT, R, dv, z, r, u, act, active, eqrow, norm = workspace(n, k)
+    eqrow = np.zeros(k, dtype=np.bool_)
     for i in range(neq):
         eqrow[i] = True
-    status, value, it, n_active, _, _ = _solve_in(H, J0, f, sparse_rows(C), d, tol, rows, k, eqrow, w, guess,
-                                                  n_guess, active_out, JT, R, dv, z, r, u, act, active, norm, np.inf)
+    status, value, it, n_active, _, _ = solve_in(QP(H, J0, f, sparse_rows(C), d, tol), rows, k, eqrow, w, guess,
+                                                 n_guess, active_out, workspace(H.shape[0], k), np.inf)
     return status, value, it, n_active
 
 
@@ -222,17 +244,22 @@ def _norms(Cs, rows, lo, hi, norm, d, tol, eqrow):
 
 
 @njit(cache=True, fastmath=FASTMATH, _nrt=False)
-def _solve_in(H, J0, f, Cs, d, tol, rows, k, eqrow, w, guess, n_guess, active_out, JT, R, dv, z, r, u, act,
-              active, norm, cap):
-    """The cold solve in the caller's work arrays (:func:`workspace`), ``Cs`` the rows of the table
-    compressed (:func:`sparse_rows`): the QP of the positions
-    ``rows[:k]``, equalities where ``eqrow[:k]``; returns ``(status, value, iterations, n_active,
-    iq, nea)`` -- ``iq`` active positions ``act[:iq]`` (the first ``nea`` the equalities added
-    first), which with ``JT``, ``R``, ``u`` and ``w`` are the final state, a start for
-    :func:`resume` on a QP with more rows."""
+def solve_in(qp, rows, k, eqrow, w, guess, n_guess, active_out, ws, cap):
+    """The cold solve of the QP ``qp`` (:class:`QP`) over the positions ``rows[:k]`` of its table,
+    equalities where ``eqrow[:k]``, in the caller's :class:`Workspace` ``ws``.
+
+    ``w`` (n,) receives the minimiser, ``guess[:n_guess]`` are global row ids taken as active first
+    (as for :func:`solve_qp_warm`), ``active_out`` receives the global ids of the active
+    inequalities; the solve stops with USER_LIMIT once its dual value reaches ``cap`` (``inf``:
+    never). Returns ``(status, value, iterations, n_active, iq, nea)`` -- ``iq`` active positions
+    ``ws.act[:iq]`` (the first ``nea`` the equalities added first), which with ``ws.JT``,
+    ``ws.R``, ``ws.u`` and ``w`` are the final state, a start for :func:`resume` on a QP with
+    more rows.
+    """
+    H, J0, f, Cs, d, tol = qp.H, qp.J0, qp.f, qp.Cs, qp.d, qp.tol
+    JT, R, dv, z, r, u, act, active, norm = ws.JT, ws.R, ws.dv, ws.z, ws.r, ws.u, ws.act, ws.active, ws.norm
     n = H.shape[0]
     inf = np.inf
-    max_iter = 5 * (n + k) + 20
 
     # row norms; rows without coefficients are decided here
     if not _norms(Cs, rows, 0, k, norm, d, tol, eqrow):
@@ -340,29 +367,27 @@ def _solve_in(H, J0, f, Cs, d, tol, rows, k, eqrow, w, guess, n_guess, active_ou
             u[j] = max(u[j], 0.0)
 
     value = _objective(H, f, w) if cap < inf else 0.0
-    return _loop_and_finish(H, f, Cs, d, tol, rows, k, eqrow, w, active_out, JT, R, dv, z, r, u, act, active, norm,
-                            iq, nea, it, max_iter, value, cap)
+    return _loop_and_finish(qp, rows, k, eqrow, w, active_out, ws, iq, nea, it, value, cap)
 
 
 @njit(cache=True, fastmath=FASTMATH, _nrt=False)
-def resume(H, f, Cs, d, tol, rows, k_old, k, eqrow, w, active_out, JT, R, dv, z, r, u, act, active, norm, iq,
-           nea, value, cap):
+def resume(qp, rows, k_old, k, eqrow, w, active_out, ws, iq, nea, value, cap):
     """Solve the QP of ``rows[:k]`` from the final state of the QP of ``rows[:k_old]`` (its
-    ``JT``, ``R``, ``u``, ``act[:iq]``, ``w``, as :func:`_solve_in` or this function leave them):
-    a dual warm start. That state minimises the objective over its active set with non-negative
+    ``ws.JT``, ``ws.R``, ``ws.u``, ``ws.act[:iq]``, ``w``, as :func:`solve_in` or this function
+    leave them): a dual warm start. That state minimises the objective over its active set with non-negative
     inequality multipliers -- a valid start for the Goldfarb-Idnani method on any QP with more
     rows. The new equalities (``eqrow``) are made active first (steps of the main loop, which may
     drop active inequalities on the way; once active an equality is never dropped, its
     multiplier free), then the main loop runs over all rows, stopped at the value ``cap``
-    (``value``: the objective at that state). Returns as :func:`_solve_in`.
+    (``value``: the objective at that state). Returns as :func:`solve_in`.
 
     In the branch and bound a child's rows are its parent's and those of its new exact stage
-    (:func:`.tree.nested_blocks`), so a child costs the few steps its stage needs instead of
+    (:func:`hybridmpc.methods.bnb.tree.nested_blocks`), so a child costs the few steps its stage needs instead of
     a solve from the unconstrained minimiser.
     """
-    n = H.shape[0]
+    Cs, d, tol, act, active, norm = qp.Cs, qp.d, qp.tol, ws.act, ws.active, ws.norm
     inf = np.inf
-    max_iter = 5 * (n + k) + 20
+    max_iter = _max_iter(w.shape[0], k)
     if not _norms(Cs, rows, k_old, k, norm, d, tol, eqrow):
         return INFEASIBLE, inf, 0, 0, iq, nea
     for i in range(k):
@@ -375,31 +400,34 @@ def resume(H, f, Cs, d, tol, rows, k_old, k, eqrow, w, active_out, JT, R, dv, z,
             continue
         r_ = rows[i]
         v = row_dot(Cs, r_, w) - d[r_]
-        status, iq, it, gain = _add_row(Cs, d, tol, w, JT, R, dv, z, r, u, act, active, eqrow, iq, nea, i, r_,
-                                        -1.0 if v < 0.0 else 1.0, it, max_iter)
+        status, iq, it, gain = _add_row(qp, eqrow, w, ws, iq, nea, i, r_, -1.0 if v < 0.0 else 1.0, it, max_iter)
         if status != OPTIMAL:
             return status, inf, it, 0, iq, nea
         value += gain
-    return _loop_and_finish(H, f, Cs, d, tol, rows, k, eqrow, w, active_out, JT, R, dv, z, r, u, act, active, norm,
-                            iq, nea, it, max_iter, value, cap)
+    return _loop_and_finish(qp, rows, k, eqrow, w, active_out, ws, iq, nea, it, value, cap)
+
+
+@njit(cache=True, inline="always")
+def _max_iter(n, k):
+    """The iteration limit of a solve with ``n`` variables and ``k`` rows."""
+    return 5 * (n + k) + 20
 
 
 @njit(cache=True, fastmath=FASTMATH, _nrt=False)
-def _loop_and_finish(H, f, Cs, d, tol, rows, k, eqrow, w, active_out, JT, R, dv, z, r, u, act, active, norm, iq,
-                     nea, it, max_iter, value, cap):
+def _loop_and_finish(qp, rows, k, eqrow, w, active_out, ws, iq, nea, it, value, cap):
     """The main loop from the current state (objective ``value``), stopped at the value ``cap``
     (:func:`.gisteps._main_loop`; ``inf``: none), then :func:`_finish`. The carried value is
     checked by the objective itself before the stop is reported (a stop on round-off goes on); a
     stopped solve returns USER_LIMIT and the value it reached, a lower bound on the QP's."""
+    max_iter = _max_iter(w.shape[0], k)
     while True:
-        status, iq, it, value = _main_loop(Cs, d, tol, rows, k, eqrow, norm, w, JT, R, dv, z, r, u, act, active, iq,
-                                           nea, it, max_iter, value, cap)
+        status, iq, it, value = _main_loop(qp, rows, k, eqrow, w, ws, iq, nea, it, max_iter, value, cap)
         if status != USER_LIMIT:
             break
-        value = _objective(H, f, w)
+        value = _objective(qp.H, qp.f, w)
         if value >= cap:
             return USER_LIMIT, value, it, 0, iq, nea
-    return _finish(H, f, rows, w, act, active_out, status, iq, nea, it)
+    return _finish(qp.H, qp.f, rows, w, ws.act, active_out, status, iq, nea, it)
 
 
 @njit(cache=True, fastmath=FASTMATH, _nrt=False)
@@ -416,3 +444,7 @@ def _finish(H, f, rows, w, act, active_out, status, iq, nea, it):
         if j - nea < m_out:
             active_out[j - nea] = rows[act[j]]
     return OPTIMAL, _objective(H, f, w), it, iq - nea, iq, nea
+
+
+# numba does not see a change in gisteps.py in the cached functions of this file that call it
+purge_stale_cache(factor, __file__)

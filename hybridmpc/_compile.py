@@ -1,15 +1,16 @@
-"""Methods layer: what the compiled methods share -- the notice before numba's first compilation, the fastmath flags.
+"""Base layer: what the compiled parts share -- the notice before numba's first compilation, the fastmath flags, the cache stamp.
 
-Imported only by the numba modules (:mod:`.bnb.kernel`, :mod:`.svd.kernel`, ...), so it loads
-numba only when a compiled method runs.
+Imported only by the numba modules (:mod:`hybridmpc.backends.activeset`,
+:mod:`hybridmpc.methods.bnb.kernel`, :mod:`hybridmpc.methods.svd.kernel`, ...), so it loads
+numba only when a compiled part runs.
 
 Every compilation a session can meet is announced by one mechanism, :func:`compiling`: a
 WARNING record (printed on stderr unless the application configures logging) just before numba
 starts compiling, once per process and part, quoting the part's measured duration and where
 numba caches it. The parts and their constants: the branch and bound's search
-(:data:`.bnb.kernel.COMPILE_SECONDS`), its compiled control step
-(:data:`.bnb.compiled_step.COMPILE_SECONDS`) and the SVD construction
-(:data:`.svd.kernel.COMPILE_SECONDS`); ``hybridmpc prepare`` compiles all of them ahead
+(:data:`hybridmpc.methods.bnb.kernel.COMPILE_SECONDS`), its compiled control step
+(:data:`hybridmpc.methods.bnb.compiled_step.COMPILE_SECONDS`) and the SVD construction
+(:data:`hybridmpc.methods.svd.kernel.COMPILE_SECONDS`); ``hybridmpc prepare`` compiles all of them ahead
 (:func:`hybridmpc.methods.compile_ahead`).
 """
 
@@ -109,14 +110,15 @@ def compiling(what: str, seconds: float, where: Callable[[], str] | str, logger:
     return watch_compilation(lambda: announce(what, seconds, where, logger))
 
 
-def purge_stale_cache(dispatcher, module_file: str | Path) -> bool:
+def purge_stale_cache(dispatcher, module_file: str | Path, also: tuple[str | Path, ...] = ()) -> bool:
     """Delete numba's cache files of a compiled method unless they were written from its current sources.
 
     numba invalidates a cached function when *its own* file changes, not when a function it
     calls from another file does: after ``kernel.py`` changed, the cached compiled step of
     ``compiled_step.py`` would still run the old kernel. So a hash of the sources the compiled functions
-    of ``module_file``'s directory depend on -- that directory's ``.py`` files, this module (the
-    fastmath flags) and ``hybridmpc/status.py`` (the status codes) -- is kept in
+    of ``module_file``'s directory depend on -- that directory's ``.py`` files, those of the
+    directories ``also`` (e.g. :mod:`hybridmpc.backends`, whose solver the search compiles in),
+    this module (the fastmath flags) and the package's ``status.py`` (the status codes) -- is kept in
     :data:`STAMP_NAME` in the directory where numba caches ``dispatcher`` (a function of that
     directory); when it differs, or cache files exist without it, the ``.nbi``/``.nbc`` files
     there are deleted and the next call compiles. Called when the module is imported, before
@@ -128,8 +130,10 @@ def purge_stale_cache(dispatcher, module_file: str | Path) -> bool:
     except AttributeError:  # pragma: no cover - another numba's internals
         return False
     here = Path(module_file).resolve().parent
+    package = next(d for d in (here, *here.parents) if d.name == "hybridmpc")  # the innermost
     digest = hashlib.sha256()
-    for f in sorted(here.glob("*.py")) + [Path(__file__).resolve(), here.parents[1] / "status.py"]:
+    sources = [f for d in (here, *(Path(a).resolve() for a in also)) for f in sorted(d.glob("*.py"))]
+    for f in sources + [Path(__file__).resolve(), package / "status.py"]:
         digest.update(f.name.encode())
         digest.update(f.read_bytes())
     want = digest.hexdigest()
