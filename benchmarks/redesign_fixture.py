@@ -1,6 +1,6 @@
 """Record every method's cost on 200 random states of the paper example (N = 3..6, both variants).
 
-Run once before the architecture redesign (issue 11); ``tests/test_redesign_fixture.py`` checks
+Run once before the architecture redesign (issue 11); ``tests/test_recorded_costs.py`` checks
 that the redesigned library returns the same costs to 1e-9 relative.
 
     python benchmarks/redesign_fixture.py tests/data/redesign_costs.csv

@@ -23,3 +23,8 @@ def random_states(problem, n: int, seed: int = 0, z_scale: float = 0.5, xi_scale
             continue
         out.append((x0, u_prev))
     return out
+
+
+#: The commit the bench records in tests that run it (fixture ``fixed_commit``; the tree's HEAD can
+#: move while they run).
+COMMIT = {"commit": "0000000000test", "dirty": False}

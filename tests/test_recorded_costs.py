@@ -1,4 +1,4 @@
-"""Every method returns the same cost as before the architecture redesign (issue 11).
+"""Every method returns the costs recorded on the code of an earlier architecture (a regression fixture).
 
 ``tests/data/redesign_costs.csv`` was written by ``benchmarks/redesign_fixture.py`` on the code
 before the redesign (commit 0da1f27): 200 random states of the paper example, N = 3 ... 6, the
@@ -58,11 +58,11 @@ def test_fixture_covers_every_method_and_variant():
 
 
 @pytest.mark.parametrize("state", range(QUICK))
-def test_same_cost_as_before_the_redesign(state):
+def test_same_cost_as_recorded(state):
     _check(state)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("state", range(QUICK, 200))
-def test_same_cost_as_before_the_redesign_all_states(state):
+def test_same_cost_as_recorded_all_states(state):
     _check(state)

@@ -1,6 +1,7 @@
-"""First-use compilations (issue 25): every compilation announced once per process with its
-measured duration, by one mechanism (:func:`hybridmpc._compile.compiling`), and
-``hybridmpc prepare`` (:func:`hybridmpc.methods.compile_ahead`) compiling each part ahead.
+"""First-use compilations: every compilation announced once per process with its measured
+duration, by one mechanism (:func:`hybridmpc._compile.compiling`), a cached compilation loaded
+without a notice, a stale numba cache purged, and ``hybridmpc prepare``
+(:func:`hybridmpc.methods.compile_ahead`) compiling each part ahead.
 
 The fast tests use stub "numba:compile" events; the one from an empty cache runs in fresh
 processes and is marked slow (about a minute of CPU)."""
@@ -17,9 +18,10 @@ from pathlib import Path
 import pytest
 from numba.core import event
 
+import hybridmpc as hm
+from hybridmpc import _compile
 from hybridmpc.cli import PREPARE_SECONDS, main
 from hybridmpc.methods import COMPILED_PARTS, compile_ahead
-from hybridmpc import _compile
 from hybridmpc.methods.bnb import compiled_step, kernel
 from hybridmpc.methods.svd import kernel as svd_kernel
 
@@ -164,3 +166,90 @@ def test_from_an_empty_cache_each_compilation_is_announced_once(tmp_path):
     out, notices = run("-m", "hybridmpc.cli", "prepare")
     assert notices == [] and "(0 of 3 parts compiled;" in out
     assert run("-c", SESSION) == ("done\n", [])
+
+
+# ------------------------------------------------------------------------------------------------
+# first compilation of 'bnb'
+# ------------------------------------------------------------------------------------------------
+def test_first_compilation_notice_fires_once_and_only_for_a_compilation():
+    from numba import njit
+
+    from hybridmpc._compile import watch_compilation
+
+    calls = []
+
+    @njit(cache=False)
+    def twice(x):
+        return x + 1
+
+    with watch_compilation(lambda: calls.append(1)):
+        twice(1)
+        twice(1.5)  # a second compilation: no second notice
+    assert calls == [1]
+    with watch_compilation(lambda: calls.append(2)):
+        twice(2)  # already compiled: no notice
+    assert calls == [1]
+
+
+def test_first_compilation_notice_text(caplog, monkeypatch):
+    from hybridmpc import _compile
+    from hybridmpc.methods.bnb import kernel
+
+    monkeypatch.setattr(_compile, "_ANNOUNCED", set())  # once per process: this one may have announced already
+    with caplog.at_level(logging.WARNING, logger="hybridmpc.methods.bnb"):
+        for _ in range(2):  # the second call is silent
+            _compile.announce(kernel.COMPILING, kernel.COMPILE_SECONDS, kernel.cache_dir, "hybridmpc.methods.bnb")
+    (record,) = caplog.records
+    assert re.fullmatch(r"hybridmpc: compiling the branch and bound's search \(about \d+ s on 2 idle cores, once; "
+                        r"cached in .+; `hybridmpc prepare` compiles every compiled method ahead\)",
+                        record.getMessage())
+
+
+def _bnb_script() -> str:
+    """Prints the engine, and the wall and CPU seconds of a first 'bnb' solve."""
+    return ("import time, hybridmpc as hm; t, c = time.time(), time.process_time(); "
+            "s = hm.examples.seron2005(5).solve([0, 1, 1], 0, method='bnb'); "
+            "print(s.extra['engine'], round(time.time() - t, 1), round(time.process_time() - c, 1))")
+
+
+def test_a_cached_compilation_loads_without_a_notice():
+    hm.examples.seron2005(3).solve([0.0, 1.0, 1.0], 0.0, method="bnb")  # compiles or loads it into the cache here
+    res = subprocess.run([sys.executable, "-c", _bnb_script()], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert "compiling" not in res.stderr and res.stdout.startswith("compiled")
+
+
+def test_a_numba_cache_from_other_sources_is_purged(tmp_path):
+    """numba does not invalidate a cached caller when a callee in another file changes:
+    ``purge_stale_cache`` drops the cache files when the stamped sources differ (or are unknown)."""
+    from types import SimpleNamespace
+
+    from hybridmpc._compile import STAMP_NAME, purge_stale_cache
+
+    pkg = tmp_path / "hybridmpc" / "methods" / "pkg"
+    pkg.mkdir(parents=True)
+    (tmp_path / "hybridmpc" / "status.py").write_text("OPTIMAL = 0\n")
+    (pkg / "kernel.py").write_text("def f(): pass\n")
+    (pkg / "step.py").write_text("def g(): pass\n")
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    dispatcher = SimpleNamespace(_cache=SimpleNamespace(_cache_path=str(cache)))
+
+    def files():
+        return sorted(p.name for p in cache.iterdir() if p.suffix in (".nbi", ".nbc"))
+
+    for name in ("step.g-1.py311.nbi", "step.g-1.py311.1.nbc"):
+        (cache / name).write_text("x")
+    assert purge_stale_cache(dispatcher, pkg / "kernel.py") and files() == []  # no stamp: unknown
+    assert (cache / STAMP_NAME).exists()
+    (cache / "step.g-1.py311.nbi").write_text("x")
+    assert not purge_stale_cache(dispatcher, pkg / "kernel.py") and files() == ["step.g-1.py311.nbi"]
+    (pkg / "kernel.py").write_text("def f(): return 1\n")  # a callee changed, the caller did not
+    assert purge_stale_cache(dispatcher, pkg / "kernel.py") and files() == []
+    (cache / "step.g-1.py311.nbi").write_text("x")
+    (tmp_path / "hybridmpc" / "status.py").write_text("OPTIMAL = 1\n")
+    assert purge_stale_cache(dispatcher, pkg / "kernel.py") and files() == []
+    # the library's own kernels stamp their cache directories when imported
+    from hybridmpc.methods.bnb import kernel
+
+    assert (Path(kernel.cache_dir()) / STAMP_NAME).exists()
