@@ -17,6 +17,9 @@ NAME ...``; ``all`` for every one). Each problem has its variants (:func:`varian
   Without a terminal constraint feasibility at N implies it at every smaller N, not at larger
   ones: a state may be infeasible at the larger horizons of a grid, and its rows then say
   'infeasible'.
+* the fixed-state benchmarks of :data:`hybridmpc.examples.BENCHMARKS` (``ball_and_paddle_flip``):
+  one instance, the benchmark's own initial state, whatever the number asked for. They are named
+  on their own (``--problem ball_and_paddle_flip``), not part of ``all``.
 """
 
 from __future__ import annotations
@@ -108,18 +111,19 @@ def problem_names(names: Iterable[str] | None, quick: bool = False) -> tuple[str
     if names is None:
         return QUICK_PROBLEMS if quick else DEFAULT_PROBLEMS
     names = [str(n) for n in names]
+    known = [*examples.PROBLEMS, *examples.BENCHMARKS]
     if not names:
-        raise ModelError(f"problem: expected some of {', '.join(examples.PROBLEMS)} or 'all'")
+        raise ModelError(f"problem: expected some of {', '.join(known)} or 'all'")
     out: list[str] = []
     for name in names:
         if name == "all":
             out += list(examples.PROBLEMS)
             continue
-        if name not in examples.PROBLEMS:
-            close = difflib.get_close_matches(name, list(examples.PROBLEMS), n=1)
+        if name not in known:
+            close = difflib.get_close_matches(name, known, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
             raise ModelError(f"problem: unknown problem {name!r}{hint}; expected some of "
-                             f"{', '.join(examples.PROBLEMS)} or 'all'")
+                             f"{', '.join(known)} or 'all'")
         out.append(name)
     return tuple(dict.fromkeys(out))
 
@@ -145,7 +149,7 @@ def make_problem(variant: str, horizon: int, problem: str = PAPER) -> HorizonPro
     ModelError
         For an unknown problem, or a variant the problem does not have (:func:`variants_of`).
     """
-    if problem not in examples.PROBLEMS:
+    if problem not in examples.PROBLEMS and problem not in examples.BENCHMARKS:
         problem_names([problem])  # raises, listing the names
     if variant not in variants_of(problem):
         raise ModelError(f"variant: problem {problem!r} has the variants {variants_of(problem)}, got {variant!r}")
@@ -249,8 +253,19 @@ def _u_box(p: HorizonProblem, x0: np.ndarray, u_lo: np.ndarray, u_hi: np.ndarray
     return (lo, hi) if np.all(lo <= hi) else None
 
 
+def _fixed(problem: str) -> list[Instance]:
+    """The one instance of a fixed-state benchmark (:data:`hybridmpc.examples.BENCHMARKS`): its state,
+    ``u_{-1}`` only where the problem has a rate limit (zero)."""
+    x0 = examples.BENCHMARKS[problem][1]
+    p = make_problem("exact", 1, problem)
+    u = tuple(0.0 for _ in range(p.nu)) if p.has_rate_limit else ()
+    return [Instance(0, tuple(float(v) for v in x0), u)]
+
+
 @lru_cache(maxsize=64)
 def _instances(problem: str, n: int, seed: int) -> tuple[Instance, ...]:
+    if problem in examples.BENCHMARKS:
+        return tuple(_fixed(problem))
     return tuple(_seron2005(n, seed) if problem == PAPER else _general(problem, n, seed))
 
 
@@ -262,7 +277,8 @@ def sample_instances(n: int, seed: int = 0, problem: str = PAPER) -> list[Instan
     from ``u_{-1}``), kept when the exact and the restricted problems are feasible at N = 2 (hence
     at every N >= 2). Other problems: uniform in :func:`sample_box`, kept when feasible at
     N = 2. Values are rounded to 6 decimals (so the CSV holds them exactly). The first ``k``
-    instances do not depend on ``n``: a larger run extends a smaller one.
+    instances do not depend on ``n``: a larger run extends a smaller one. A fixed-state benchmark
+    (:data:`hybridmpc.examples.BENCHMARKS`) has one instance, its own state, whatever ``n``.
 
     Parameters
     ----------
@@ -270,7 +286,7 @@ def sample_instances(n: int, seed: int = 0, problem: str = PAPER) -> list[Instan
         Number of instances (>= 1).
     seed : int
     problem : str
-        A name of :data:`hybridmpc.examples.PROBLEMS`.
+        A name of :data:`hybridmpc.examples.PROBLEMS` or :data:`hybridmpc.examples.BENCHMARKS`.
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ModelError(f"instances: expected a positive integer, got {n!r}")
