@@ -12,7 +12,12 @@ from .problem import HorizonProblem, Solution, STATUSES
 from .methods import EXACT_METHODS, METHODS, REGISTRY, solve
 from . import examples
 
-__version__ = "0.1.0"
+from importlib.metadata import PackageNotFoundError as _PackageNotFoundError, version as _version
+
+try:  # the one version is pyproject.toml's, read from the installed package's metadata
+    __version__ = _version("hybridmpc")
+except _PackageNotFoundError:  # pragma: no cover - a source tree on sys.path, not installed
+    __version__ = "0+unknown"
 
 __all__ = [
     "HybridMPCError", "InfeasibleError", "ModelError", "ModelWarning", "SolverError",
