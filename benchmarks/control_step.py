@@ -124,7 +124,7 @@ def summarize(closed: pd.DataFrame, opened: pd.DataFrame, probed: pd.DataFrame) 
         out.append(dict(horizon=N, kind="fixed-work probe", path=path, median_us=s.median(),
                         p99_us=s.quantile(0.99), max_us=s.max()))
     table = pd.DataFrame(out)
-    for (N, kind), g in table[table["kind"] != "fixed-work probe"].groupby(["horizon", "kind"]):
+    for (_N, _kind), g in table[table["kind"] != "fixed-work probe"].groupby(["horizon", "kind"]):
         full = g.loc[g["path"] == "full", "median_us"].iloc[0]
         table.loc[g.index, "full_over_this"] = full / g["median_us"]
     return table

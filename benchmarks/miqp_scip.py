@@ -151,10 +151,13 @@ def main(argv=None) -> None:
     if args.compare:
         before, after = (summary(pd.read_csv(f)) for f in args.compare)
         both = before.add_suffix("_before").join(after.add_suffix("_after"))
-        print(both[
-            ["states_before", "as_enumerate_before", "as_enumerate_after", "time_median_s_before", "time_median_s_after",
-             "time_max_s_before", "time_max_s_after", "nodes_median_before", "nodes_median_after", "nodes_max_before",
-             "nodes_max_after", "max_abs_dcost_before", "max_abs_dcost_after"]].to_string(float_format="%.3g"))
+        columns = [
+            "states_before", "as_enumerate_before", "as_enumerate_after", "time_median_s_before",
+            "time_median_s_after", "time_max_s_before", "time_max_s_after", "nodes_median_before",
+            "nodes_median_after", "nodes_max_before", "nodes_max_after", "max_abs_dcost_before",
+            "max_abs_dcost_after"
+        ]
+        print(both[columns].to_string(float_format="%.3g"))
         return
     names = args.problems or [*ex.PROBLEMS, "cart"]
     df = run(names, args.states, args.time_limit, args.oracle_scale)

@@ -143,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
         shutil.move(str(out), str(target))
         shutil.rmtree(out.parent, ignore_errors=True)
     print("\nsummary:")
-    for name, wall, ok, verdict in summary:
+    for name, wall, _ok, verdict in summary:
         print(f"  {name:<13} {wall / 60:6.1f} min  {verdict}")
     print(f"  {'total':<13} {sum(s[1] for s in summary) / 60:6.1f} min")
     return 0 if all(s[2] for s in summary) else 1

@@ -24,7 +24,8 @@ gap = {r: [] for r in RULES}
 gap_r = {r: [] for r in RULES}
 nfeas = n_notadm = 0
 while nfeas < n:
-    x0 = np.r_[rng.uniform(-.5, .5), rng.uniform(-2, 2, 2)]; up = rng.uniform(-.5, .5)
+    x0 = np.r_[rng.uniform(-.5, .5), rng.uniform(-2, 2, 2)]
+    up = rng.uniform(-.5, .5)
     try:
         e = p.solve(x0, up, method="bnb")
     except hm.InfeasibleError:

@@ -10,7 +10,7 @@ methods solve when a closed-region answer sits on such a boundary
 from __future__ import annotations
 
 import warnings
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -79,7 +79,7 @@ class StrictSystem(PWASystem):
     def rollout(self, x0, inputs):
         return self.true.rollout(x0, inputs)
 
-    def scaled(self, unit: float) -> "StrictSystem":
+    def scaled(self, unit: float) -> StrictSystem:
         """The same tightened regions in ``unit``: the true system's :meth:`scaled`, the tightening
         (and the margin) divided by ``unit``."""
         return StrictSystem(self.true.scaled(unit), self.margin / unit, [d / unit for d in self.deltas])

@@ -50,9 +50,10 @@ def _prepare_parser(sub) -> None:
                    description=f"Compile now what a first session compiles -- method 'bnb' (its search, its "
                                f"compiled control step, its Python engine's helpers) and method 'svd' (its "
                                f"construction) -- about {PREPARE_SECONDS} s from an empty cache on 2 idle cores "
-                               f"(longer on a busy machine: 95-143 s measured at load 3-6), once, so that the first solve or controller of a later "
-                               f"process does not wait for it. Run it after installing or updating the package, or "
-                               f"after changing NUMBA_CACHE_DIR. The cache is numba's: NUMBA_CACHE_DIR, else "
+                               f"(longer on a busy machine: 95-143 s measured at load 3-6), once, so that the "
+                               f"first solve or controller of a later process does not wait for it. Run it after "
+                               f"installing or updating the package, or after changing NUMBA_CACHE_DIR. The cache "
+                               f"is numba's: NUMBA_CACHE_DIR, else "
                                f"__pycache__ next to the package's sources. On a warm cache it takes about a second.")
 
 

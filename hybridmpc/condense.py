@@ -20,9 +20,10 @@ are built once per sequence, lazily, and cached. Prefixes share their work throu
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING, Iterator
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.linalg
@@ -132,11 +133,11 @@ class Condenser:
     problem : HorizonProblem
     """
 
-    def __init__(self, problem: "HorizonProblem") -> None:
+    def __init__(self, problem: HorizonProblem) -> None:
         self.problem = problem
         sys = problem.system
         self.N = N = problem.horizon
-        self.nx = nx = sys.nx
+        self.nx = sys.nx
         self.nu = nu = sys.nu
         self.nU = N * nu
         #: variables before theta in zeta: the inputs and the slacks of soft state bounds
@@ -301,7 +302,7 @@ class Condenser:
         yield from walk(())
 
 
-def condenser(problem: "HorizonProblem") -> Condenser:
+def condenser(problem: HorizonProblem) -> Condenser:
     """The problem's cache of condensed QPs (16)-(17), shared by every method (built on first use,
     kept in ``problem.cache``)."""
     cond = problem.cache.get("condenser")

@@ -12,10 +12,9 @@ method and options at construction (:func:`hybridmpc.methods.get`).
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Any, Protocol
-
-import time
 
 import numpy as np
 import scipy.linalg
@@ -135,7 +134,7 @@ class BnBController:
     """Receding-horizon control by 'bnb', warm-started with the previous plan shifted by one.
 
     At each step the previous optimal mode sequence ``(s_0, ..., s_{N-1})`` becomes the
-    incumbent ``(s_1, ..., s_{N-1}, i)`` (:meth:`BnBSolver.candidates`): for the backlash ``i``
+    incumbent ``(s_1, ..., s_{N-1}, i)`` (:meth:`hybridmpc.methods.bnb.BnBSolver.candidates`): for the backlash ``i``
     is the dead zone (the shifted plan ends at ``z = 0`` and the dead zone holds it), otherwise
     every mode allowed at the last stage is tried. The incumbent only changes the work; the
     result is the exact optimum (the same as a cold solve). Each step runs through a persistent
@@ -226,7 +225,7 @@ class LinearMPCController:
         self.R = self.problem.R
 
     @classmethod
-    def like(cls, problem: HorizonProblem, name: str = "linear") -> "LinearMPCController":
+    def like(cls, problem: HorizonProblem, name: str = "linear") -> LinearMPCController:
         """The baseline with the horizon, weights and limits of a backlash ``problem``.
 
         The closed-loop stage cost then uses the backlash problem's ``Q`` and ``R``.

@@ -44,12 +44,12 @@ of the disjunction "mode ``i`` is active at stage ``j``" are available (``formul
     variables.
 
 Soft state bounds (``HorizonProblem(soft_weight=w)``) add a slack per softened component and
-stage, in cost units (``t = w s >= 0``: ``lo - t / w <= x <= hi + t / w``, cost ``sum t + rho
-|t / w|^2``), the exact l1 penalty of (13) with its quadratic term.
+stage, in cost units (``t = w s >= 0``: ``lo - t / w <= x <= hi + t / w``, cost
+``sum t + rho |t / w|^2``), the exact l1 penalty of (13) with its quadratic term.
 
 In all three, state directions whose dynamics are the same in every mode are plain equalities (for
 the backlash only ``z`` switches: ``xi_{j+1} - B z_{j+1} = A xi_j`` in every mode). The state
-dependent data (big-M constants, boxes) are ``cp.Parameter``s set at every solve, so each model
+dependent data (big-M constants, boxes) are ``cp.Parameter`` objects set at every solve, so each model
 is built once and is DPP: a re-solve at a new state does not recompile.
 
 **A two-binary backlash model is not a separate formulation.** With binaries ``up`` (mode 3) and
@@ -124,7 +124,8 @@ class BigM:
             for j in range(reg.shape[0]):
                 recs += [dict(stage=j, mode=i + 1, kind="region", row=k, M=float(v)) for k, v in enumerate(reg[j])]
                 recs += [dict(stage=j, mode=i + 1, kind="dynamics_up", row=k, M=float(v)) for k, v in enumerate(up[j])]
-                recs += [dict(stage=j, mode=i + 1, kind="dynamics_down", row=k, M=float(v)) for k, v in enumerate(dn[j])]
+                recs += [dict(stage=j, mode=i + 1, kind="dynamics_down", row=k, M=float(v))
+                         for k, v in enumerate(dn[j])]
         return pd.DataFrame.from_records(recs)
 
 

@@ -87,7 +87,7 @@ class LinearPlant:
         return self.spectral_radius < 1.0
 
     @classmethod
-    def from_statespace(cls, sys) -> "LinearPlant":
+    def from_statespace(cls, sys) -> LinearPlant:
         """Build a plant from a discrete-time single-input, single-output ``control.StateSpace``."""
         A, B, C, D = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
         if B.ndim != 2 or B.shape[1] != 1:

@@ -6,7 +6,7 @@ scripts, on headless machines and in notebooks alike.
 
 from __future__ import annotations
 
-from typing import Mapping
+from collections.abc import Mapping
 
 import pandas as pd
 from matplotlib.figure import Figure

@@ -9,26 +9,27 @@ from __future__ import annotations
 
 import math
 import numbers
+from collections.abc import Callable, Iterable
 from functools import cached_property
-from typing import Any, Callable, Iterable
+from typing import Any
 
 import numpy as np
 import scipy.linalg
 
 from ._validate import as_bounds, as_limits, as_psd, as_scalar, as_vector
+from .boundaries import check_regions, strict
 from .errors import InfeasibleError, ModelError
 from .solution import STATUSES, Evaluation, Solution
-from .boundaries import check_regions, strict
 from .systems import BOUNDARY_MARGIN, BacklashSystem, PWASystem
 from .terminal import resolve_terminal_weight
 
 __all__ = ["HorizonProblem", "Solution", "Evaluation", "STATUSES"]
 
 #: The methods layer's front door, :func:`hybridmpc.methods.solve` (installed at package import).
-_FRONT_DOOR: list[Callable[..., "Solution"]] = []
+_FRONT_DOOR: list[Callable[..., Solution]] = []
 
 
-def _install_front_door(solve: Callable[..., "Solution"]) -> None:
+def _install_front_door(solve: Callable[..., Solution]) -> None:
     """Called once by :mod:`hybridmpc.methods`: the function :meth:`HorizonProblem.solve` delegates to."""
     _FRONT_DOOR[:] = [solve]
 
@@ -259,7 +260,7 @@ class HorizonProblem:
         scale = max(self.data_scale, *map(abs, values[skip:]))  # the state and the references
         return _power_of_two_unit(scale)
 
-    def working_at(self, unit: float) -> "HorizonProblem":
+    def working_at(self, unit: float) -> HorizonProblem:
         """The problem in units of ``unit`` (cached per unit): :attr:`working` for :attr:`unit`."""
         if unit == 1.0:
             return self
@@ -304,7 +305,7 @@ class HorizonProblem:
         """Reference entries of ``theta``: ``(N + 1) nx + N nu`` when tracking, else 0."""
         return (self.horizon + 1) * self.nx + self.horizon * self.nu if self.tracking else 0
 
-    def with_tracking(self) -> "HorizonProblem":
+    def with_tracking(self) -> HorizonProblem:
         """The same problem with references in ``theta`` (cached; ``self`` when already tracking)."""
         if self.tracking:
             return self
@@ -313,7 +314,7 @@ class HorizonProblem:
             twin = self.cache["tracking"] = self.replace(tracking=True)
         return twin
 
-    def replace(self, **changes) -> "HorizonProblem":
+    def replace(self, **changes) -> HorizonProblem:
         """A new problem with some arguments changed (caches are not shared)."""
         args = dict(system=self.system, horizon=self.horizon, Q=self.Q, R=self.Rm,
                     rate_limit=self.rate, input_bounds=(self.u_lo, self.u_hi),
@@ -327,7 +328,7 @@ class HorizonProblem:
         args.update(changes)
         return HorizonProblem(**args)
 
-    def scaled(self, unit: float) -> "HorizonProblem":
+    def scaled(self, unit: float) -> HorizonProblem:
         """The same problem with states and inputs measured in ``unit`` (``x / unit``, ``u / unit``).
 
         The system's affine terms, the rate limit (10), the bounds and the soft bounds' l1 weights
@@ -344,11 +345,11 @@ class HorizonProblem:
                             P=self.P, unit=None)
 
     @cached_property
-    def working(self) -> "HorizonProblem":
+    def working(self) -> HorizonProblem:
         """The problem the methods solve: ``self``, or :meth:`scaled` by :attr:`unit` when it is not 1."""
         return self if self.unit == 1.0 else self.scaled(self.unit)
 
-    def strict_at(self, unit: float) -> "HorizonProblem":
+    def strict_at(self, unit: float) -> HorizonProblem:
         """The problem of the true system with margins, in units of ``unit`` (cached per unit): every
         jump row of the system (a boundary a mode does not own, where the dynamics jump) tightened
         by :attr:`boundary_margin` in that unit (:func:`hybridmpc.boundaries.strict`), then scaled
@@ -365,7 +366,7 @@ class HorizonProblem:
             out = cache[unit] = twin if unit == 1.0 else twin.scaled(unit)
         return out
 
-    def restricted(self, no_deadzone: bool | None = None) -> "HorizonProblem":
+    def restricted(self, no_deadzone: bool | None = None) -> HorizonProblem:
         """The paper's restricted problem for a backlash system.
 
         The last mode is never the dead zone (so (15) fixes ``u_{N-1}``), and, when

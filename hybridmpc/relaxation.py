@@ -35,8 +35,9 @@ keeps them per problem in ``problem.cache``.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -55,9 +56,9 @@ _CACHE_KEY = "bnb_relaxations"
 class StageRelaxation:
     """A convex outer model of one stage, valid in every allowed mode.
 
-    ``x_{j+1} = Ax x_j + Bu u_j + Bv v_j + c`` (``Bu`` (nx, nu), ``Gu`` (k, nu)) with auxiliary variables ``v_j = S x_{j+1}``
-    (``nv`` of them) and ``Gx x_j + Gu u_j + Gp u_{j-1} + Gv v_j <= g`` (``Gp`` (k, nu), zero
-    unless the stage has a previous input, see :func:`play_hull`). Every true transition of an
+    ``x_{j+1} = Ax x_j + Bu u_j + Bv v_j + c`` (``Bu`` (nx, nu), ``Gu`` (k, nu)) with auxiliary
+    variables ``v_j = S x_{j+1}`` (``nv`` of them) and ``Gx x_j + Gu u_j + Gp u_{j-1} + Gv v_j <= g``
+    (``Gp`` (k, nu), zero unless the stage has a previous input, see :func:`play_hull`). Every true transition of an
     allowed mode is such a transition for some ``v_j``, and mode ``i`` is the relaxed transition
     with ``v_j = S (A_i x_j + B_i u_j + c_i)``.
 
@@ -207,7 +208,7 @@ def stage_relaxation(system: PWASystem, modes: Sequence[int], step: float | None
                            np.eye(nx)[switched], "agreeing-directions")
 
 
-def relaxation(problem: "HorizonProblem", stage: int) -> StageRelaxation:
+def relaxation(problem: HorizonProblem, stage: int) -> StageRelaxation:
     """The relaxation of ``stage`` of ``problem`` over its allowed modes (cached in ``problem.cache``)."""
     cache = problem.cache.setdefault(_CACHE_KEY, {})
     modes = problem.allowed_modes(stage)

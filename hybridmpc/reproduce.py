@@ -6,9 +6,9 @@ The paper does not state its initial state; the default here is ``xi_0 = [1, 1]`
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import pandas as pd

@@ -64,9 +64,10 @@ def simulate(system: PWASystem, controller: Controller, x0, u_prev=0.0, steps: i
     -------
     pandas.DataFrame
         One row per step ``k``: ``k, y, u, v, z, xi1 ... xin`` (backlash) or ``k, u, x1 ...``
-        (other PWA systems; ``u1 ... u_nu`` for several inputs), ``stage_cost`` (``x_k'Q x_k + R u_k^2`` with the controller's
-        weights), ``solve_time``, ``modes`` (the planned sequence), ``slack`` (with soft state bounds:
-        the largest slack of the plan, :attr:`Solution.slack`) and the controller's extras.
+        (other PWA systems; ``u1 ... u_nu`` for several inputs), ``stage_cost``
+        (``x_k'Q x_k + R u_k^2`` with the controller's weights), ``solve_time``, ``modes`` (the planned
+        sequence), ``slack`` (with soft state bounds: the largest slack of the plan,
+        :attr:`Solution.slack`) and the controller's extras.
 
     Raises
     ------

@@ -76,7 +76,7 @@ class Solution:
     slack: np.ndarray | None = None
 
     @classmethod
-    def trusted(cls, **values) -> "Solution":
+    def trusted(cls, **values) -> Solution:
         """The Solution with these field ``values`` (every field, by name), built without the frozen
         dataclass's ``object.__setattr__`` per field (about 0.3 us instead of 1.9 us): for
         compiled code that returns at microsecond rates (:mod:`hybridmpc.methods.bnb.compiled_step`).

@@ -11,7 +11,8 @@ agrees and the rows that switch.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Sequence
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,7 +23,7 @@ __all__ = ["successor", "region_rows", "bound_rows", "slack_map", "slack_cost", 
            "agreeing_directions"]
 
 
-def successor(mode: "PWAMode", X: np.ndarray, U: np.ndarray, one: np.ndarray) -> np.ndarray:
+def successor(mode: PWAMode, X: np.ndarray, U: np.ndarray, one: np.ndarray) -> np.ndarray:
     """``A X + B U + c one'``: the successor ``x_{j+1} = A x_j + B u_j + c`` (4) as a map of ``zeta``.
 
     ``X`` (nx, D) is ``x_j``, ``U`` (nu, D) is ``u_j`` and ``one`` (D,) the constant column.
@@ -30,7 +31,7 @@ def successor(mode: "PWAMode", X: np.ndarray, U: np.ndarray, one: np.ndarray) ->
     return mode.A @ X + mode.Bm @ U + np.outer(mode.c, one)
 
 
-def region_rows(mode: "PWAMode", X: np.ndarray, U: np.ndarray, one: np.ndarray) -> np.ndarray:
+def region_rows(mode: PWAMode, X: np.ndarray, U: np.ndarray, one: np.ndarray) -> np.ndarray:
     """``Ex X + Eu U - e one'``: the region (6) ``Ex x_j + Eu u_j <= e`` as rows ``G zeta <= 0``."""
     return mode.Ex @ X + mode.Eum @ U - np.outer(mode.e, one)
 
@@ -79,7 +80,7 @@ def reference_map(problem, offset: int, D: int, kind: str, j: int) -> np.ndarray
     return E
 
 
-def agreeing_directions(modes: Sequence["PWAMode"]) -> tuple[np.ndarray, np.ndarray]:
+def agreeing_directions(modes: Sequence[PWAMode]) -> tuple[np.ndarray, np.ndarray]:
     """Directions ``K`` in which every mode's successor agrees, and the state rows that switch.
 
     ``K`` spans the left null space of the differences ``[A_i - A_1, B_i - B_1, c_i - c_1]``

@@ -15,7 +15,7 @@ infeasible      3     no point meets the constraints (methods raise :class:`Infe
 solver_error    4     a numerical failure (methods raise :class:`SolverError`)
 error           5     benchmark rows only: a library error other than the two above
 completed       6     benchmark rows only: a closed loop ran all its steps
-failed          7     benchmark rows only: a closed loop stopped early (:class:`SimulationError`)
+failed          7     benchmark rows only: a closed loop stopped early (:class:`~hybridmpc.simulate.SimulationError`)
 skipped         8     benchmark rows only: not run (the sequence count is above the cap)
 ==============  ====  ==========================================================================
 

@@ -29,8 +29,8 @@ follow its planned modes with room to spare.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -236,8 +236,11 @@ class PWASystem:
         self.continuous = not any(rows.any() for rows in self.jumps)
 
     @property
-    def true_system(self) -> "PWASystem":
-        """The system whose :meth:`step` is the truth: ``self`` (a :class:`StrictSystem`'s original)."""
+    def true_system(self) -> PWASystem:
+        """The system whose :meth:`step` is the truth.
+
+        ``self`` (a :class:`~hybridmpc.boundaries.StrictSystem`'s original).
+        """
         return self
 
     @property
@@ -319,7 +322,7 @@ class PWASystem:
             x[j + 1] = self.modes[int(m) - 1].step(x[j], u)
         return x
 
-    def scaled(self, unit: float) -> "PWASystem":
+    def scaled(self, unit: float) -> PWASystem:
         """The system with states and input measured in ``unit``: ``c / unit`` and ``e / unit``.
 
         ``x -> x / unit``, ``u -> u / unit`` maps the trajectories of (4)-(6) onto those of the
@@ -407,7 +410,7 @@ class BacklashSystem(PWASystem):
             modes.append(PWAMode(A, B, c, Ex, data["L"], data["W"], label))
         super().__init__(modes, ("z",) + tuple(f"xi{i + 1}" for i in range(n)))
 
-    def scaled(self, unit: float) -> "BacklashSystem":
+    def scaled(self, unit: float) -> BacklashSystem:
         """The same plant behind the backlash ``(m, r / unit, l / unit)``: (3) is positively
         homogeneous, ``B(s z, s u) = s B(z, u)`` for a backlash with crossings ``s r, s l``."""
         bl = self.backlash
@@ -514,7 +517,7 @@ class LinearSystem(PWASystem):
         mode = PWAMode(plant.A, plant.B, np.zeros(n), np.zeros((0, n)), np.zeros(0), np.zeros(0), "linear")
         super().__init__([mode], tuple(f"xi{i + 1}" for i in range(n)))
 
-    def scaled(self, unit: float) -> "LinearSystem":
+    def scaled(self, unit: float) -> LinearSystem:
         """A linear system has no affine terms: itself."""
         return self
 

@@ -9,8 +9,19 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hybridmpc.bench import (CLOSED_COLUMNS, EPS, OPEN_COLUMNS, TIMING_COLUMNS, CsvStore, default_spec, gap,
-                             run_benchmark, runner, sample_instances, worker)
+from hybridmpc.bench import (
+    CLOSED_COLUMNS,
+    EPS,
+    OPEN_COLUMNS,
+    TIMING_COLUMNS,
+    CsvStore,
+    default_spec,
+    gap,
+    run_benchmark,
+    runner,
+    sample_instances,
+    worker,
+)
 from hybridmpc.cli import main
 from hybridmpc.methods import EXACT_METHODS, METHODS
 from hybridmpc.status import ROW_STATUSES
@@ -339,7 +350,8 @@ def test_rows_without_formulation_resume_as_bigm(tmp_path):
 def test_repeat_times_fast_solves_several_times(tmp_path, monkeypatch):
     calls = []
     timed = worker._solve_once
-    monkeypatch.setattr(worker, "_solve_once", lambda p, task, msgs: (calls.append(task.method), timed(p, task, msgs))[1])
+    monkeypatch.setattr(worker, "_solve_once",
+                        lambda p, task, msgs: (calls.append(task.method), timed(p, task, msgs))[1])
     spec = [default_spec("openloop", quick=True, horizons=[2], instances=2, variants=["exact"], methods=["bnb"],
                          repeat=3, problems=PAPER)]
     run_benchmark(tmp_path, spec, progress=False, report=False)
@@ -365,10 +377,8 @@ def test_cli_runs_several_suites_in_one_process():
 
 
 def test_bnb_engine_fallback_is_reported(tmp_path, monkeypatch):
-    from hybridmpc.methods.bnb import kernel
+    from hybridmpc.methods.bnb import kernel, solver
     from hybridmpc.status import SOLVER_ERROR
-
-    from hybridmpc.methods.bnb import solver
 
     real = kernel.search
     monkeypatch.setattr(kernel, "search", lambda *args: (SOLVER_ERROR,) + real(*args)[1:])
@@ -467,9 +477,10 @@ def test_every_closed_loop_starts_after_a_call_at_the_origin(monkeypatch):
 
     seen = []
     real = worker.warm_loop
-    monkeypatch.setattr(worker, "warm_loop", lambda ctrl, problem: (seen.append(type(ctrl).__name__), real(ctrl, problem)))
-    spec = default_spec("closedloop", quick=True, horizons=[2], instances=2, steps=3, methods=["bnb"], variants=["exact"],
-                        problems=("seron2005",))
+    monkeypatch.setattr(worker, "warm_loop",
+                        lambda ctrl, problem: (seen.append(type(ctrl).__name__), real(ctrl, problem)))
+    spec = default_spec("closedloop", quick=True, horizons=[2], instances=2, steps=3, methods=["bnb"],
+                        variants=["exact"], problems=("seron2005",))
     tasks = [t for wave in plan_suite(spec) for t in wave if t.kind == "closedloop"]
     assert len(tasks) == 2
     for task in tasks:
@@ -500,7 +511,8 @@ def test_control_step_script_on_a_tiny_case(tmp_path):
     assert closed.loc["compiled", "on_compiled_path"] == 1.0 and closed.loc["full", "on_compiled_path"] == 0.0
     steps = pd.read_csv(tmp_path / "steps.csv", comment="#")
     assert len(steps) == 2 * 2 * 3 and (steps["method_us"] <= steps["step_us"] * (1 + 1e-9)).all()
-    assert json.loads((tmp_path / "machine.json").read_text())["command"].startswith("python benchmarks/control_step.py")
+    command = json.loads((tmp_path / "machine.json").read_text())["command"]
+    assert command.startswith("python benchmarks/control_step.py")
 
 
 def test_a_failed_solver_probe_is_not_remembered(monkeypatch):

@@ -11,8 +11,15 @@ import pandas as pd
 import pytest
 
 from hybridmpc.bench import KEY_COLUMNS, default_spec, run_benchmark, sample_instances
-from hybridmpc.bench.problems import (DEFAULT_PROBLEMS, QUICK_PROBLEMS, is_backlash, make_problem, problem_names,
-                                      sample_box, variants_of)
+from hybridmpc.bench.problems import (
+    DEFAULT_PROBLEMS,
+    QUICK_PROBLEMS,
+    is_backlash,
+    make_problem,
+    problem_names,
+    sample_box,
+    variants_of,
+)
 from hybridmpc.bench.runner import join_reference
 from hybridmpc.cli import main
 from hybridmpc.errors import InfeasibleError, ModelError

@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 
 import hybridmpc as hm
+from hybridmpc.boundaries import StrictSystem, strict
 from hybridmpc.errors import InfeasibleError
 from hybridmpc.methods._common import OPTIMAL_RTOL
-from hybridmpc.boundaries import StrictSystem, strict
 from hybridmpc.systems import BOUNDARY_MARGIN, REGION_TOL, jump_rows
 
 DT, MU = 0.2, 1.5

@@ -13,12 +13,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.linalg
-
-import hybridmpc as hm
-from hybridmpc import InfeasibleError
-from hybridmpc.systems import BOUNDARY_MARGIN
 from test_boundaries import check_followed, oracle, random_discontinuous
 
+from hybridmpc import InfeasibleError
+from hybridmpc.systems import BOUNDARY_MARGIN
 
 #: Seconds for one 'miqp' solve (a generous bound, not a timing: the slowest case of the sweep,
 #: 1024 sequences with 3 inputs at N = 10, took 10.5 s alone on the 2-core machine, 466 nodes).

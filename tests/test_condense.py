@@ -4,8 +4,8 @@
 import numpy as np
 import pytest
 
-from hybridmpc.examples import saturated_input, seron2005, two_mode_pwa
 from hybridmpc.condense import condenser
+from hybridmpc.examples import saturated_input, seron2005, two_mode_pwa
 
 
 def _simulate_modes(problem, theta, u, seq):

@@ -11,14 +11,13 @@ import dataclasses
 
 import numpy as np
 import pytest
+from test_general import random_system
 
 import hybridmpc as hm
 from hybridmpc import examples
 from hybridmpc.bench.suites import sample_instances
 from hybridmpc.control import BnBController, RecedingHorizonController
 from hybridmpc.methods.bnb.compiled_step import CompiledStep, check_plan, plan_data
-
-from test_general import random_system
 
 
 def _loop(problem, ctrl, x0, u_prev, steps):

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 import hybridmpc as hm
-from hybridmpc.examples import seron2005, seron2005_plant
 from hybridmpc.condense import condenser
+from hybridmpc.examples import seron2005, seron2005_plant
 
 REL = 1e-6
 CLEAR_ERRORS = (hm.ModelError, hm.InfeasibleError, hm.SolverError)

@@ -2,13 +2,12 @@
 
 import numpy as np
 import pytest
+from helpers import random_states
 
 import hybridmpc as hm
 from hybridmpc.bounds import big_m
-from hybridmpc.methods.miqp import model
 from hybridmpc.examples import saturated_input, seron2005, two_mode_pwa
-
-from helpers import random_states
+from hybridmpc.methods.miqp import model
 
 REL = 1e-6
 

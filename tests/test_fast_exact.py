@@ -26,7 +26,7 @@ CASES = [pytest.param(m, {}, id=m) for m in FAST] + [pytest.param("bnb", {"leave
 RTOL = 1e-6
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _reference(kind, N, n, seed, **kwargs):
     """A problem of ``examples.<kind>`` and its :func:`_states` (shared by every method)."""
     problem = getattr(examples, kind)(N, **kwargs)

@@ -2,14 +2,13 @@
 
 import numpy as np
 import pytest
+from helpers import random_states
 
 import hybridmpc as hm
 from hybridmpc.bounds import big_m, lp_big_m
 from hybridmpc.examples import saturated_input, seron2005, two_mode_pwa
 from hybridmpc.methods.miqp import default_formulation, installed_miqp_solvers, model, root_gap, root_relaxation
 from hybridmpc.mld import FORMULATIONS, MLDModel
-
-from helpers import random_states
 
 REL = 1e-6
 #: States per N (SCIP takes about 1 s per solve at N = 5); the default formulation is cross-checked

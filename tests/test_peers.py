@@ -50,7 +50,8 @@ def test_rows_verdicts_and_timing_columns(tiny):
     assert list(df.columns) == PEER_COLUMNS
     assert set(df["problem"]) == {"seron2005", "humanoid_walls"} and set(df["variant"]) == {"exact"}
     ran = df[df["status"] != "skipped"]
-    assert set(ran["method"]) == {"bnb", "enumerate", "daqp-bnb"} | (set() if peers.gurobi_unavailable() else {"gurobipy"})
+    gurobi = set() if peers.gurobi_unavailable() else {"gurobipy"}
+    assert set(ran["method"]) == {"bnb", "enumerate", "daqp-bnb"} | gurobi
     assert (ran["status"] == "optimal").all() and (ran["verdict"] == "agrees").all(), ran
     assert (ran["gap"].abs() <= 1e-6).all()
     assert (ran["n_timed"] >= 1).all() and (ran["n_timed"] <= peers.REPEAT).all()
@@ -85,7 +86,8 @@ def test_gurobipy_without_licence_is_a_skip(monkeypatch):
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "gurobipy" else real(name, *a))
     assert "not installed" in peers.gurobi_unavailable()
-    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: object() if name == "gurobipy" else real(name, *a))
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: object() if name == "gurobipy" else real(name, *a))
 
     def no_licence():
         raise RuntimeError("No Gurobi license found")

@@ -18,7 +18,8 @@ from hybridmpc.terminal import lqr_weight
 SERVO = dict(A=[[1.0, 0.1], [0.0, 0.9]], B=[0.005, 0.1], C=[1.0, 0.0])
 
 
-def _servo_problem(horizon=4, Q=np.eye(3), R=0.1, **kw):
+def _servo_problem(horizon=4, Q=None, R=0.1, **kw):
+    Q = np.eye(3) if Q is None else Q
     plant = hm.LinearPlant(**SERVO)
     system = hm.BacklashSystem(plant, hm.Backlash(1.0, 0.1, -0.1))
     return hm.HorizonProblem(system, horizon, Q, R, rate_limit=0.5, P="lqr", **kw)

@@ -17,8 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, event, example, given, note, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, event, example, given, note, settings, strategies as st
 from hypothesis.control import currently_in_test_context
 
 import hybridmpc as hm

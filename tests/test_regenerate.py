@@ -26,5 +26,6 @@ def test_dry_run_lists_every_directory_the_readme_cites(capsys):
 def test_without_gurobi_its_method_specs_are_dropped(capsys):
     regenerate = _regenerate()
     cmd = regenerate.command("fast_exact", "DIR", gurobi=False)
-    assert not [t for t in cmd if "GUROBI" in t] and "miqp:SCIP" in cmd and cmd[-3:] == ["--out", "DIR", "--no-progress"]
+    assert not [t for t in cmd if "GUROBI" in t] and "miqp:SCIP" in cmd
+    assert cmd[-3:] == ["--out", "DIR", "--no-progress"]
     assert "miqp:GUROBI:bigm" in capsys.readouterr().out

@@ -23,7 +23,7 @@ def test_record_matches_the_implementation(name):
 
 def test_exact_methods_and_names():
     assert hm.EXACT_METHODS == ("enumerate", "miqp", "bnb")
-    assert hm.METHODS == tuple(REGISTRY) and all(REGISTRY[m].exact for m in hm.EXACT_METHODS)
+    assert tuple(REGISTRY) == hm.METHODS and all(REGISTRY[m].exact for m in hm.EXACT_METHODS)
     assert not REGISTRY["svd"].exact
 
 

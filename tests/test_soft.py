@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_general import _solves, random_system
 
 import hybridmpc as hm
 from hybridmpc import examples
 from hybridmpc.control import RecedingHorizonController
 from hybridmpc.simulate import SimulationError, simulate
-
-from test_general import _solves, random_system
 
 REL, ABS = 1e-6, 1e-9
 

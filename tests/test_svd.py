@@ -11,8 +11,17 @@ import pytest
 import hybridmpc as hm
 from hybridmpc.condense import condenser
 from hybridmpc.examples import SERON2005_U_PREV, SERON2005_X0, seron2005, two_mode_pwa
-from hybridmpc.methods.svd import (INTERIOR_RULES, admissible_map, analytic_centre, chebyshev_centre,
-                                   is_admissible, sequence_data, svd_path, svd_problem, tightened_point)
+from hybridmpc.methods.svd import (
+    INTERIOR_RULES,
+    admissible_map,
+    analytic_centre,
+    chebyshev_centre,
+    is_admissible,
+    sequence_data,
+    svd_path,
+    svd_problem,
+    tightened_point,
+)
 from hybridmpc.methods.svd.method import _construct, _interior
 from hybridmpc.qp import solve_qp
 from hybridmpc.simulate import simulate

@@ -15,7 +15,8 @@ from __future__ import annotations
 import difflib
 import importlib
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping
+from typing import Any
+from collections.abc import Callable, Mapping
 
 from ..errors import ModelError
 from ..problem import HorizonProblem, Solution, _install_front_door

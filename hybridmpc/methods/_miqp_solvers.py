@@ -140,7 +140,8 @@ def node_count(solver: str, stats) -> float:
 
 #: Statuses of an infeasible MIQP (Gurobi reports 'infeasible_or_unbounded'; the cost (13) is
 #: bounded below, so it is infeasible).
-INFEASIBLE = (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE, getattr(cp, "INFEASIBLE_OR_UNBOUNDED", "infeasible_or_unbounded"))
+INFEASIBLE = (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE,
+              getattr(cp, "INFEASIBLE_OR_UNBOUNDED", "infeasible_or_unbounded"))
 
 
 class Backend:

@@ -73,7 +73,7 @@ def warn_if_slow(problem: HorizonProblem, time_limit: float | None) -> None:
 
 
 #: Column indices of the named variables of each model's relaxation (CVXPY's variable offsets).
-_COLUMNS: "weakref.WeakKeyDictionary[MLDModel, dict[str, np.ndarray]]" = weakref.WeakKeyDictionary()
+_COLUMNS: weakref.WeakKeyDictionary[MLDModel, dict[str, np.ndarray]] = weakref.WeakKeyDictionary()
 #: Scale factors are powers of two within [2^-_POW, 2^_POW] (exact in floating point).
 _POW = 30
 

@@ -117,6 +117,6 @@ def solve_enumerate(problem: HorizonProblem, theta: np.ndarray, solver: str | No
             w, best_value, polished = res.w, res.value + qp.offset(theta), True
     elapsed = time.perf_counter() - t0
     return finish(problem, theta, qp.inputs(w, theta), qp.sequence, method="enumerate", solver=solver,
-                  status=NAMES[USER_LIMIT] if timed_out else NAMES[OPTIMAL], solve_time=elapsed, n_sequences=problem.n_sequences,
-                  n_pruned=n_pruned, n_qp=n_qp, extra={"n_prefix_checks": n_checks, "qp_value": best_value,
-                                                       "polished": polished})
+                  status=NAMES[USER_LIMIT] if timed_out else NAMES[OPTIMAL], solve_time=elapsed,
+                  n_sequences=problem.n_sequences, n_pruned=n_pruned, n_qp=n_qp,
+                  extra={"n_prefix_checks": n_checks, "qp_value": best_value, "polished": polished})

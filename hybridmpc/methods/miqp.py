@@ -142,8 +142,9 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
         :func:`_polish`); its time is included in ``solve_time``.
     formulation : {'bigm', 'bigm-lp', 'hull'}, optional
         The MLD formulation (:data:`hybridmpc.mld.FORMULATIONS`); same optimum, different
-        relaxation. Default: the solver's (:data:`DEFAULT_FORMULATIONS`; 'bigm'). The LP bounds of 'bigm-lp' (:func:`hybridmpc.bounds.lp_big_m`) are part of
-        the method: their time is in ``solve_time`` and is taken off ``time_limit``.
+        relaxation. Default: the solver's (:data:`DEFAULT_FORMULATIONS`; 'bigm'). The LP bounds of
+        'bigm-lp' (:func:`hybridmpc.bounds.lp_big_m`) are part of the method: their time is in
+        ``solve_time`` and is taken off ``time_limit``.
     root : bool
         Also solve the continuous relaxation (:func:`root_relaxation`, one Clarabel QP) and
         report ``root_value`` and ``root_gap`` in ``extra``; its time is not in ``solve_time``.
@@ -157,8 +158,8 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
     ``nodes`` (:func:`node_count`: SCIP and Gurobi; NaN for the others), ``scale`` (the divisor
     of the cost in the solver's model: SCIP's :func:`_cost_estimate`, 1 for the others),
     ``rescaled`` (whether the MIQP was solved again with its cost scaled to 1, below
-    :data:`RESCALE_BELOW`, or on SCIP below :data:`RESCALE_OFF` times ``scale``) and, with ``root``, ``root_value`` and ``root_gap = (cost -
-    root_value) / max(|cost|, 1e-12)`` of the returned cost (:func:`root_gap`).
+    :data:`RESCALE_BELOW`, or on SCIP below :data:`RESCALE_OFF` times ``scale``) and, with ``root``,
+    ``root_value`` and ``root_gap = (cost - root_value) / max(|cost|, 1e-12)`` of the returned cost (:func:`root_gap`).
     """
     if not isinstance(root, (bool, np.bool_)):
         raise ModelError(f"root: expected True or False, got {root!r}")
@@ -184,7 +185,8 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
     t1 = time.perf_counter()
     polished = _polish(problem, theta, sequence) if polish else None
     excluded: list[tuple[int, ...]] = []
-    while polish and polished is None and out_status == NAMES[OPTIMAL] and not _strictly_feasible(problem, theta, inputs):
+    while (polish and polished is None and out_status == NAMES[OPTIMAL]
+           and not _strictly_feasible(problem, theta, inputs)):
         # the solver's sequence is feasible only within its tolerance: exclude it and re-solve
         excluded.append(tuple(int(m) + 1 for m in sequence))
         if len(excluded) > MAX_EXCLUDED:
@@ -195,7 +197,7 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
     rescaled = None
     # the answer's own cost decides (the solver's objective can be below it by its tolerance, even 0)
     cost = _cost(problem, theta, inputs if polished is None else polished) if polish else 0.0
-    if polish and out_status == NAMES[OPTIMAL] and backend.can_rescale and 0.0 < cost and (
+    if polish and out_status == NAMES[OPTIMAL] and backend.can_rescale and cost > 0.0 and (
             cost < RESCALE_BELOW or (name == "SCIP" and cost < RESCALE_OFF * backend.scale)):
         left = None if time_limit is None else float(time_limit) - (time.perf_counter() - t0)
         if left is not None and left <= 0.0:

@@ -13,7 +13,7 @@ SVD Algorithm may start (Theorem 2, :class:`~hybridmpc.svd_control.SVDController
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -48,8 +48,8 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
-from ..._compile import compiling as _compiling, purge_stale_cache, watch_compilation
 
+from ..._compile import compiling as _compiling, purge_stale_cache, watch_compilation
 from ...status import INFEASIBLE, OPTIMAL
 from .centres import EVALUATED, FAILED, NOT_ADMISSIBLE, _analytic, _project, _strict, _tightened, _workspace
 from .geometry import ONE_TOL
