@@ -255,7 +255,7 @@ def _search_data(F, I, L):
 @njit(cache=True, inline="always")
 def _no_stats():
     """The search's statistics (:func:`.kernel.search`'s ``stats``) when it did not run."""
-    return np.array([0.0, 0.0, 0.0, np.nan, np.inf, 0.0, 0.0])
+    return np.array([0.0, 0.0, 0.0, np.nan, np.inf, 0.0, 0.0, -np.inf])
 
 
 @njit(cache=True)
@@ -528,7 +528,7 @@ class CompiledStep:
             prev = np.ascontiguousarray(prev, dtype=np.int64)
         code, modes, U, states, cost, viol, value, stats = control_step(x, u, prev, previous is not None,
                                                                         *self._packed)
-        nodes, n_qp, child_pruned, root, first_ub, iterations, deferred = stats.tolist()
+        nodes, n_qp, child_pruned, root, first_ub, iterations, deferred, proven = stats.tolist()
         if code == USER_LIMIT and not cost < np.inf:
             raise SolverError(f"bnb: no feasible mode sequence found within time_limit = {self.time_limit:g} s")
         if code != OPTIMAL and code != USER_LIMIT:
@@ -549,7 +549,7 @@ class CompiledStep:
                    "incumbent_value": first_ub,
                    "node_bound": self._node_bound, "regularization": self._regularization, "leaves": leaves,
                    "qp_iterations": int(iterations), "deferred": int(deferred), "engine": "compiled",
-                   "path": "compiled step"})
+                   "path": "compiled step", "gap": rules.proven_gap(value, proven)})
 
     def _resolved(self, x: np.ndarray, u: np.ndarray, modes: np.ndarray) -> tuple | None:
         """The leaf of ``modes`` (1-based) re-solved as its condensed QP and checked by :func:`verify`:

@@ -134,9 +134,11 @@ def search(theta, seeds, limits, tables):
     Returns ``(code, best_sequence, best_w, best_value, stats)``: ``code`` OPTIMAL, USER_LIMIT,
     INFEASIBLE (no feasible sequence) or SOLVER_ERROR (:mod:`hybridmpc.status`); ``best_w`` the
     lifted minimizer of the best leaf (its first N nu entries are the inputs, stage by stage); ``stats`` =
-    [nodes, n_qp, child_pruned, root_bound, first_ub, iterations, deferred] (``iterations``: the
+    [nodes, n_qp, child_pruned, root_bound, first_ub, iterations, deferred, proven] (``iterations``: the
     Goldfarb-Idnani steps of all its QPs; ``deferred``: node QPs stopped at the next node's
-    bound and pushed back).
+    bound and pushed back; ``proven``: a lower bound on the value of every leaf, the least bound of
+    the nodes left open when the search stopped, at most ``best_value`` -- with ``best_value``
+    the proven gap of a search stopped by a limit).
 
     Every node QP runs over the rows of :func:`.tree.nested_blocks`, so a node's QP resumes from
     the final state of its parent's (:mod:`.nodes`: kept in a slot until its last child has
@@ -221,7 +223,7 @@ def search(theta, seeds, limits, tables):
         n_iter += it
         if st == SOLVER_ERROR:
             return SOLVER_ERROR, best_seq, best_w, best_value, np.array([nodes, n_qp, child_pruned, root_bound,
-                                                                         np.inf, n_iter, 0.0])
+                                                                         np.inf, n_iter, 0.0, -np.inf])
         if st == OPTIMAL and value + offset < best_value:
             best_value = value + offset
             _copy(seeds[s], best_seq, N)
@@ -242,8 +244,10 @@ def search(theta, seeds, limits, tables):
     order = 0
     code_out = OPTIMAL
     bounds_buf = np.empty(nm)
+    lowest = np.inf  # the bound of the first node left open (the heap's least): a bound on every leaf left
     while len(heap) > 0:
         bound, _, node = heapq.heappop(heap)
+        lowest = bound
         if bound >= cut:
             break
         if max_nodes > 0 and nodes >= max_nodes:
@@ -254,6 +258,7 @@ def search(theta, seeds, limits, tables):
             if elapsed > time_limit:
                 code_out = USER_LIMIT
                 break
+        lowest = np.inf  # (the node is taken: its children, or its leaf, carry the bound on)
         prefix = tab[node]  # (the prefix is its first k entries)
         k, ps, n_guess = prefix[N], prefix[N + 1], prefix[N + 2]
         new = n_guess >= 0  # (a deferred node, n_guess -1, was counted when first popped)
@@ -397,7 +402,7 @@ def search(theta, seeds, limits, tables):
     if code_out == OPTIMAL and best_value == np.inf:
         code_out = INFEASIBLE
     return code_out, best_seq, best_w, best_value, np.array([nodes, n_qp, child_pruned, root_bound, first_ub,
-                                                             n_iter, deferred])
+                                                             n_iter, deferred, min(lowest, best_value)])
 
 
 # ----------------------------------------------------------------------------------------------

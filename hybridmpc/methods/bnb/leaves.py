@@ -269,3 +269,4 @@ class Outcome:
     solver: str
     iterations: int | None = None  # the Goldfarb-Idnani steps of the compiled search's QPs
     deferred: int | None = None  # its node QPs stopped at the next node's bound and pushed back
+    gap: float = 0.0  # the proven relative gap of its answer (:func:`.rules.proven_gap`)

@@ -252,7 +252,11 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         ``regularization`` (``docs/bnb.md``), ``leaves``, ``qp_iterations`` (the Goldfarb-Idnani
         steps -- constraint additions and drops -- of the search's QPs), ``deferred`` (node QPs
         stopped once their dual value passed the next node's bound and pushed back, resumed if
-        popped again), ``engine``.
+        popped again), ``gap`` (the proven relative gap ``(qp_value - bound) / qp_value``, the
+        bound the least of the nodes left open: at most :data:`.rules.PRUNE_TOL` for a search that
+        ran to its end, the distance to the optimum that is proved when ``max_nodes`` or
+        ``time_limit`` stopped it (status 'user_limit'), ``inf`` when it stopped before the root's
+        bound; :func:`.rules.proven_gap`), ``engine``.
 
     Raises
     ------
@@ -325,7 +329,7 @@ def _conclude(problem: HorizonProblem, tree: ProblemCache, theta: np.ndarray, ou
              "qp_value": out.value, "incumbent_value": out.first_ub, "node_bound": tree.node_bound,
              "regularization": tree.tables.regularization,
              "leaves": leaf_kind, "qp_iterations": out.iterations, "deferred": out.deferred, "engine": "compiled",
-             "path": "full"}
+             "path": "full", "gap": out.gap}
     try:
         sol = finish(problem, theta, out.inputs, out.sequence, method="bnb", solver=out.solver, status=out.status,
                      solve_time=elapsed, n_sequences=tree.n_sequences, n_qp=out.n_qp, extra=extra)
@@ -348,7 +352,7 @@ def _search_compiled(tree: ProblemCache, theta: np.ndarray, seeds: list, max_nod
         kernel.compile_search(lambda: (theta, seed_arr, limits, tree.search_tables))  # announced once per process
         tree.compiled = True
     code, seq, w, value, stats = kernel.search(theta, seed_arr, limits, tree.search_tables)
-    nodes, n_qp, child_pruned, root, first_ub, iterations, deferred = stats.tolist()
+    nodes, n_qp, child_pruned, root, first_ub, iterations, deferred, proven = stats.tolist()
     root = None if root != root else root
     sequence = inputs = None
     solver = ACTIVESET
@@ -365,4 +369,4 @@ def _search_compiled(tree: ProblemCache, theta: np.ndarray, seeds: list, max_nod
             n_qp += 1
             solver = f"{ACTIVESET}+{backend}"
     return _leaves().Outcome(NAMES[code], sequence, inputs, value, int(nodes), int(n_qp), int(child_pruned), root,
-                             first_ub, solver, int(iterations), int(deferred))
+                             first_ub, solver, int(iterations), int(deferred), rules.proven_gap(value, proven))

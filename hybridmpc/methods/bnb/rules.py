@@ -7,7 +7,7 @@ text:
 * the pruning cut (:func:`cut`) and the closing rule of a node (:func:`closes`), with
   :data:`PRUNE_TOL`;
 * the agreement of a re-simulated cost with the search's QP value (:func:`cost_differs`,
-  :data:`COST_TOL`);
+  :data:`COST_TOL`), and the proven gap of an answer (:func:`proven_gap`);
 * the ``time_limit`` option (:func:`time_limit_value`) and when guessed leaves start
   (:func:`guess_after`, :data:`GUESS_AFTER`, :data:`GUESS_SHARE`).
 """
@@ -21,7 +21,7 @@ import numpy as np
 from ...errors import ModelError
 
 __all__ = ["SearchLimits", "limits", "PRUNE_TOL", "COST_TOL", "GUESS_AFTER", "GUESS_SHARE", "NO_GUESS", "cut", "closes", "cost_differs",
-           "time_limit_value", "guess_after"]
+           "proven_gap", "time_limit_value", "guess_after"]
 
 #: Relative pruning tolerance: a node is pruned when its bound reaches UB - PRUNE_TOL |UB| (UB the
 #: incumbent's cost (13), never negative). Relative only: with the floor max(1, |UB|) it had, at
@@ -95,3 +95,16 @@ def guess_after(max_nodes, time_limit) -> int:
     if max_nodes:
         return 0
     return GUESS_AFTER if time_limit else NO_GUESS
+
+
+def proven_gap(value: float, bound: float) -> float:
+    """The relative gap ``(value - bound) / value`` between a search's answer (its QP value) and the
+    lower bound it proved on every mode sequence (``stats[7]`` of :func:`.kernel.search`): 0 when
+    the bound reaches the value (as for a search that ran to its end, within :data:`PRUNE_TOL`),
+    ``inf`` when nothing is proved (a search stopped before its root's bound, or no answer). Costs
+    (13) are never negative, so the gap does not depend on the working unit."""
+    if not value < np.inf or not bound > -np.inf:
+        return np.inf
+    if bound >= value:
+        return 0.0
+    return (value - bound) / value if value > 0.0 else np.inf
