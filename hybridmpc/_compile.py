@@ -1,4 +1,4 @@
-"""Base layer: what the compiled parts share -- the notice before numba's first compilation, the fastmath flags, the cache stamp.
+"""Base layer: what the compiled parts share -- the first-compilation notice, the fastmath flags, the cache stamp.
 
 Imported only by the numba modules (:mod:`hybridmpc.backends.activeset`,
 :mod:`hybridmpc.methods.bnb.kernel`, :mod:`hybridmpc.methods.svd.kernel`, ...), so it loads
@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import hashlib
 import logging
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from numba.core import event
 

@@ -3,16 +3,15 @@ Clarabel: random QPs, degenerate and dependent rows, and the node QPs of the bra
 
 from __future__ import annotations
 
+import daqp
 import numpy as np
 import pytest
 from numba import njit
 
-daqp = pytest.importorskip("daqp")
-
-from hybridmpc.bench.suites import make_problem, sample_instances
 from hybridmpc.backends.activeset import factor, solve_qp, solve_qp_warm
-from hybridmpc.methods.bnb.tree import blocks_ok, node_blocks
+from hybridmpc.bench.suites import make_problem, sample_instances
 from hybridmpc.methods.bnb.method import problem_cache
+from hybridmpc.methods.bnb.tree import blocks_ok, node_blocks
 from hybridmpc.qp import solve_qp as reference_qp
 from hybridmpc.status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 
@@ -152,7 +151,7 @@ def test_nan_data_is_a_failure_not_a_crash():
 # ----------------------------------------------------------------------------------------------
 def test_dependent_equalities_consistent_are_skipped():
     rng = np.random.default_rng(2)
-    for trial in range(40):
+    for _ in range(40):
         n = int(rng.integers(3, 15))
         H = _random_spd(rng, n)
         f = rng.standard_normal(n)
@@ -178,7 +177,7 @@ def test_dependent_equalities_consistent_are_skipped():
 
 def test_dependent_equalities_inconsistent_are_infeasible():
     rng = np.random.default_rng(3)
-    for trial in range(40):
+    for _ in range(40):
         n = int(rng.integers(3, 15))
         H = _random_spd(rng, n)
         f = rng.standard_normal(n)
@@ -676,7 +675,8 @@ def test_a_search_without_slots_finds_the_same_optimum(instances):
         tree = problem_cache(p)
         for inst in instances[:6]:
             theta = p.theta(np.asarray(inst.x0), inst.u_prev)
-            out = [kernel.search(theta, np.zeros((0, N), dtype=np.int64), limits(None, None, kernel.CLOCK_ID, slot_bytes),
+            none = np.zeros((0, N), dtype=np.int64)
+            out = [kernel.search(theta, none, limits(None, None, kernel.CLOCK_ID, slot_bytes),
                                  tree.search_tables) for slot_bytes in (kernel.SLOT_BYTES, 0)]
             (code_a, seq_a, _, value_a, _), (code_b, seq_b, _, value_b, _) = out
             assert code_a == code_b == OPTIMAL

@@ -31,7 +31,8 @@ def _mistakes():
          r"unknown solver 'daq' of method 'enumerate' \(did you mean 'daqp'\?\)"),
         ("method typo", ["bench", "--quick", "--methods", "bbn", "--out", "{out}"],
          r"unknown method 'bbn' \(did you mean 'bnb'\?\)"),
-        ("--out is a file (bench)", ["bench", "--quick", "--out", "{file}"], r"--out .*: exists and is not a directory"),
+        ("--out is a file (bench)", ["bench", "--quick", "--out", "{file}"],
+         r"--out .*: exists and is not a directory"),
         ("--out under a file (bench)", ["bench", "--quick", "--out", "{file}/sub"], r"cannot create it, .* is a file"),
         ("--out is a file (reproduce)", ["reproduce", "--out", "{file}"], r"--out .*: exists and is not a directory"),
         ("--out under a file (reproduce)", ["reproduce", "--out", "{file}/a/b"], r"cannot create it, .* is a file"),
@@ -47,7 +48,8 @@ def _mistakes():
     ]
     if "GUROBI" not in installed_miqp_solvers():
         cases.append(("uninstalled solver", ["bench", "--quick", "--methods", "miqp:GUROBI", "--out", "{out}"],
-                      r"GUROBI is not installed \(installed MIQP solvers: \[.*\]\); `pip install 'hybridmpc\[gurobi\]'`"))
+                      r"GUROBI is not installed \(installed MIQP solvers: \[.*\]\); "
+                      r"`pip install 'hybridmpc\[gurobi\]'`"))
     return cases
 
 

@@ -1,4 +1,4 @@
-"""Backends layer: a numba-compiled dense dual active-set QP solver (Goldfarb-Idnani), the node QP solver of method 'bnb'.
+"""Backends layer: a numba-compiled dense dual active-set QP solver (Goldfarb-Idnani), the node QPs' solver of 'bnb'.
 
 Solves
 

@@ -38,17 +38,19 @@ from collections import namedtuple
 import numpy as np
 from numba import njit, typeof
 
+from ..._compile import compiling, watch_compilation
 from ...errors import SolverError
 from ...problem import HorizonProblem, Solution
 from ...status import NAMES, OPTIMAL, USER_LIMIT
 from ...systems import REGION_TOL, BacklashSystem
-from ..._compile import compiling, watch_compilation
-from .kernel import _SEARCH, cache_dir  # the compiled search itself (tests may wrap the module attribute)
-from .rules import SearchLimits
-from .tables import SearchTables
-from .method import shift_modes
 from . import rules
-from .rules import COST_TOL  # (re-exported)
+from .kernel import _SEARCH, cache_dir  # the compiled search itself (tests may wrap the module attribute)
+from .method import shift_modes
+from .rules import (
+    COST_TOL,  # (re-exported)
+    SearchLimits,
+)
+from .tables import SearchTables
 
 __all__ = ["CompiledStep", "control_step", "verify", "check_plan", "plan_data", "compile_check", "pack", "flat",
            "STEP_LAYOUT", "FIRST_TABLE", "FULL_PATH", "COST_TOL", "COMPILE_SECONDS", "COMPILING"]
@@ -81,9 +83,10 @@ PlanData = namedtuple("PlanData", ("backlash", "Ap", "Bp", "A", "B", "c", "reg_p
 def check_plan(x0, U, u_prev, plan, states):
     """Re-simulate the inputs ``U`` (N, nu) from ``x0`` through the true system and evaluate them.
 
-    ``plan`` a :class:`PlanData`: ``backlash`` = ``[slope, left, right]`` for a backlash system (then ``Ap``, ``Bp`` are the
-    plant (1) and ``states`` gets ``[z; xi]``), empty otherwise (then each step takes the first
-    mode whose region ``Ex x + Eu u <= e`` contains the point, up to ``REGION_TOL (1 + |e|)``).
+    ``plan`` a :class:`PlanData`: ``backlash`` = ``[slope, left, right]`` for a backlash system
+    (then ``Ap``, ``Bp`` are the plant (1) and ``states`` gets ``[z; xi]``), empty otherwise
+    (then each step takes the first mode whose region ``Ex x + Eu u <= e`` contains the point,
+    up to ``REGION_TOL (1 + |e|)``).
     ``W`` is ``blkdiag(Q, ..., Q, P)``; ``T`` the terminal rows (0 rows for none).
 
     Returns ``(ok, cost, violation)``: ``ok`` False when a point lies in no region; ``cost`` the

@@ -19,18 +19,16 @@ import pathlib
 import time
 
 import numpy as np
-from numba import njit, typeof
-from numba import types as nbt
-from ..._compile import compiling, purge_stale_cache, watch_compilation
+from numba import njit, typeof, types as nbt
 
-from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
+from ..._compile import compiling, purge_stale_cache, watch_compilation
 from ...backends import activeset, gisteps
-from . import nodes
+from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
+from . import nodes, rules
 from .nodes import grow_slots, node_qp, release, save, slot_arrays
+from .rules import GUESS_AFTER, GUESS_SHARE  # (re-exported: the search's policy constants)
 from .tables import StateData
 from .tree import child_bounds, match
-from . import rules
-from .rules import GUESS_AFTER, GUESS_SHARE  # (re-exported: the search's policy constants)
 
 __all__ = ["search", "HAS_CLOCK", "CLOCK_ID", "GUESS_AFTER", "GUESS_SHARE", "SLOT_BYTES", "compile_search", "cache_dir",
            "COMPILE_SECONDS", "COMPILING"]
@@ -49,7 +47,7 @@ SLOT_BYTES = 1 << 25
 def _has_clock() -> bool:
     """Whether the C library has ``clock_gettime`` (every POSIX system; not Windows)."""
     try:
-        ctypes.CDLL(None).clock_gettime
+        _ = ctypes.CDLL(None).clock_gettime
     except (AttributeError, OSError, TypeError):  # pragma: no cover - e.g. Windows
         return False
     return True
@@ -471,7 +469,7 @@ def _compile_search(args) -> None:
     # own at each call site: 115 functions, 27-32 s, before these pins).
     T = args[3]
     n, M = T.H.shape[0], T.Rt.shape[0]
-    F1, I1, B1 = np.zeros(n + 1), np.zeros(n + 1, dtype=np.int64), np.zeros(M, dtype=np.bool_)
+    I1, B1 = np.zeros(n + 1, dtype=np.int64), np.zeros(M, dtype=np.bool_)
     ws = activeset.workspace(n, M)
     qp = activeset.QP(T.H, T.J0, np.zeros(n), T.Cs, np.zeros(M), np.zeros(M))
     w, rows = np.zeros(n), np.zeros(M, dtype=np.int64)

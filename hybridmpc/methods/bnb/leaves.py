@@ -25,8 +25,8 @@ from ...condense import condenser
 from ...errors import SolverError
 from ...problem import HorizonProblem
 from ...qp import solve_qp
-from .tree import blocks_ok, node_blocks
 from .tables import Tables, independent, split
+from .tree import blocks_ok, node_blocks
 
 __all__ = ["StateTerms", "NodeQP", "CondensedLeaf", "Outcome", "PRIMAL_TOL"]
 
@@ -217,9 +217,9 @@ class CondensedLeaf:
         t = terms.t
         out = self.K @ t
         n, m = self.n, self.m
-        if self.i_eq > n + m:
-            if np.any(out[n + m:self.i_fix] < -self.fix_tol) or np.any(np.abs(out[self.i_fix:]) > self.eq_tol):
-                return None
+        if self.i_eq > n + m and (np.any(out[n + m:self.i_fix] < -self.fix_tol)
+                                  or np.any(np.abs(out[self.i_fix:]) > self.eq_tol)):
+            return None
         offset = self.qp.offset(t[:-1])
         if n == 0 or m == 0:
             res = solve_qp(self.H, out[:n], self.L, out[n:n + m], solver="daqp")

@@ -106,11 +106,11 @@ class ProblemCache:
         return ""
 
     @functools.cached_property
-    def search_tables(self) -> "SearchTables":
+    def search_tables(self) -> SearchTables:
         """The packed tables as :func:`.kernel.search` takes them (the Hessian factored on first use)."""
         return self.tables.search_tables()
 
-    def terms(self, theta: np.ndarray) -> "StateTerms":
+    def terms(self, theta: np.ndarray) -> StateTerms:
         """The per-state data of every QP of the tree at ``theta``."""
         return _leaves().StateTerms(self.tables, theta)
 
@@ -243,7 +243,8 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         ``solver`` names the QP solver of the answer: 'hybridmpc-activeset' (compiled engine,
         lifted leaves: every QP by :mod:`hybridmpc.backends.activeset`),
         'hybridmpc-activeset+daqp' (compiled search, the winning leaf re-solved by DAQP as
-        ``leaves`` asks; '+clarabel' in the rare case that DAQP failed on it and Clarabel solved it). ``n_qp`` QPs solved (nodes and leaves);
+        ``leaves`` asks; '+clarabel' in the rare case that DAQP failed on it and Clarabel solved
+        it). ``n_qp`` QPs solved (nodes and leaves);
         ``extra``: ``nodes`` (nodes popped), ``child_pruned`` (children discarded by their dual
         bound without a QP), ``lower_bound`` (the root relaxation), ``qp_value`` (the optimum as
         the QP gives it), ``incumbent_value`` (the upper bound from the ``incumbent`` option
@@ -307,7 +308,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
                       f"its re-simulation), also with every node QP solved cold")
 
 
-def _conclude(problem: HorizonProblem, tree: ProblemCache, theta: np.ndarray, out: "Outcome", t0: float,
+def _conclude(problem: HorizonProblem, tree: ProblemCache, theta: np.ndarray, out: Outcome, t0: float,
               max_nodes: int | None, time_limit: float | None, leaf_kind: str, check: bool):
     """The :class:`Solution` of a search (re-simulated by :func:`finish`), or the error it calls for.
 
@@ -343,11 +344,12 @@ def _conclude(problem: HorizonProblem, tree: ProblemCache, theta: np.ndarray, ou
 
 
 def _search_compiled(tree: ProblemCache, theta: np.ndarray, seeds: list, max_nodes: int | None,
-                     time_limit: float | None, leaf_kind: str, slot_bytes: int | None = None) -> "Outcome":
+                     time_limit: float | None, leaf_kind: str, slot_bytes: int | None = None) -> Outcome:
     """The search of :mod:`.kernel` (its status 'solver_error' also when the re-solved leaf failed)."""
     kernel = _kernel()
     seed_arr = np.array(seeds, dtype=np.int64) if seeds else tree.no_seeds
-    limits = rules.limits(max_nodes, time_limit, kernel.CLOCK_ID, kernel.SLOT_BYTES if slot_bytes is None else slot_bytes)
+    slot_bytes = kernel.SLOT_BYTES if slot_bytes is None else slot_bytes
+    limits = rules.limits(max_nodes, time_limit, kernel.CLOCK_ID, slot_bytes)
     if not tree.compiled:  # once per problem: compiled (or loaded) for its tables' types
         kernel.compile_search(lambda: (theta, seed_arr, limits, tree.search_tables))  # announced once per process
         tree.compiled = True

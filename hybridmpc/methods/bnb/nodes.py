@@ -17,8 +17,8 @@ import numpy as np
 from numba import njit
 
 from ..._compile import FASTMATH
-from ...status import INFEASIBLE
 from ...backends import activeset
+from ...status import INFEASIBLE
 from .tree import blocks_ok, nested_blocks
 
 __all__ = ["node_qp", "save", "slot_arrays", "grow_slots", "release"]

@@ -20,8 +20,8 @@ import numpy as np
 
 from ...errors import ModelError
 
-__all__ = ["SearchLimits", "limits", "PRUNE_TOL", "COST_TOL", "GUESS_AFTER", "GUESS_SHARE", "NO_GUESS", "cut", "closes", "cost_differs",
-           "proven_gap", "time_limit_value", "guess_after"]
+__all__ = ["SearchLimits", "limits", "PRUNE_TOL", "COST_TOL", "GUESS_AFTER", "GUESS_SHARE", "NO_GUESS", "cut", "closes",
+           "cost_differs", "proven_gap", "time_limit_value", "guess_after"]
 
 #: Relative pruning tolerance: a node is pruned when its bound reaches UB - PRUNE_TOL |UB| (UB the
 #: incumbent's cost (13), never negative). Relative only: with the floor max(1, |UB|) it had, at

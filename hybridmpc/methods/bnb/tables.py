@@ -3,9 +3,10 @@
 Every QP of the branch and bound (``docs/bnb.md``) is written in the same variables
 ``w = [u_0 .. u_{N-1}; v; s]``, ``v`` the relaxation variables of every stage
 (:mod:`hybridmpc.relaxation`) and ``s`` the slacks of soft state bounds (none without them),
-and the states are the same affine maps of ``zeta = [w; theta; 1]`` at every node. So the cost (13) is one quadratic for the whole tree, in
-the library's QP convention ``1/2 w'Hw + w'(Kf t) + t'Yhat t`` with ``t = [theta; 1]``, and a
-node only selects row blocks ``G zeta <= 0`` / ``= 0``:
+and the states are the same affine maps of ``zeta = [w; theta; 1]`` at every node. So the cost
+(13) is one quadratic for the whole tree, in the library's QP convention
+``1/2 w'Hw + w'(Kf t) + t'Yhat t`` with ``t = [theta; 1]``, and a node only selects row
+blocks ``G zeta <= 0`` / ``= 0``:
 
 * the rate limit (10)-(11), the input bounds and the state bounds (``common``),
 * per exact stage ``j`` with mode ``i``: the region (6) (``region[j, i]``) and the equalities
@@ -309,7 +310,7 @@ class Tables:
 
         return factor(self.H)
 
-    def search_tables(self) -> "SearchTables":
+    def search_tables(self) -> SearchTables:
         """The tables as :func:`.kernel.search` reads them (:class:`SearchTables`)."""
         return SearchTables(self.N, self.nm, self.H, self.J0, self.Kf, self.Yhat, self.Cs, self.Rt, self.tol, self.Fx,
                 self.ftol, self.blocks, self.ginv, self.common, self.term, self.relax, self.region, self.dyn_eq,

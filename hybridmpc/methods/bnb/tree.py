@@ -88,7 +88,7 @@ def _fix_ok(b, blocks, fixv, ftol, scale):
 @njit(cache=True, inline="always")
 def blocks_ok(ids, n_blocks, blocks, fixv, ftol, scale):
     """Whether the rows without variables of the blocks ``ids[:n_blocks]`` hold at this theta."""
-    for i in range(n_blocks):
+    for i in range(n_blocks):  # noqa: SIM110 (a loop: numba compiles no generator for it)
         if not _fix_ok(ids[i], blocks, fixv, ftol, scale):
             return False
     return True
