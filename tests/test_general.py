@@ -177,18 +177,19 @@ def test_modes_must_agree_on_the_number_of_inputs():
         hm.PWASystem([one, two])
 
 
-def test_readme_own_problems_section_runs_as_written():
-    """The README's 'Your own problems' code blocks (a two-input system, soft state bounds, a servo
-    behind a backlash with P = 'lqr', set-point tracking with and without u_ref, a previewed loop)."""
+def test_user_guide_own_problems_section_runs_as_written():
+    """The user guide's 'Your own problems' code blocks (docs/guide/stating.md: a two-input system,
+    soft state bounds, set-point tracking with and without u_ref, a previewed loop, a servo behind a
+    backlash with P = 'lqr')."""
     import pathlib
     import re
 
-    text = (pathlib.Path(__file__).resolve().parents[1] / "README.md").read_text()
+    text = (pathlib.Path(__file__).resolve().parents[1] / "docs" / "guide" / "stating.md").read_text()
     section = text.split("\n## Your own problems", 1)[1].split("\n## ", 1)[0]
     blocks = re.findall(r"```python\n(.*?)```", section, flags=re.S)
     assert len(blocks) == 5
     for code in blocks:
-        exec(compile(code, "README.md", "exec"), {})
+        exec(compile(code, "docs/guide/stating.md", "exec"), {})
 
 
 def test_an_answer_into_a_gap_between_regions_is_a_solver_error():
