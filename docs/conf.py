@@ -90,7 +90,6 @@ nitpicky = True
 nitpick_ignore: list[tuple[str, str]] = [
     # stale references in files under restructuring (reported to their owners)
     ("py:mod", "search"),  # hybridmpc/methods/bnb/tables.py: the Python search was removed
-    ("py:attr", "Method.solvers"),  # hybridmpc/bench/configs.py: hybridmpc.methods.Method.solvers
 ]
 nitpick_ignore_regex: list[tuple[str, str]] = []
 

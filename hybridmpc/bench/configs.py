@@ -65,7 +65,7 @@ def _probe_solver(method: str, solver: str | None) -> str:
     return _PROBED[key]
 
 
-#: Methods benchmarked by default with each backend of their record (:attr:`Method.solvers`,
+#: Methods benchmarked by default with each backend of their record (:attr:`hybridmpc.methods.Method.solvers`,
 #: the first only in a quick run); the others run with their default backend.
 SOLVER_SWEEP = ("enumerate",)
 
