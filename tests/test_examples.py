@@ -15,8 +15,11 @@ import hybridmpc as hm
 from hybridmpc import examples as ex
 
 REL, ABS = 1e-6, 1e-9
-#: Seconds one 'miqp' solve may take (default run, slow tier) before it counts as not proven optimal.
-MIQP_TIME_LIMIT = {"default": 3.0, "slow": 10.0}
+#: Seconds one 'miqp' solve may take (default run, slow tier) before it counts as not proven optimal:
+#: a safety net, not a measurement. These solves take at most 1.85 s on the idle development
+#: machine (``benchmarks/miqp_scip/after.csv``); the 3 s limit this had failed ball_and_paddle at
+#: N = 3 and 4 in a full run at load 4-5 on its 2 cores, which a slower machine may see idle.
+MIQP_TIME_LIMIT = {"default": 30.0, "slow": 60.0}
 #: Problems on which SCIP may find the optimum but not prove it (gap 1e-9) within the limit: the
 #: answer is still checked (feasible, never below the optimum) and the test is marked xfail
 #: instead of failing; on the others a time-out is a failure. None since issue #25: humanoid_walls,
