@@ -11,6 +11,7 @@ Subcommands (each appends to or writes a CSV under ``--out``, default ``benchmar
     python benchmarks/flip.py source --pympc /work/.mirror/TobiaMarcucci+pympc/repo
     python benchmarks/flip.py bnb --horizons 20 --time-limit 90 --incumbent-from-source
     python benchmarks/flip.py bounds
+    python benchmarks/flip.py bnb-rate --horizons 10 20 --max-nodes 20000
     python benchmarks/flip.py notebook
 
 * ``miqp`` -- ``problem.solve(x0, method="miqp", formulation=F, time_limit=T)`` (SCIP) per horizon
@@ -31,6 +32,7 @@ Subcommands (each appends to or writes a CSV under ``--out``, default ``benchmar
   condensed QP (16)-(17) by DAQP, ``hybridmpc.methods.miqp._sequence_qp``), its inputs
   re-simulated through the true system: ``source.csv``. The source's own inputs are re-simulated
   too (``source_inputs_violation``).
+* ``bnb-rate`` -- bnb's time per node: the front door with ``max_nodes`` (``bnb_rate.csv``).
 * ``notebook`` -- writes ``notebooks/04_ball_and_paddle_flip.ipynb`` (it only reads these CSVs)
   and executes it, so that it is committed with its outputs.
 * ``bounds`` -- for each horizon with a (best) answer in ``miqp.csv`` or ``source.csv``: the root relaxation of
@@ -252,6 +254,33 @@ def run_bnb(horizon: int, time_limit: float, incumbent=None) -> dict:
                    bound=sol.extra.get("lower_bound"))
         row.update(resimulate(problem, sol.inputs))
     row["wall_time_s"] = time.perf_counter() - t0
+    return row
+
+
+RATE_COLUMNS = ("horizon", "max_nodes", "status", "wall_time_s", "time_per_node_s", "message", "commit", "date",
+                "command")
+
+
+def run_rate(horizon: int, max_nodes: int) -> dict:
+    """bnb's time per node on the flip: the front door with ``max_nodes`` (no time limit); a search
+    that stops there without a feasible leaf raises a SolverError naming ``max_nodes``, and every
+    one of the ``max_nodes`` nodes was popped, so ``wall / max_nodes`` is the time per node."""
+    problem = flip(horizon)
+    hm.methods.prepare(problem, "bnb")
+    row = {"horizon": horizon, "max_nodes": max_nodes}
+    t0 = time.perf_counter()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            sol = problem.solve(ex.FLIP_X0, method="bnb", max_nodes=max_nodes)
+        row.update(status=sol.status, message=f"nodes {sol.extra.get('nodes')}, cost {sol.cost}")
+    except hm.InfeasibleError as exc:
+        row.update(status="infeasible", message=str(exc)[-200:])
+    except hm.SolverError as exc:
+        row.update(status=_failure(exc), message=str(exc)[:200])
+    row["wall_time_s"] = wall = time.perf_counter() - t0
+    if "max_nodes" in str(row.get("message", "")):
+        row["time_per_node_s"] = wall / max_nodes
     return row
 
 
@@ -562,7 +591,8 @@ def write_notebook(execute: bool = True) -> Path:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=("miqp", "bnb", "bounds", "source", "notebook"))
+    ap.add_argument("what", choices=("miqp", "bnb", "bounds", "source", "notebook", "bnb-rate"))
+    ap.add_argument("--max-nodes", type=int, default=20000, help="bnb-rate: nodes per search")
     ap.add_argument("--pympc", type=Path, default=Path("/work/.mirror/TobiaMarcucci+pympc/repo"),
                     help="a bare clone of TobiaMarcucci/pympc (source)")
     ap.add_argument("--incumbent-from-source", action="store_true",
@@ -583,6 +613,12 @@ def main(argv=None) -> int:
         return 0
     if args.what == "notebook":
         print(write_notebook())
+        return 0
+    if args.what == "bnb-rate":
+        for N in horizons:
+            row = run_rate(N, args.max_nodes) | _stamp()
+            _append(args.out / "bnb_rate.csv", RATE_COLUMNS, row)
+            print(row, flush=True)
         return 0
     incumbent = source_incumbent(args.out) if args.incumbent_from_source else None
     if args.incumbent_from_source and incumbent is None:

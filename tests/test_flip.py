@@ -117,7 +117,8 @@ def _inside(mode, rng, n):
 def test_the_modes_follow_the_sources_equations():
     """Mode 1 is the source's update without forces; in the contact modes the forces implied by the
     velocity change obey the source's contact laws (zero gap, zero slip when sticking, the friction
-    cone; the ball's spin and slide tied by r / j)."""
+    cone; the ball's spin and slide tied by r / j), including the sign of the source's ceiling
+    friction in sliding, which pushes the contact point along its slip."""
     modes = _flip(3).system.modes
     rng = np.random.default_rng(0)
     for x, u in _inside(modes[0], rng, 5):
@@ -142,10 +143,21 @@ def test_the_modes_follow_the_sources_equations():
             assert n >= -1e-9
             if i in (2, 5):
                 assert abs(slip) <= 1e-10 and abs(t) <= MU * n + 1e-9
-            else:  # sliding: the friction at the cone's edge, against the slip
+            else:  # sliding: the friction at the cone's edge, the slip of the region's sign
                 assert abs(abs(t) - MU * n) <= 1e-9
                 right = i in (3, 6)
                 assert (slip >= -1e-10) if right else (slip <= 1e-10)
+                # the friction's own effect on the slip (the same normal force, no friction)
+                if floor:
+                    x0 = _next(x, u, fnf=n)
+                    free_slip = x0[5] + RADIUS * x0[7] - x0[8]
+                else:
+                    x0 = _next(x, u, fnc=n)
+                    free_slip = x0[5] - RADIUS * x0[7]
+                change = slip - free_slip
+                # on the paddle it opposes the slip; on the ceiling the source's ftc = -+ mu fnc makes
+                # it act along the slip (why modes 5, 6, 7 overlap: the examples' ModelWarning)
+                assert (change <= 1e-12) if right == floor else (change >= -1e-12), (i, change)
 
 
 def test_the_cost_counts_x0_as_the_source_does():
