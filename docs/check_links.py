@@ -8,6 +8,7 @@ broken.
 
 from __future__ import annotations
 
+import os
 import sys
 from html.parser import HTMLParser
 from pathlib import Path
@@ -31,29 +32,29 @@ class _Page(HTMLParser):
 
 
 def broken_links(root: Path) -> list[str]:
-    pages: dict[Path, _Page] = {}
-    for path in root.rglob("*.html"):
-        if "_static" in path.relative_to(root).parts:  # the theme's template files, not pages
+    root = root.resolve()
+    files = {str(p.relative_to(root)) for p in root.rglob("*") if p.is_file()}
+    pages: dict[str, _Page] = {}
+    for rel in sorted(files):
+        if not rel.endswith(".html") or rel.split(os.sep, 1)[0] == "_static":  # the theme's templates
             continue
         page = _Page()
-        page.feed(path.read_text(encoding="utf-8", errors="replace"))
-        pages[path.resolve()] = page
+        page.feed((root / rel).read_text(encoding="utf-8", errors="replace"))
+        pages[rel] = page
     broken = []
-    for path, page in pages.items():
-        for link in page.links:
+    for rel, page in pages.items():
+        here = os.path.dirname(rel)
+        for link in set(page.links):
             parts = urlsplit(link)
-            if parts.scheme or link.startswith("//") or link.startswith("data:"):
+            if parts.scheme or link.startswith(("//", "data:")):
                 continue
-            target = (path.parent / unquote(parts.path)).resolve() if parts.path else path
-            if target.is_dir():
-                target = target / "index.html"
-            if not target.exists():
-                broken.append(f"{path.relative_to(root.resolve())}: {link} (no such file)")
-                continue
-            if parts.fragment and target.suffix == ".html":
-                ids = pages[target].ids if target in pages else set()
-                if unquote(parts.fragment) not in ids:
-                    broken.append(f"{path.relative_to(root.resolve())}: {link} (no such anchor)")
+            target = os.path.normpath(os.path.join(here, unquote(parts.path))) if parts.path else rel
+            if target not in files and os.path.join(target, "index.html") in files:
+                target = os.path.join(target, "index.html")
+            if target not in files:
+                broken.append(f"{rel}: {link} (no such file)")
+            elif parts.fragment and target.endswith(".html") and unquote(parts.fragment) not in pages[target].ids:
+                broken.append(f"{rel}: {link} (no such anchor)")
     return broken
 
 
