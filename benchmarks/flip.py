@@ -487,16 +487,18 @@ commands and columns); nothing here solves an MIQP.
 * `miqp.csv`: `miqp` (SCIP) with each MLD formulation and `bnb` through the front door, with time limits;
 * `bounds.csv`: the root relaxation of each formulation with the modes of the first k stages fixed
   to those of the best answer, over its cost (the source's Figure 6)."""),
-    ("code", """import json, pathlib
+    ("code", """import json, pathlib, warnings
 import numpy as np
 import pandas as pd
 import matplotlib.pyplot as plt
 import hybridmpc as hm
 
+warnings.simplefilter("ignore", hm.ModelWarning)  # ball_and_paddle's overlapping ceiling regions (below)
 DATA = pathlib.Path("../benchmarks/flip")
 source = pd.read_csv(DATA / "source.csv")
 runs = pd.read_csv(DATA / "miqp.csv")
 bounds = pd.read_csv(DATA / "bounds.csv")
+rate = pd.read_csv(DATA / "bnb_rate.csv")
 pd.set_option("display.width", 200)"""),
     ("md", """## The source's answers in our model
 
@@ -517,6 +519,8 @@ model's construction, `prepare_time_s`)."""),
     ("code", """cols = ["method", "formulation", "horizon", "time_limit_s", "status", "cost", "bound", "nodes", "wall_time_s",
         "prepare_time_s"]
 runs.sort_values(["horizon", "method", "formulation"], na_position="first")[cols]"""),
+    ("md", """`bnb`'s time per node: searches stopped at `max_nodes` without a feasible leaf."""),
+    ("code", """rate[["horizon", "max_nodes", "status", "wall_time_s", "time_per_node_s"]]"""),
     ("md", """## Relaxation bounds as stages are fixed (the source's Figure 6)
 
 The relaxation's value with the modes of stages 0 .. k-1 fixed to those of the reference answer,
@@ -546,7 +550,8 @@ source's MICP admits it); the true system, which takes the first listed mode whe
 overlap, follows other modes."""),
     ("code", """ref = bounds[bounds["horizon"] == bounds["horizon"].max()].iloc[0]
 N = int(ref["horizon"])
-row = source[source["modes"].notna() & np.isclose(source["cost"], ref["reference_cost"], rtol=1e-12, atol=0)]
+_, gurobi, form = ref["reference"].split(":") if ref["reference"].startswith("source:") else (None, None, None)
+row = source[(("gurobi-" + source["gurobi"]) == gurobi) & (source["formulation"] == form)]
 problem = hm.examples.ball_and_paddle_flip(N) if len(row) else None
 if problem is not None:
     r = row.iloc[0]
@@ -555,6 +560,7 @@ if problem is not None:
     theta = problem.theta(hm.examples.FLIP_X0, None)
     plan = problem.evaluate_theta(theta, u, modes=modes)
     true = problem.evaluate(hm.examples.FLIP_X0, None, u)
+    print("reference     :", ref["reference"])
     print("planned modes :", "".join(map(str, modes)))
     print("followed modes:", r["followed_modes"].replace(" ", ""))
     print(f"planned: cost {plan.cost:.9g}, violation {plan.violation:.2g}, |x_N| {np.abs(plan.states[-1]).max():.2g}")
@@ -571,6 +577,28 @@ if problem is not None:
         a.legend()
     plt.show()"""),
 ]
+
+
+CELLS.append(("md", """## What the committed numbers say
+
+* **The MIQP peer (SCIP, one core, 200 s per solve) finds no answer at N = 15 or 20** with any
+  formulation. It proves the flip infeasible at N = 5 and 8 with every formulation, and at
+  N = 10 and 12 with 'hull' only (in 4 s and 13 s; 'bigm' and 'bigm-lp' do not finish). These
+  verdicts are not cross-checked by another method: `bnb` proves N = 5 and 8 infeasible (under
+  1 s) but finds nothing at N = 10-20 within 90 s. 'bigm-lp' spends its whole budget at N = 20
+  on its LP bounds (454 s against a limit of 200 s) before SCIP starts.
+* **The root bound is about 7 % of the optimum at N = 20** for every relaxation: 'bigm' and bnb's
+  node QP give the same values at every k, 'hull' is at most a few per cent of the optimum above
+  them. The bound stays below 10 % of the optimum until the mode of stage 3 (the ball's first
+  touch of the ceiling, mode 6) is fixed, jumps to 38 % there, creeps to 45 % by k = 13, and
+  jumps again when stage 13 (the second ceiling contact) is fixed: as long as a contact stage is
+  free, every relaxation here lets the ball's state move freely at almost no cost.
+* **The reference is an answer of the source's MICP, not of the library's true system**: its
+  plan meets every constraint when rolled out through its own modes, but at stage 3 it plans
+  mode 6 (sliding on the ceiling) where mode 5's region holds too, and the true system takes
+  mode 5 (at stages 13 and 14 it plans modes 6 and 7 where modes 1 and 5 hold). In the source's
+  ceiling sliding modes the friction acts along the slip, so modes 5-7 overlap; every one of the
+  source's answers plans mode 6 inside mode 5's region."""))
 
 
 def write_notebook(execute: bool = True) -> Path:

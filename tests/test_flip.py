@@ -23,6 +23,9 @@ import pytest
 import hybridmpc as hm
 from hybridmpc import examples as ex
 
+#: ball_and_paddle's own warning (its ceiling regions overlap: test_the_modes_follow_the_sources_equations)
+pytestmark = pytest.mark.filterwarnings("ignore:system. the regions of modes 5 and 6 overlap:hybridmpc.errors.ModelWarning")
+
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "benchmarks" / "flip"
 REL, ABS = 1e-6, 1e-9
