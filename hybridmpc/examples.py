@@ -21,8 +21,7 @@ from .terminal import riccati
 __all__ = ["seron2005", "seron2005_plant", "seron2005_backlash", "SERON2005_X0", "SERON2005_U_PREV",
            "two_mode_pwa", "saturated_input", "dead_zone", "bemporad_morari1999", "ball_and_paddle",
            "humanoid_walls", "pendulum_wall", "coulomb_friction", "DC_MOTOR", "dc_motor_plant", "dc_motor_servo",
-           "TWO_MASS", "two_mass_backlash", "PROBLEMS", "problem", "ball_and_paddle_flip", "FLIP_X0", "FLIP_HORIZON",
-           "BENCHMARKS"]
+           "TWO_MASS", "two_mass_backlash", "PROBLEMS", "problem", "ball_and_paddle_flip", "FLIP_X0", "BENCHMARKS"]
 
 #: Default initial state [z_0, xi_0] of the reproduction (the paper does not state one).
 SERON2005_X0 = np.array([0.0, 1.0, 1.0])
@@ -405,67 +404,33 @@ def pendulum_wall(horizon: int = 4, **overrides) -> HorizonProblem:
     return HorizonProblem(PWASystem(modes, ("xc", "theta", "xc_dot", "theta_dot")), horizon, **args)
 
 
-#: The flip's initial state (the REP's table_3_data.py and figure_6.py): the ball on the paddle at
-#: rest, turned by pi; everything else at the origin.
+#: The flip's initial state (the REP's table_3_data.py): the ball on the paddle at rest, turned by pi.
 FLIP_X0 = np.array([0.0, 0.0, np.pi, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-#: The flip's horizon (the REP's numeric_parameters.py, ``N = 20``).
-FLIP_HORIZON = 20
+FLIP_HORIZON = 20  #: the flip's horizon (numeric_parameters.py)
 
 
 def ball_and_paddle_flip(horizon: int = FLIP_HORIZON, **overrides) -> HorizonProblem:
-    """The ball-and-paddle flip benchmark: :func:`ball_and_paddle` with the source's terminal set
-    ``x_N = 0``, to be solved from :data:`FLIP_X0` (Marcucci & Tedrake, "Mixed-integer formulations
-    for optimal control of piecewise-affine systems", HSCC 2019, Section 7.2, Table 3 and Figure 6).
+    """The ball-and-paddle flip: :func:`ball_and_paddle` with ``x_N = 0`` (``terminal = I``), solved
+    from :data:`FLIP_X0` (Marcucci & Tedrake, HSCC 2019, Section 7.2, Table 3 and Figure 6).
 
     Parameters
     ----------
     horizon : int
-        N; the source's is 20 (:data:`FLIP_HORIZON`).
-    **overrides
-        Any :class:`HorizonProblem` argument.
-
-    Returns
-    -------
-    HorizonProblem
+        N (the source's: 20). ``**overrides``: any :class:`HorizonProblem` argument.
 
     Notes
     -----
-    Source: the repeatability package of the paper, TobiaMarcucci/pympc,
-    ``repeatability_evaluation/`` at commit c69e679 (2019-01-14; its numeric files are those of
-    ffaecf3, which :func:`ball_and_paddle` cites): ``numeric_parameters.py`` (N = 20, the bounds,
-    ``Q``, ``R``, ``P = 0``, the terminal set ``X_N = Polyhedron.from_bounds(0, 0)``, i.e.
-    ``x_N = 0``), ``pwa_dynamics.py`` (the seven modes, their domains ``D_i`` with the state and
-    input bounds), ``table_3_data.py`` and ``figure_6.py`` (``x0 = [0, 0, pi, 0, ..., 0]``), and
-    ``pympc/control/hscc/utils.py`` (the quadratic objective ``sum_t 1/2 (x_t'Q x_t + u_t'R u_t)
-    + 1/2 x_N'P x_N`` over ``t = 0 .. N-1``).
-
-    Against that source:
-
-    * dynamics, modes and regions: :func:`ball_and_paddle`'s (the same derivation);
-    * weights: the source's ``Q = 2 diag(1, 1, .01, 1, 1, 1, 1, .01, 1, 1)``, ``R = 2 diag(.01,
-      .001)`` with its factor 1/2, i.e. ``Q = diag(1, 1, .01, ...)``, ``R = diag(.01, .001)``
-      in (13), ``P = 0``; (13) counts ``x_0'Q x_0`` as the source does (0.01 pi^2 from
-      :data:`FLIP_X0`), so the costs are the source's;
-    * constraints: ``|x| <= [l, d - 2r, 1.2 pi, l, d - 2r - .05, 2, 2, 10, 2, 2]``,
-      ``|u| <= 30``, ``x_N = 0`` (``terminal = I``). The source bounds ``(x_t, u_t)`` in every
-      mode's domain, i.e. ``x_0 .. x_(N-1)``; (13) bounds ``x_1 .. x_N``. Both sets are the same
-      here: ``x_0`` is given and inside the bounds, and ``x_N = 0`` is inside them;
-    * no rate limit (the source has none), so ``u_{-1}`` plays no part.
-
-    Caveat, the source's as well: in its ceiling sliding modes 6 and 7 (``ftc = -+ mu fnc``) the
-    friction pushes the contact point along its slip rather than against it, so modes 5, 6 and 7
-    overlap on full-dimensional sets (the :class:`~hybridmpc.ModelWarning` of
-    :func:`ball_and_paddle`). The source's MICP picks any mode whose region holds; the library's
-    true system takes the first one listed. Every answer of the source's 1-hour runs
-    (``benchmarks/flip/source.csv``) plans mode 6 at the ceiling where mode 5's region holds too, so
-    the true system does not follow it (the front door then raises a
-    :class:`~hybridmpc.SolverError` naming the modes followed).
-
-    Only the quadratic objective of the source's three (infinity-, one- and two-norm) is
-    modelled. The source ran it with Gurobi 8 and a time limit of 1 h per formulation (its
-    ``table_3_data.py``; its readme: 7 of the 12 formulation/objective pairs needed more than that).
-    From most states ``x_N = 0`` cannot be reached in a few steps, so the flip is not part of the
-    sampled problem set :data:`PROBLEMS`; it is in :data:`BENCHMARKS`, run from its one state.
+    Source: TobiaMarcucci/pympc ``repeatability_evaluation/`` at c69e679 (numeric files as in
+    ffaecf3): ``numeric_parameters.py`` (N, bounds, Q, R, P = 0, X_N = {0}), ``pwa_dynamics.py``
+    (modes; domains bound (x_t, u_t)), ``table_3_data.py`` (x0), ``pympc/control/hscc/utils.py``
+    (cost ``sum_{t<N} 1/2 (x_t'Q x_t + u_t'R u_t)``, its Q, R twice ours: the cost (13), x_0 included).
+    It bounds x_0 .. x_(N-1), (13) x_1 .. x_N: the same set (x0 inside, x_N = 0). No rate limit;
+    the quadratic objective only. In :data:`BENCHMARKS` (run from its one state), not :data:`PROBLEMS`.
+    Caveat, the source's too: its ceiling sliding modes 6, 7 (``ftc = -+ mu fnc``) push the contact
+    point along its slip, so modes 5-7 overlap (:func:`ball_and_paddle`'s ModelWarning); the
+    source's MICP may pick any mode whose region holds, the true system takes the first listed.
+    Every answer of the source's 1-hour runs plans mode 6 inside mode 5's region
+    (``benchmarks/flip/source.csv``), which the front door rejects (a SolverError).
     """
     args = dict(terminal=np.eye(10))
     args.update(overrides)
@@ -613,10 +578,7 @@ PROBLEMS: dict[str, Callable[..., HorizonProblem]] = {
 }
 
 
-#: Benchmarks from the literature solved from a fixed initial state (name -> factory, as in
-#: :data:`PROBLEMS`, and that state): not part of the sampled problem set, because from most
-#: states their terminal sets cannot be reached at short horizons. :func:`problem` finds them too;
-#: the harness runs them from their state (``hybridmpc bench --problem ball_and_paddle_flip``).
+#: Fixed-state benchmarks (name -> (factory, initial state)), outside the sampled set; found by :func:`problem`.
 BENCHMARKS: dict[str, tuple[Callable[..., HorizonProblem], np.ndarray]] = {
     "ball_and_paddle_flip": (ball_and_paddle_flip, FLIP_X0),
 }
