@@ -87,10 +87,7 @@ add_module_names = False
 
 # every cross-reference must resolve: a broken one fails the build (-W)
 nitpicky = True
-nitpick_ignore: list[tuple[str, str]] = [
-    # stale references in files under restructuring (reported to their owners)
-    ("py:mod", "search"),  # hybridmpc/methods/bnb/tables.py: the Python search was removed
-]
+nitpick_ignore: list[tuple[str, str]] = []
 nitpick_ignore_regex: list[tuple[str, str]] = []
 
 intersphinx_mapping = {

@@ -11,6 +11,8 @@ would not be 'optimal').
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -259,3 +261,20 @@ def test_an_infeasible_state_is_infeasible():
     problem = cart(4)
     with pytest.raises(hm.InfeasibleError):
         problem.solve(np.array([1.5, 3.0, 2.0]), method="miqp")  # at the bounds, heading out
+
+
+@pytest.mark.parametrize("formulation", ["bigm", "hull", "bigm-lp"])
+def test_a_thin_feasible_set_is_not_reported_infeasible(formulation):
+    """The flip's ball landing at rest on the paddle at N = 2 with x_N = 0: a feasible set as thin
+    as a point, which SCIP's presolve found empty with every formulation (helper's measurement,
+    issue 27); the second solve with one round of presolve (``RETRY_PARAMS``) finds enumeration's
+    optimum, and a problem that is infeasible stays so."""
+    problem = hm.examples.ball_and_paddle_flip(2)
+    x0 = np.array([0.0, 0.04, 0.0, 0.0, 0.0, 0.0, -0.3, 0.0, 0.0, 0.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", hm.ModelWarning)  # the source's overlapping ceiling modes
+        ref = problem.solve(x0, method="enumerate")
+        sol = problem.solve(x0, method="miqp", formulation=formulation, time_limit=TIME_LIMIT)
+        assert_exact(sol, ref)
+        with pytest.raises(hm.InfeasibleError):
+            hm.examples.ball_and_paddle_flip(5).solve(hm.examples.FLIP_X0, method="miqp", formulation=formulation)

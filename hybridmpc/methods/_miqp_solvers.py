@@ -61,6 +61,14 @@ MIQP_SOLVERS = {
     "MOSEK": ({"mosek_params": {"MSK_DPAR_MIO_TOL_REL_GAP": 1e-9, "MSK_DPAR_MIO_TOL_ABS_GAP": 1e-10}}, "mosek"),
 }
 
+#: SCIP's parameters for a second solve after it found the MIQP infeasible: one round of presolve.
+#: On a feasible set as thin as a point -- the flip's ball landing at rest on the paddle at N = 2
+#: with ``x_N = 0`` (tests/test_miqp_scip.py) -- SCIP's presolve declared the MIQP infeasible with
+#: every formulation, also at feasibility tolerances 1e-6 and 1e-5; with one or two rounds it
+#: found the optimum with each (no presolve at all crashed SCIP 10 in pyscipopt 6.3). What it
+#: finds is then checked by the sequence's own QP (16)-(17), as every answer is.
+RETRY_PARAMS = {"presolving/maxrounds": 1}
+
 TIME_LIMIT = {
     "SCIP": lambda t: {"scip_params": {"limits/time": t}},
     "GUROBI": lambda t: {"TimeLimit": t},
@@ -155,6 +163,9 @@ class Backend:
     def __init__(self, name: str, mld: MLDModel, bigm: BigM, scale: float = 1.0) -> None:
         self.name, self.mld, self.bigm, self.scale = name, mld, bigm, float(scale)
         self.can_rescale = name == "SCIP" or mld.cost_scale is not None
+        self.can_retry = name == "SCIP"
+        #: Whether SCIP solves with :data:`RETRY_PARAMS` (set after an infeasible verdict).
+        self.retry = False
 
     def solve(self, excluded: tuple[tuple[int, ...], ...], scale: float, limit: float | None) -> Answer:
         """The MIQP without the ``excluded`` sequences (1-based), its cost divided by ``scale``,
@@ -165,6 +176,8 @@ class Backend:
         params = {**MIQP_SOLVERS["SCIP"][0]["scip_params"], **scip_interrupt_params()["scip_params"]}
         if limit is not None:
             params["limits/time"] = limit
+        if self.retry:
+            params.update(RETRY_PARAMS)
         return _scip.solve(self.mld, self.bigm, scale=scale, params=params, excluded=excluded)
 
     def _cvxpy(self, excluded, scale: float, limit: float | None) -> Answer:

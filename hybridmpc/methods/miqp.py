@@ -175,9 +175,14 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
         _scip.warn_if_slow(problem, time_limit)
     mld.set_state(theta, bigm)
     backend = Backend(name, mld, bigm, _cost_estimate(problem, theta, mld) if name == "SCIP" else 1.0)
-    limit = None if time_limit is None else max(float(time_limit) - (time.perf_counter() - t0), 1e-3)
+    limit = _remaining(time_limit, t0)
     # the limit is on the whole solve: the LP bounds' (and the estimate's) time is taken off it
     first = backend.solve((), backend.scale, limit)
+    if first.kind == "infeasible" and backend.can_retry:
+        # SCIP's presolve can find a thin feasible set empty: once more with less of it (its answers
+        # are checked by their sequences' own QPs below, as every answer is)
+        backend.retry = True
+        first = backend.solve((), backend.scale, _remaining(time_limit, t0))
     elapsed = time.perf_counter() - t0
     _raise_unless_answered(first, problem, theta, name)
     out_status = NAMES[OPTIMAL] if first.kind == "optimal" else NAMES[USER_LIMIT]
@@ -218,6 +223,11 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
         sol.extra["root_value"] = value = _solve_relaxation(mld)
         sol.extra["root_gap"] = root_gap(sol.cost, value)
     return sol
+
+
+def _remaining(time_limit: float | None, t0: float) -> float | None:
+    """What is left at this moment of ``time_limit`` seconds counted from ``t0`` (at least 1 ms)."""
+    return None if time_limit is None else max(float(time_limit) - (time.perf_counter() - t0), 1e-3)
 
 
 def _raise_unless_answered(answer: _Answer, problem: HorizonProblem, theta: np.ndarray, name: str) -> None:

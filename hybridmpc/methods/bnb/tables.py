@@ -23,8 +23,7 @@ Hammer & Rubin 1970, Billionnet & Elloumi 2007). The terms are concave; :func:`e
 keeps the Hessian at least ``1 - EDGE_SHARE`` of itself.
 
 :class:`Lifted` builds those maps and blocks; :class:`Tables` packs them into the flat arrays
-that both engines read (the compiled search of :mod:`.kernel` and the Python driver of
-:mod:`.search`): one global row table ``C w <= / = Rt t`` and one table of rows without
+that the compiled search of :mod:`.kernel` reads (:class:`SearchTables`): one global row table ``C w <= / = Rt t`` and one table of rows without
 variables ``Fx t >= 0 / = 0``, every block a range of each. This module imports no numba.
 """
 
