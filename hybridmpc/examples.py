@@ -7,7 +7,7 @@ its source and says which data is our choice; ``docs/problems.md`` has the equat
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import scipy.linalg

@@ -24,7 +24,8 @@ import hybridmpc as hm
 from hybridmpc import examples as ex
 
 #: ball_and_paddle's own warning (its ceiling regions overlap: test_the_modes_follow_the_sources_equations)
-pytestmark = pytest.mark.filterwarnings("ignore:system. the regions of modes 5 and 6 overlap:hybridmpc.errors.ModelWarning")
+pytestmark = pytest.mark.filterwarnings(
+    "ignore:system. the regions of modes 5 and 6 overlap:hybridmpc.errors.ModelWarning")
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "benchmarks" / "flip"

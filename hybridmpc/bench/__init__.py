@@ -6,8 +6,8 @@ variants, sampled instances), :mod:`.configs` (methods and solvers from ``--meth
 :mod:`.backends` (serial, process pool, Dask), :mod:`.store` (the CSV files, resumable),
 :mod:`.runner` (:func:`run_benchmark`: scheduling and resume), :mod:`.report` (tables,
 machine.json), :mod:`.plots` (the figures), :mod:`.glossary` (what every file and column means:
-the output folder's ``README.md``, ``hybridmpc bench --explain``), :mod:`.cli` (``hybridmpc bench``). Row statuses are the names of
-:mod:`hybridmpc.status`.
+the output folder's ``README.md``, ``hybridmpc bench --explain``), :mod:`.cli` (``hybridmpc bench``).
+Row statuses are the names of :mod:`hybridmpc.status`.
 
 Library use::
 

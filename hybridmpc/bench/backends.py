@@ -8,7 +8,8 @@ Each backend has ``name``, ``imap(tasks, on_start)`` (yields the results of
 from __future__ import annotations
 
 import contextlib
-from typing import Any, Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
 
 from . import worker
 from .suites import Task

@@ -27,7 +27,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 __all__ = ["add_parser", "run", "specs_from_args", "explain"]
 

@@ -10,8 +10,8 @@ A :class:`MethodConfig` is a method of :data:`hybridmpc.methods.REGISTRY` (or th
 from __future__ import annotations
 
 import difflib
+from collections.abc import Iterable
 from dataclasses import dataclass, replace
-from typing import Iterable
 
 from .. import examples
 from ..errors import HybridMPCError, ModelError

@@ -22,8 +22,8 @@ import os
 import re
 import sys
 import textwrap
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Iterable, Sequence
 
 from .peers import BUDGET_S, REPEAT
 from .store import CLOSED_COLUMNS, KEY_COLUMNS, OPEN_COLUMNS, PEER_COLUMNS, REF_COLUMNS, TRAJ_COLUMNS

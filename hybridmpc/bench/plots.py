@@ -14,15 +14,24 @@ from __future__ import annotations
 
 import os
 import textwrap
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from ..status import NAMES, USER_LIMIT
-from .report import (OK_STATUSES, RAN_STATUSES, _by_problem, _configs, _current_statuses, _problem_names,
-                     _with_formulation, load)
+from .report import (
+    OK_STATUSES,
+    RAN_STATUSES,
+    _by_problem,
+    _configs,
+    _current_statuses,
+    _problem_names,
+    _with_formulation,
+    load,
+)
 from .suites import EPS, PAPER, SETTLE_TOL
 
 __all__ = ["plot_time", "plot_gap", "plot_closedloop", "write_plots", "LINE_STYLES"]
@@ -225,7 +234,7 @@ def plot_closedloop(traj: pd.DataFrame, path: str | os.PathLike, instance: int =
     lines = sum(label.count("\n") + 1 for label in labels)
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7.5, 6.0 + 0.17 * lines), sharex=True, layout="constrained")
     handles = []
-    for i, (y, u, names, g) in enumerate(traces):
+    for i, (y, u, _names, g) in enumerate(traces):
         lw = _WIDEST - (_WIDEST - _NARROWEST) * i / max(1, n - 1) if n > 1 else 1.6
         kw = dict(drawstyle="steps-post", color=f"C{i % 10}", ls=LINE_STYLES[i % len(LINE_STYLES)], lw=lw,
                   zorder=2 + i, alpha=0.9)

@@ -25,9 +25,9 @@ NAME ...``; ``all`` for every one). Each problem has its variants (:func:`varian
 from __future__ import annotations
 
 import difflib
+from collections.abc import Iterable
 from dataclasses import dataclass
-from functools import lru_cache
-from typing import Iterable
+from functools import cache, lru_cache
 
 import numpy as np
 
@@ -158,7 +158,7 @@ def make_problem(variant: str, horizon: int, problem: str = PAPER) -> HorizonPro
     return examples.problem(problem, int(horizon))
 
 
-@lru_cache(maxsize=None)
+@cache
 def _n_modes(problem: str) -> int:
     return make_problem("exact", 1, problem).system.n_modes
 

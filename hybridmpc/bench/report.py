@@ -17,9 +17,10 @@ import platform
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -173,10 +174,10 @@ def ratios(summary: pd.DataFrame, baseline: Sequence[tuple[str, str]] = BASELINE
 
     One row per (suite, problem, variant, horizon, method, solver[, formulation]) of the open-loop
     suites and the peers suite (baseline :data:`PEERS_BASELINE`, so ``ratio`` is how many times
-    slower than ``bnb`` a peer is) where a baseline ran (the first of ``baseline``, ``(method, solver)`` pairs, with a finite
-    time; named in the ``baseline`` column): ``ratio`` = median time / baseline median time
-    (below 1 is faster) and its inverse ``speedup``. Absolute times drift on a shared machine;
-    these ratios do much less.
+    slower than ``bnb`` a peer is) where a baseline ran (the first of ``baseline``,
+    ``(method, solver)`` pairs, with a finite time; named in the ``baseline`` column): ``ratio`` =
+    median time / baseline median time (below 1 is faster) and its inverse ``speedup``. Absolute
+    times drift on a shared machine; these ratios do much less.
     """
     if isinstance(baseline[0], str):
         baseline = (baseline,)

@@ -27,22 +27,37 @@ import os
 import platform
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from ..examples import PROBLEMS
 from ..status import FEASIBLE, INFEASIBLE, NAMES, SKIPPED, USER_LIMIT
 from . import worker
 from .backends import backend as _make_backend
-from .store import (CLOSED_COLUMNS, KEY_COLUMNS, OPEN_COLUMNS, REF_COLUMNS, SUITE_COLUMNS, TIMING_COLUMNS,
-                    TRAJ_COLUMNS, CsvStore, check_out, fmt, legacy_row, prepare_out, to_float)
+from .store import (
+    CLOSED_COLUMNS,
+    KEY_COLUMNS,
+    OPEN_COLUMNS,
+    REF_COLUMNS,
+    SUITE_COLUMNS,
+    TIMING_COLUMNS,
+    TRAJ_COLUMNS,
+    CsvStore,
+    check_out,
+    fmt,
+    legacy_row,
+    prepare_out,
+    to_float,
+)
 from .suites import AGREE_TOL, EPS, PAPER, SuiteSpec, Task, plan_suite, reference_task, run_order
 from .worker import row_base, run_task
 
 __all__ = [
     "OPEN_COLUMNS", "CLOSED_COLUMNS", "REF_COLUMNS", "TRAJ_COLUMNS", "TIMING_COLUMNS", "KEY_COLUMNS",
-    "CsvStore", "run_task", "run_benchmark", "write_report", "BenchResult", "gap", "join_reference", "AGREE_TOL", "VERDICTS",
+    "CsvStore", "run_task", "run_benchmark", "write_report", "BenchResult", "gap", "join_reference", "AGREE_TOL",
+    "VERDICTS",
 ]
 
 

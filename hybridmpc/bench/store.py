@@ -15,8 +15,9 @@ import io
 import math
 import os
 from collections import OrderedDict
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -25,7 +26,8 @@ from .suites import LEGACY_FORMULATION, LEGACY_PROBLEM
 
 __all__ = [
     "OPEN_COLUMNS", "CLOSED_COLUMNS", "REF_COLUMNS", "TRAJ_COLUMNS", "TIMING_COLUMNS", "KEY_COLUMNS",
-    "PEER_COLUMNS", "SUITE_COLUMNS", "LEGACY_STATUSES", "CsvStore", "legacy_row", "fmt", "to_float", "check_out", "prepare_out",
+    "PEER_COLUMNS", "SUITE_COLUMNS", "LEGACY_STATUSES", "CsvStore", "legacy_row", "fmt", "to_float", "check_out",
+    "prepare_out",
 ]
 
 # ----------------------------------------------------------------------------------------------
@@ -210,10 +212,10 @@ class CsvStore:
         self.columns = list(columns)
         self.key_columns = list(key_columns)
         self.fill = fill
-        self.rows: "OrderedDict[tuple[str, ...], dict[str, str]]" = OrderedDict()
+        self.rows: OrderedDict[tuple[str, ...], dict[str, str]] = OrderedDict()
         self.dropped = 0
         self._load()
-        self._fh = open(self.path, "a", newline="", encoding="utf-8")
+        self._fh = open(self.path, "a", newline="", encoding="utf-8")  # noqa: SIM115 (kept open; closed by close())
 
     # keys -------------------------------------------------------------------------------------
     def key(self, row: dict) -> tuple[str, ...]:
@@ -307,7 +309,7 @@ class CsvStore:
         self._fh.close()
         self._rewrite(keys)
         self.rows = OrderedDict((k, self.rows[k]) for k in keys)
-        self._fh = open(self.path, "a", newline="", encoding="utf-8")
+        self._fh = open(self.path, "a", newline="", encoding="utf-8")  # noqa: SIM115 (kept open; closed by close())
 
     def close(self) -> None:
         """Flush to disk and close."""

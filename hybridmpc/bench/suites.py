@@ -21,14 +21,24 @@ sampled instances); the method configurations come from :mod:`.configs`.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
-from typing import Iterable, Sequence
 
 from ..errors import ModelError
-from .configs import (SOLVER_SWEEP, MethodConfig, available_methods, check_solver, parse_methods,  # noqa: F401
-                      pip_hint)
-from .problems import (LEGACY_PROBLEM, PAPER, VARIANTS, Instance, is_backlash, make_problem,  # noqa: F401
-                       n_sequences, problem_names, sample_instances, u_argument, variants_of)
+from .configs import SOLVER_SWEEP, MethodConfig, available_methods, check_solver, parse_methods, pip_hint  # noqa: F401
+from .problems import (  # noqa: F401
+    LEGACY_PROBLEM,
+    PAPER,
+    VARIANTS,
+    Instance,
+    is_backlash,
+    make_problem,
+    n_sequences,
+    problem_names,
+    sample_instances,
+    u_argument,
+    variants_of,
+)
 
 __all__ = [
     "EPS", "SETTLE_TOL", "VARIANTS", "SUITES", "EXTRA_SUITES", "SEQUENCE_CAP", "LEGACY_FORMULATION",

@@ -23,7 +23,8 @@ Hammer & Rubin 1970, Billionnet & Elloumi 2007). The terms are concave; :func:`e
 keeps the Hessian at least ``1 - EDGE_SHARE`` of itself.
 
 :class:`Lifted` builds those maps and blocks; :class:`Tables` packs them into the flat arrays
-that the compiled search of :mod:`.kernel` reads (:class:`SearchTables`): one global row table ``C w <= / = Rt t`` and one table of rows without
+that the compiled search of :mod:`.kernel` reads (:class:`SearchTables`): one global row table
+``C w <= / = Rt t`` and one table of rows without
 variables ``Fx t >= 0 / = 0``, every block a range of each. This module imports no numba.
 """
 
