@@ -131,6 +131,10 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
                root: bool = False) -> Solution:
     """Solve the MLD model as one MIQP.
 
+    When SCIP reports the MIQP infeasible it solves it once more with one round of presolve
+    (``RETRY_PARAMS`` of ``hybridmpc.methods._miqp_solvers``): its presolve had found a feasible
+    set as thin as a point empty; a problem that is infeasible pays for the second solve.
+
     Parameters
     ----------
     solver : {'SCIP', 'GUROBI', 'CPLEX', 'XPRESS', 'MOSEK'}, default 'SCIP'
