@@ -171,7 +171,7 @@ def stage_relaxation(system: PWASystem, modes: Sequence[int], step: float | None
     modes = tuple(modes)
     if len(modes) == 1:
         m = system.modes[modes[0]]
-        return StageRelaxation(0, m.A, m.Bm, m.c, np.zeros((nx, 0)), m.Ex, m.Eum, np.zeros((m.e.size, 0)),
+        return StageRelaxation(0, m.A, m.Bm, np.zeros((nx, 0)), m.c, m.Ex, m.Eum, np.zeros((m.e.size, 0)),
                                m.e, np.zeros((0, nx)), "exact")
     if isinstance(system, BacklashSystem):
         bl, plant = system.backlash, system.plant

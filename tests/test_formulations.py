@@ -183,3 +183,18 @@ def test_default_scip_settings_on_the_restricted_problem():
     for formulation in (None, "hull"):
         sol = problem.solve(x0, u_prev, method="miqp", formulation=formulation)
         assert sol.cost == pytest.approx(exact.cost, rel=REL), (formulation, sol.cost, exact.cost)
+
+
+@pytest.mark.filterwarnings("ignore::hybridmpc.errors.ModelWarning")  # ball_and_paddle's overlapping modes
+def test_a_stage_with_one_allowed_mode_is_that_mode_exactly():
+    """The relaxation of a stage with one allowed mode has no auxiliary variable and the mode's own
+    dynamics ``x+ = A x + B u + c`` (its affine term ``c`` in ``c``, not in ``Bv``)."""
+    from hybridmpc.relaxation import stage_relaxation
+
+    system = hm.examples.ball_and_paddle(2).system
+    rng = np.random.default_rng(5)
+    for i, mode in enumerate(system.modes):
+        r = stage_relaxation(system, (i,))
+        assert r.nv == 0 and r.kind == "exact" and r.Bv.shape == (system.nx, 0)
+        x, u = rng.standard_normal(system.nx), rng.standard_normal(mode.Bm.shape[1])
+        np.testing.assert_allclose(r.Ax @ x + r.Bu @ u + r.c, mode.A @ x + mode.Bm @ u + mode.c, rtol=1e-12)
