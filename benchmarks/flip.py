@@ -208,20 +208,7 @@ def run_miqp(horizon: int, formulation: str, time_limit: float) -> dict:
     hm.methods.prepare(problem, "miqp", formulation=formulation)
     row["prepare_time_s"] = time.perf_counter() - t0
     with _CaptureSCIP() as cap:
-        t0 = time.perf_counter()
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                sol = problem.solve(ex.FLIP_X0, method="miqp", formulation=formulation, time_limit=time_limit)
-        except hm.InfeasibleError as exc:
-            row.update(status="infeasible", message=str(exc)[-300:])
-        except hm.SolverError as exc:
-            row.update(status=_failure(exc), message=str(exc)[:300])
-        else:
-            row.update(status=sol.status, cost=sol.cost, modes=" ".join(str(int(m)) for m in sol.modes),
-                       inputs=json.dumps(np.asarray(sol.inputs).tolist()))
-            row.update(resimulate(problem, sol.inputs))
-        row["wall_time_s"] = time.perf_counter() - t0
+        _solve_into(row, problem, "miqp", formulation=formulation, time_limit=time_limit)
         row.update(cap.first())
         if row["status"] != "optimal" and cap.primal() is not None:
             row["message"] = f"SCIP's best objective {cap.primal():.10g}; " + row.get("message", "")
@@ -238,22 +225,31 @@ def run_bnb(horizon: int, time_limit: float, incumbent=None) -> dict:
     t0 = time.perf_counter()
     hm.methods.prepare(problem, "bnb")
     row["prepare_time_s"] = time.perf_counter() - t0
+    sol = _solve_into(row, problem, "bnb", time_limit=time_limit, **opts)
+    if sol is not None:
+        row.update(nodes=sol.extra.get("nodes"), bound=sol.extra.get("lower_bound"))
+    return row
+
+
+def _solve_into(row: dict, problem, method: str, **options):
+    """Solve the flip from FLIP_X0 by ``method`` through the front door and record in ``row`` the
+    status (or the error), the answer re-simulated and the wall time; returns the Solution or None."""
     t0 = time.perf_counter()
+    sol = None
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            sol = problem.solve(ex.FLIP_X0, method="bnb", time_limit=time_limit, **opts)
+            sol = problem.solve(ex.FLIP_X0, method=method, **options)
     except hm.InfeasibleError as exc:
         row.update(status="infeasible", message=str(exc)[-300:])
     except hm.SolverError as exc:
         row.update(status=_failure(exc), message=str(exc)[:300])
     else:
         row.update(status=sol.status, cost=sol.cost, modes=" ".join(str(int(m)) for m in sol.modes),
-                   inputs=json.dumps(np.asarray(sol.inputs).tolist()), nodes=sol.extra.get("nodes"),
-                   bound=sol.extra.get("lower_bound"))
+                   inputs=json.dumps(np.asarray(sol.inputs).tolist()))
         row.update(resimulate(problem, sol.inputs))
     row["wall_time_s"] = time.perf_counter() - t0
-    return row
+    return sol
 
 
 RATE_COLUMNS = ("horizon", "max_nodes", "status", "wall_time_s", "time_per_node_s", "message", "commit", "date",
