@@ -66,7 +66,11 @@ def median_times(name: str, suite: str, *, variant: str = "exact", problem: str 
             text = f"{text} ({row['n_ok']} of {row['n']} answered)" if text else f"none of {row['n']} answered"
         return text
 
-    s = s.assign(cell=s.apply(cell, axis=1))
+    return _by_horizon(s.assign(cell=s.apply(cell, axis=1)))
+
+
+def _by_horizon(s: pd.DataFrame) -> pd.DataFrame:
+    """The ``cell`` column as a table: a row per method, a column per horizon ("N = ...")."""
     table = s.pivot_table(index="method_", columns="horizon", values="cell", aggfunc="first", sort=False)
     table.columns = [f"N = {h}" for h in table.columns]
     table.index.name = None
@@ -159,11 +163,7 @@ def peers(name: str = "peers", problem: str = "seron2005") -> pd.DataFrame:
             text += f"; {int(bad)} of {row['n']} without an answer"
         return text
 
-    s = s.assign(cell=s.apply(cell, axis=1))
-    table = s.pivot_table(index="method_", columns="horizon", values="cell", aggfunc="first", sort=False)
-    table.columns = [f"N = {h}" for h in table.columns]
-    table.index.name = None
-    return table.fillna("–")
+    return _by_horizon(s.assign(cell=s.apply(cell, axis=1)))
 
 
 def peer_ratios(name: str = "peers_set") -> pd.DataFrame:
