@@ -69,7 +69,7 @@ HERE = Path(__file__).resolve().parent
 OUT = HERE / "flip"
 FORMULATIONS = ("bigm", "bigm-lp", "hull")
 #: Columns of ``miqp.csv``.
-RUN_COLUMNS = ("method", "formulation", "horizon", "time_limit_s", "status", "cost", "bound", "gap", "nodes",
+RUN_COLUMNS = ("model", "method", "formulation", "horizon", "time_limit_s", "status", "cost", "bound", "gap", "nodes",
                "wall_time_s", "prepare_time_s", "modes", "inputs", "resim_cost", "resim_violation",
                "resim_terminal", "message", "commit", "date", "command")
 #: Columns of ``bounds.csv``.
@@ -82,16 +82,21 @@ SOURCE_COMMIT = "4faf030"
 SOURCE_FILES = {"flip_benchmark.npy": "8.0.0", "flip_benchmark_gurobi_810.npy": "8.1.0"}
 #: The source's names of the formulations (its build_mip_*.py).
 SOURCE_FORMULATIONS = {"CH": "convex hull", "PF": "perspective", "BM": "big-M", "MLD": "MLD (Bemporad-Morari)"}
-BOUND_COLUMNS = ("horizon", "reference", "reference_status", "reference_cost", "relaxation", "k", "value", "ratio", "status",
+BOUND_COLUMNS = ("model", "horizon", "reference", "reference_status", "reference_cost", "relaxation", "k", "value", "ratio", "status",
                  "solve_time_s", "commit", "date", "command")
 
 
-def flip(horizon: int) -> hm.HorizonProblem:
-    """The flip at ``horizon`` (its ModelWarning about overlapping ceiling regions silenced: it is
-    :func:`hybridmpc.examples.ball_and_paddle`'s)."""
+#: The models (``ball_and_paddle_flip(N, ceiling_friction=...)``): 'opposing' (the library's default,
+#: friction against the slip) and 'source' (the source's sign; every comparison with its answers).
+MODELS = ("opposing", "source")
+
+
+def flip(horizon: int, model: str = "opposing") -> hm.HorizonProblem:
+    """The flip at ``horizon`` with the ceiling friction ``model`` (:data:`MODELS`; the source's
+    model's ModelWarning about its overlapping ceiling regions silenced)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", hm.ModelWarning)
-        return ex.ball_and_paddle_flip(horizon)
+        return ex.ball_and_paddle_flip(horizon, ceiling_friction=model)
 
 
 def _commit() -> str:
@@ -200,10 +205,10 @@ def _failure(exc: Exception) -> str:
     return "rejected" if "true system gives to other modes" in str(exc) else "no_solution"
 
 
-def run_miqp(horizon: int, formulation: str, time_limit: float) -> dict:
+def run_miqp(horizon: int, formulation: str, time_limit: float, model: str = "opposing") -> dict:
     """One SCIP solve of the flip (front door, ``method='miqp'``), as a row of ``miqp.csv``."""
-    problem = flip(horizon)
-    row = {"method": "miqp", "formulation": formulation, "horizon": horizon, "time_limit_s": time_limit}
+    problem = flip(horizon, model)
+    row = {"model": model, "method": "miqp", "formulation": formulation, "horizon": horizon, "time_limit_s": time_limit}
     t0 = time.perf_counter()
     hm.methods.prepare(problem, "miqp", formulation=formulation)
     row["prepare_time_s"] = time.perf_counter() - t0
@@ -215,11 +220,11 @@ def run_miqp(horizon: int, formulation: str, time_limit: float) -> dict:
     return row
 
 
-def run_bnb(horizon: int, time_limit: float, incumbent=None) -> dict:
+def run_bnb(horizon: int, time_limit: float, incumbent=None, model: str = "opposing") -> dict:
     """One ``bnb`` solve of the flip through the front door, as a row of ``miqp.csv`` (with
     ``incumbent``, 1-based modes, passed as bnb's ``incumbent=`` option: formulation 'incumbent')."""
-    problem = flip(horizon)
-    row = {"method": "bnb", "formulation": "" if incumbent is None else "incumbent", "horizon": horizon,
+    problem = flip(horizon, model)
+    row = {"model": model, "method": "bnb", "formulation": "" if incumbent is None else "incumbent", "horizon": horizon,
            "time_limit_s": time_limit}
     opts = {} if incumbent is None else {"incumbent": list(incumbent)}
     t0 = time.perf_counter()
@@ -252,17 +257,17 @@ def _solve_into(row: dict, problem, method: str, **options):
     return sol
 
 
-RATE_COLUMNS = ("horizon", "max_nodes", "status", "wall_time_s", "time_per_node_s", "message", "commit", "date",
+RATE_COLUMNS = ("model", "horizon", "max_nodes", "status", "wall_time_s", "time_per_node_s", "message", "commit", "date",
                 "command")
 
 
-def run_rate(horizon: int, max_nodes: int) -> dict:
+def run_rate(horizon: int, max_nodes: int, model: str = "opposing") -> dict:
     """bnb's time per node on the flip: the front door with ``max_nodes`` (no time limit); a search
     that stops there without a feasible leaf raises a SolverError naming ``max_nodes``, and every
     one of the ``max_nodes`` nodes was popped, so ``wall / max_nodes`` is the time per node."""
-    problem = flip(horizon)
+    problem = flip(horizon, model)
     hm.methods.prepare(problem, "bnb")
-    row = {"horizon": horizon, "max_nodes": max_nodes}
+    row = {"model": model, "horizon": horizon, "max_nodes": max_nodes}
     t0 = time.perf_counter()
     try:
         with warnings.catch_warnings():
@@ -367,7 +372,7 @@ def run_source(out: Path, pympc: Path) -> None:
     if path.exists():
         path.unlink()
     stamp = _stamp()
-    problem = flip(ex.FLIP_HORIZON)
+    problem = flip(ex.FLIP_HORIZON, "source")  # the source's answers: in the source's model
     theta = problem.theta(ex.FLIP_X0, None)
     for name, version in SOURCE_FILES.items():
         raw = subprocess.run(["git", f"--git-dir={pympc}", "show", f"{SOURCE_COMMIT}:examples/data_hscc/{name}"],
@@ -406,20 +411,23 @@ def source_incumbent(out: Path) -> list[int] | None:
     return [int(m) for m in str(df.sort_values("cost").iloc[0]["modes"]).split()]
 
 
-def best_answers(out: Path) -> dict[int, dict]:
-    """Per horizon, the cheapest answer of ``miqp.csv`` (a proven optimum first) and, at the
-    source's horizon, of ``source.csv`` (re-solved and re-simulated; ``status`` 'source')."""
+def best_answers(out: Path, model: str = "opposing") -> dict[int, dict]:
+    """Per horizon, the cheapest answer of ``miqp.csv`` in ``model`` (a proven optimum first) and,
+    for the source's model at its horizon, of ``source.csv`` (re-solved; ``status`` 'source')."""
     import pandas as pd
 
     frames = []
     if (out / "miqp.csv").exists():
         df = pd.read_csv(out / "miqp.csv")
+        df = df[df["model"] == model]
         frames.append(df.assign(label=df["method"] + ":" + df["formulation"].fillna("")))
-    if (out / "source.csv").exists():
+    if model == "source" and (out / "source.csv").exists():
         src = pd.read_csv(out / "source.csv")
         src = src[src["planned_violation"] <= 1e-6]  # an answer of the MICP (its planned modes)
         frames.append(src.assign(horizon=ex.FLIP_HORIZON, status="source",
                                  label="source:gurobi-" + src["gurobi"] + ":" + src["formulation"]))
+    if not frames:
+        return {}
     df = pd.concat(frames, ignore_index=True)
     df = df[df["cost"].notna() & df["modes"].notna()]
     out_ = {}
@@ -429,22 +437,24 @@ def best_answers(out: Path) -> dict[int, dict]:
     return out_
 
 
-def run_bounds(out: Path, horizons=None, relaxations=("bigm", "bigm-lp", "hull", "bnb")) -> None:
-    """``bounds.csv``: every relaxation, k = 0 .. N, over the best answer of each horizon."""
+def run_bounds(out: Path, horizons=None, relaxations=("bigm", "bigm-lp", "hull", "bnb"),
+               model: str = "opposing") -> None:
+    """``bounds.csv``: every relaxation, k = 0 .. N, over the best answer of each horizon in ``model``."""
     import pandas as pd
 
-    best = best_answers(out)
+    best = best_answers(out, model)
     todo = {N: ref for N, ref in best.items() if not horizons or N in horizons}
     path = out / "bounds.csv"
     if path.exists():  # keep the rows of other horizons and relaxations
         old = pd.read_csv(path)
-        old = old[~(old["horizon"].isin(list(todo)) & old["relaxation"].isin(list(relaxations)))]
+        old = old[~((old["model"] == model) & old["horizon"].isin(list(todo))
+                    & old["relaxation"].isin(list(relaxations)))]
         path.unlink()
         for row in old.to_dict("records"):
             _append(path, BOUND_COLUMNS, row)
     stamp = _stamp()
     for N, ref in sorted(todo.items()):
-        problem = flip(N)
+        problem = flip(N, model)
         modes = [int(m) for m in str(ref["modes"]).split()]
         for name in relaxations:
             for k in range(N + 1):
@@ -453,7 +463,7 @@ def run_bounds(out: Path, horizons=None, relaxations=("bigm", "bigm-lp", "hull",
                     value, status = bnb_relaxation(problem, modes, k)
                 else:
                     value, status = mld_relaxation(problem, name, modes, k)
-                row = dict(horizon=N, reference=ref["label"], reference_status=ref["status"],
+                row = dict(model=model, horizon=N, reference=ref["label"], reference_status=ref["status"],
                            reference_cost=ref["cost"], relaxation=name,
                            k=k, value=value, ratio=value / ref["cost"], status=status,
                            solve_time_s=time.perf_counter() - t0, **stamp)
@@ -625,11 +635,14 @@ def main(argv=None) -> int:
     ap.add_argument("--time-limit", type=float, default=150.0)
     ap.add_argument("--relaxations", nargs="+", default=["bigm", "bigm-lp", "hull", "bnb"],
                     choices=["bigm", "bigm-lp", "hull", "bnb"], help="bounds: the relaxations to compute")
+    ap.add_argument("--model", choices=MODELS, default="opposing",
+                    help="the ceiling friction of ball_and_paddle_flip (miqp, bnb, bnb-rate, bounds; 'source' "
+                         "always uses the source's): 'opposing' (the default) or 'source'")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args(argv)
     horizons = args.horizons or [5, 8, 10, 12, 15, 20]
     if args.what == "bounds":
-        run_bounds(args.out, args.horizons, tuple(args.relaxations))
+        run_bounds(args.out, args.horizons, tuple(args.relaxations), args.model)
         return 0
     if args.what == "source":
         run_source(args.out, args.pympc)
@@ -639,7 +652,7 @@ def main(argv=None) -> int:
         return 0
     if args.what == "bnb-rate":
         for N in horizons:
-            row = run_rate(N, args.max_nodes) | _stamp()
+            row = run_rate(N, args.max_nodes, args.model) | _stamp()
             _append(args.out / "bnb_rate.csv", RATE_COLUMNS, row)
             print(row, flush=True)
         return 0
@@ -650,12 +663,12 @@ def main(argv=None) -> int:
     for N in horizons:
         for form in (args.formulations if args.what == "miqp" else [""]):
             if args.what == "miqp":
-                row = run_miqp(N, form, args.time_limit)
+                row = run_miqp(N, form, args.time_limit, args.model)
             else:
-                row = run_bnb(N, args.time_limit, incumbent if N == ex.FLIP_HORIZON else None)
+                row = run_bnb(N, args.time_limit, incumbent if N == ex.FLIP_HORIZON else None, args.model)
             row.update(stamp)
             _append(args.out / "miqp.csv", RUN_COLUMNS, row)
-            print({k: row.get(k) for k in ("method", "formulation", "horizon", "status", "cost", "bound", "gap",
+            print({k: row.get(k) for k in ("model", "method", "formulation", "horizon", "status", "cost", "bound", "gap",
                                            "nodes", "wall_time_s", "resim_violation", "resim_terminal")},
                   flush=True)
     return 0

@@ -2,9 +2,12 @@
 
 Its data against the source's numbers (TobiaMarcucci/pympc ``repeatability_evaluation/`` at
 c69e679: ``numeric_parameters.py``, ``pwa_dynamics.py``, ``table_3_data.py``), its modes against
-the source's equations of motion, its registration in the catalogue and the harness, short-horizon
-cross-checks of the exact methods from states where x_N = 0 is reachable in 2-3 steps (every answer
-re-simulated through the true system), the relaxations of ``benchmarks/flip.py`` (bnb's rebuilt
+the source's equations of motion (the ceiling friction: the default against the slip, the
+source's along it, ``ceiling_friction="source"``; only the source's regions overlap), its
+registration in the catalogue and the harness, short-horizon cross-checks of the exact methods
+from states where x_N = 0 is reachable in 2-3 steps and from a ceiling contact (every answer
+re-simulated through the true system), the front door's message for a plan through overlapping
+regions, the relaxations of ``benchmarks/flip.py`` (bnb's rebuilt
 root bound against bnb's own, monotone in the stages fixed), and the committed answers in
 ``benchmarks/flip/`` re-simulated.
 """
@@ -23,10 +26,6 @@ import pytest
 import hybridmpc as hm
 from hybridmpc import examples as ex
 
-#: ball_and_paddle's own warning (its ceiling regions overlap: test_the_modes_follow_the_sources_equations)
-pytestmark = pytest.mark.filterwarnings(
-    "ignore:system. the regions of modes 5 and 6 overlap:hybridmpc.errors.ModelWarning")
-
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "benchmarks" / "flip"
 REL, ABS = 1e-6, 1e-9
@@ -41,10 +40,18 @@ R_SOURCE = np.diag([0.01, 0.001]) * 2.0
 X0_SOURCE = np.array([0.0, 0.0, np.pi, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # table_3_data.py, figure_6.py
 
 
-def _flip(N: int) -> hm.HorizonProblem:
+#: The source's model's warning (its ceiling regions overlap: test_only_the_sources_regions_overlap).
+SOURCE_OVERLAP = r"system: the regions of modes 5 and 6 overlap"
+
+
+def _flip(N: int, model: str = "opposing", **kw) -> hm.HorizonProblem:
+    """The flip in ``model`` (``ceiling_friction``); the default model must not warn."""
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", hm.ModelWarning)  # ball_and_paddle's overlapping ceiling regions
-        return ex.ball_and_paddle_flip(N)
+        if model == "source":
+            warnings.filterwarnings("ignore", SOURCE_OVERLAP, hm.ModelWarning)
+        else:
+            warnings.simplefilter("error", hm.ModelWarning)
+        return ex.ball_and_paddle_flip(N, ceiling_friction=model, **kw)
 
 
 def _script():
@@ -80,11 +87,18 @@ def test_the_setup_is_the_sources():
     assert p.terminal.shape[1] == 10 and np.linalg.matrix_rank(p.terminal) == 10
     # x0 inside the bounds (the source bounds x_0 .. x_(N-1), (13) x_1 .. x_N: the same set here)
     assert np.all(np.abs(ex.FLIP_X0) <= p.x_hi)
-    # the modes are ball_and_paddle's
-    base = ex.ball_and_paddle(3).system
-    for a, b in zip(p.system.modes, base.modes):
+    # the modes are ball_and_paddle's, in either model; the models differ in modes 6 and 7 only
+    src = _flip(3, "source").system
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", SOURCE_OVERLAP, hm.ModelWarning)
+        base = {m: ex.ball_and_paddle(3, ceiling_friction=m).system for m in ("opposing", "source")}
+    for i, (a, b, c) in enumerate(zip(p.system.modes, base["opposing"].modes, src.modes), start=1):
         for attr in ("A", "Bm", "c", "Ex", "Eum", "e"):
             np.testing.assert_array_equal(getattr(a, attr), getattr(b, attr))
+            np.testing.assert_array_equal(getattr(c, attr), getattr(base["source"].modes[i - 1], attr))
+        assert np.array_equal(a.c, c.c) == (i not in (6, 7)), i
+    with pytest.raises(hm.ModelError, match="ceiling_friction: expected one of 'opposing', 'source'"):
+        ex.ball_and_paddle_flip(3, ceiling_friction="along")
 
 
 def test_overrides_and_lookup():
@@ -118,12 +132,14 @@ def _inside(mode, rng, n):
     return out
 
 
-def test_the_modes_follow_the_sources_equations():
+@pytest.mark.parametrize("model", ["opposing", "source"])
+def test_the_modes_follow_the_sources_equations(model):
     """Mode 1 is the source's update without forces; in the contact modes the forces implied by the
     velocity change obey the source's contact laws (zero gap, zero slip when sticking, the friction
-    cone; the ball's spin and slide tied by r / j), including the sign of the source's ceiling
-    friction in sliding, which pushes the contact point along its slip."""
-    modes = _flip(3).system.modes
+    cone; the ball's spin and slide tied by r / j). Sliding friction opposes the slip on the paddle
+    in both models and on the ceiling in the default one; the source's ceiling friction
+    (``ceiling_friction="source"``) pushes the contact point along its slip."""
+    modes = _flip(3, model).system.modes
     rng = np.random.default_rng(0)
     for x, u in _inside(modes[0], rng, 5):
         np.testing.assert_allclose(modes[0].A @ x + modes[0].Bm @ u + modes[0].c, _next(x, u), atol=1e-12)
@@ -159,9 +175,41 @@ def test_the_modes_follow_the_sources_equations():
                     x0 = _next(x, u, fnc=n)
                     free_slip = x0[5] - RADIUS * x0[7]
                 change = slip - free_slip
-                # on the paddle it opposes the slip; on the ceiling the source's ftc = -+ mu fnc makes
-                # it act along the slip (why modes 5, 6, 7 overlap: the examples' ModelWarning)
-                assert (change <= 1e-12) if right == floor else (change >= -1e-12), (i, change)
+                # on the paddle it opposes the slip; on the ceiling too in the default model, while the
+                # source's ftc = -+ mu fnc makes it act along the slip (why its modes 5, 6, 7 overlap)
+                opposes = floor or model == "opposing"
+                assert (change <= 1e-12) if right == opposes else (change >= -1e-12), (i, change)
+                assert abs(change) > 1e-6  # the friction is not zero here
+
+
+def test_only_the_sources_regions_overlap():
+    """The default model's seven regions meet only on their boundaries within the bounds: no
+    ModelWarning (the library's overlap LP, :func:`hybridmpc.boundaries.overlaps`, finds no pair), and
+    no random (x, u) of the bounds lies inside two regions; the source's model overlaps in modes
+    5-7 (its ModelWarning, the LP's pairs, sampled points inside two of those regions)."""
+    from hybridmpc.boundaries import overlaps
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", hm.ModelWarning)
+        p = ex.ball_and_paddle(3)  # the check runs with the problem's bounds
+        ex.ball_and_paddle_flip(3)
+    with pytest.warns(hm.ModelWarning, match=SOURCE_OVERLAP):
+        src = ex.ball_and_paddle(3, ceiling_friction="source")
+    assert overlaps(p.system, p.x_lo, p.x_hi, p.u_lo, p.u_hi) == []
+    found = overlaps(src.system, p.x_lo, p.x_hi, p.u_lo, p.u_hi)
+    assert sorted((j, i) for i, j, _ in found) == [(5, 6), (5, 7), (6, 7)]
+    rng = np.random.default_rng(3)
+    n = 40000
+    X = rng.uniform(p.x_lo, p.x_hi, (n, 10))
+    X[: n // 2, 1] = p.x_hi[1] - rng.uniform(0, 0.02, n // 2)  # half of them near the ceiling
+    U = rng.uniform(p.u_lo, p.u_hi, (n, 2))
+
+    def interiors(system):
+        return np.array([np.all(m.e - 1e-9 > X @ m.Ex.T + U @ m.Eum.T, axis=1) for m in system.modes])
+
+    assert interiors(p.system).sum(axis=0).max() == 1  # some point in a region, none in two
+    both = interiors(src.system)
+    assert (both.sum(axis=0) > 1).sum() > 100 and not both[:4, both.sum(axis=0) > 1].any()
 
 
 def test_the_cost_counts_x0_as_the_source_does():
@@ -187,7 +235,7 @@ def test_the_harness_runs_it_from_its_state():
     assert len(insts) == 1 and insts[0].index == 0 and insts[0].u == () and insts[0].u_prev is None
     np.testing.assert_array_equal(insts[0].x0, ex.FLIP_X0)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", hm.ModelWarning)
+        warnings.simplefilter("error", hm.ModelWarning)  # the default model does not overlap
         p = make_problem("exact", 5, "ball_and_paddle_flip")
     assert p.horizon == 5 and np.linalg.matrix_rank(p.terminal) == 10
     assert n_sequences("ball_and_paddle_flip", "exact", 5) == 7 ** 5
@@ -198,9 +246,7 @@ def test_a_harness_run(tmp_path):
 
     spec = default_spec("openloop", horizons=[3], methods=["enumerate:daqp", "miqp:SCIP:hull"], variants=["exact"],
                         problems=["ball_and_paddle_flip"])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", hm.ModelWarning)
-        run_benchmark(tmp_path, [spec], progress=False, report=False)
+    run_benchmark(tmp_path, [spec], progress=False, report=False)
     df = pd.read_csv(tmp_path / "openloop.csv")
     assert set(df["problem"]) == {"ball_and_paddle_flip"} and len(df) == 2
     assert (df["status"] == "infeasible").all()  # x_N = 0 is out of reach in 3 steps: both agree
@@ -302,20 +348,21 @@ def _runs() -> pd.DataFrame:
 
 
 def test_committed_answers_resimulate():
-    """Every answer in miqp.csv, re-simulated from the flip's state through the true system, meets
-    the bounds and x_N = 0 and costs what the row says; proven optima of different methods agree,
-    and no answer is below a proven optimum or a proven bound."""
+    """Every answer in miqp.csv, re-simulated from the flip's state through the true system of its
+    row's model, meets the bounds and x_N = 0 and costs what the row says; per model, proven optima
+    of different methods agree, and no answer is below a proven optimum or a proven bound."""
     df = _runs()
+    assert set(df["model"]) <= {"opposing", "source"}
     answered = df[df["inputs"].notna()]
     for _, row in answered.iterrows():
-        p = _flip(int(row["horizon"]))
+        p = _flip(int(row["horizon"]), row["model"])
         u = np.array(json.loads(row["inputs"]))
         ev = p.evaluate(ex.FLIP_X0, None, u)
         assert ev.violation <= 1e-6, row[["method", "formulation", "horizon"]].tolist()
         assert np.abs(ev.states[-1]).max() <= 1e-6
         assert ev.cost == pytest.approx(float(row["cost"]), rel=1e-9)
         assert row["resim_violation"] <= 1e-6 and row["resim_terminal"] <= 1e-6
-    for N, g in df.groupby("horizon"):
+    for (_, N), g in df.groupby(["model", "horizon"]):
         opt = g[g["status"] == "optimal"]
         if len(opt):
             best = opt["cost"].min()
@@ -333,7 +380,7 @@ def test_committed_bounds_are_consistent():
     if not path.exists():
         pytest.skip("benchmarks/flip/bounds.csv not written yet")
     df = pd.read_csv(path)
-    for (N, name), g in df.groupby(["horizon", "relaxation"]):
+    for (_, N, name), g in df.groupby(["model", "horizon", "relaxation"]):
         g = g.sort_values("k")
         assert g["k"].tolist() == list(range(int(N) + 1))
         r = g["ratio"].to_numpy()
@@ -344,9 +391,9 @@ def test_committed_bounds_are_consistent():
 
 
 def test_the_sources_answers_are_answers_of_our_model():
-    """source.csv: each of the source's mode sequences solved again as our QP of that sequence costs
-    what the source's Gurobi reported (to its tolerances), and its plan meets the bounds, the
-    regions and x_N = 0 when rolled out through its own modes."""
+    """source.csv: each of the source's mode sequences solved again as our QP of that sequence in the
+    source's model costs what the source's Gurobi reported (to its tolerances), and its plan meets
+    the bounds, the regions and x_N = 0 when rolled out through its own modes."""
     path = DATA / "source.csv"
     if not path.exists():
         pytest.skip("benchmarks/flip/source.csv not written yet")
@@ -355,7 +402,7 @@ def test_the_sources_answers_are_answers_of_our_model():
     df = pd.read_csv(path)
     df = df[df["modes"].notna()]
     assert len(df) >= 4
-    p = _flip(ex.FLIP_HORIZON)
+    p = _flip(ex.FLIP_HORIZON, "source")
     theta = p.theta(ex.FLIP_X0, None)
     for _, row in df.iterrows():
         modes = np.array([int(m) for m in row["modes"].split()])

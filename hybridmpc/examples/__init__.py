@@ -2,7 +2,8 @@
 
 :data:`PROBLEMS` maps a name to a factory ``f(horizon, **overrides) -> HorizonProblem``;
 :func:`problem` looks one up by name (``hybridmpc bench --problem NAME``). Every factory cites
-its source and says which data is our choice; ``docs/problems.md`` has the equations.
+its source and says which data is our choice; ``docs/problems.md`` has the equations. The ball and
+paddle (:func:`ball_and_paddle`, :func:`ball_and_paddle_flip`) live in :mod:`hybridmpc.examples.contact`.
 """
 
 from __future__ import annotations
@@ -12,16 +13,19 @@ from collections.abc import Callable
 import numpy as np
 import scipy.linalg
 
-from ._validate import as_psd, as_scalar
-from .errors import ModelError
-from .problem import HorizonProblem
-from .systems import Backlash, BacklashSystem, LinearPlant, PWAMode, PWASystem
-from .terminal import riccati
+from .._validate import as_psd, as_scalar
+from ..errors import ModelError
+from ..problem import HorizonProblem
+from ..systems import Backlash, BacklashSystem, LinearPlant, PWAMode, PWASystem
+from ..terminal import riccati
+from .contact import (BALL_AND_PADDLE, CEILING_FRICTION, FLIP_HORIZON, FLIP_X0, ball_and_paddle,
+                      ball_and_paddle_flip)
 
 __all__ = ["seron2005", "seron2005_plant", "seron2005_backlash", "SERON2005_X0", "SERON2005_U_PREV",
            "two_mode_pwa", "saturated_input", "dead_zone", "bemporad_morari1999", "ball_and_paddle",
            "humanoid_walls", "pendulum_wall", "coulomb_friction", "DC_MOTOR", "dc_motor_plant", "dc_motor_servo",
-           "TWO_MASS", "two_mass_backlash", "PROBLEMS", "problem", "ball_and_paddle_flip", "FLIP_X0", "BENCHMARKS"]
+           "TWO_MASS", "two_mass_backlash", "PROBLEMS", "problem", "ball_and_paddle_flip", "FLIP_X0", "BENCHMARKS",
+           "BALL_AND_PADDLE", "CEILING_FRICTION", "FLIP_HORIZON"]
 
 #: Default initial state [z_0, xi_0] of the reproduction (the paper does not state one).
 SERON2005_X0 = np.array([0.0, 1.0, 1.0])
@@ -202,106 +206,8 @@ def bemporad_morari1999(horizon: int = 4, **overrides) -> HorizonProblem:
 
 
 # ---------------------------------------------------------------------------------------------
-# multi-input contact systems
+# multi-input contact systems (the ball and paddle: :mod:`hybridmpc.examples.contact`)
 # ---------------------------------------------------------------------------------------------
-#: Ball and paddle (Marcucci & Tedrake, HSCC 2019, Section 7.2): the REP's numeric_parameters.py.
-BALL_AND_PADDLE = dict(m=1.0, r=0.1, d=0.4, l=0.3, mu=0.2, g=10.0, h=0.05)
-
-
-def _ball_and_paddle_modes(m, r, d, l, mu, g, h):
-    """The seven modes of the ball and paddle, derived as the REP's pwa_dynamics.py derives them.
-
-    Every quantity is an affine row over ``w = [x (10), u (2), f (4), 1]`` with the contact forces
-    ``f = [ftf, fnf, ftc, fnc]`` (tangential, normal; floor = paddle, ceiling); a mode fixes
-    ``f`` as an affine function of ``(x, u)`` and its region is a list of rows ``<= 0``.
-    """
-    j = 0.4 * m * r ** 2
-    e = np.eye(17)
-    V = np.zeros((10, 17))  # next velocities (rows 5..9), semi-implicit Euler
-    V[5] = e[5] + h / m * (e[12] - e[14])
-    V[6] = e[6] + h / m * (e[13] - e[15]) - h * g * e[16]
-    V[7] = e[7] + r * h / j * (e[12] + e[14])
-    V[8], V[9] = e[8] + h * e[10], e[9] + h * e[11]
-    X = V.copy()
-    X[:5] = e[:5] + h * V[5:]
-    svf, svc = X[5] + r * X[7] - X[8], X[5] - r * X[7]  # sliding velocities on floor and ceiling
-    gapf, gapc = X[1] - X[4], (d - 2 * r) * e[16] - X[1]
-    on_floor = [X[0] - X[3] - l * e[16], X[3] - X[0] - l * e[16]]
-    on_ceiling = [X[0] - l * e[16], -X[0] - l * e[16]]
-    free = np.zeros((4, 13))
-
-    def sub(row, F):  # substitute f = F [x; u; 1]
-        return row[list(range(12)) + [16]] + row[12:16] @ F
-
-    def solve_for(rows, cols):  # the forces ``cols`` that zero ``rows`` (the others zero)
-        F = free.copy()
-        C = np.array([[rw[12 + c] for c in cols] for rw in rows])
-        F[cols] = -np.linalg.solve(C, np.array([sub(rw, free) for rw in rows]))
-        return F
-
-    Ff, Fc = solve_for([svf, gapf], [0, 1]), solve_for([svc, gapc], [2, 3])
-
-    def slide(F, pair, sign):
-        out = F.copy()
-        out[pair[0]] = sign * mu * F[pair[1]]
-        return out
-
-    floor, ceiling = [sub(gapf, free), -sub(gapc, free)], [-sub(gapf, free), sub(gapc, free)]
-    spec = [
-        ("1: ball in the air", free, [-sub(gapf, free), -sub(gapc, free)]),
-        ("2: sticking on the paddle", Ff, floor + [sub(r_, Ff) for r_ in on_floor]
-         + [Ff[0] - mu * Ff[1], -Ff[0] - mu * Ff[1]]),
-        ("3: sliding right on the paddle", slide(Ff, (0, 1), -1),
-         floor + [sub(r_, slide(Ff, (0, 1), -1)) for r_ in on_floor] + [-sub(svf, slide(Ff, (0, 1), -1))]),
-        ("4: sliding left on the paddle", slide(Ff, (0, 1), 1),
-         floor + [sub(r_, slide(Ff, (0, 1), 1)) for r_ in on_floor] + [sub(svf, slide(Ff, (0, 1), 1))]),
-        ("5: sticking on the ceiling", Fc, ceiling + [sub(r_, Fc) for r_ in on_ceiling]
-         + [Fc[2] - mu * Fc[3], -Fc[2] - mu * Fc[3]]),
-        ("6: sliding right on the ceiling", slide(Fc, (2, 3), -1),
-         ceiling + [sub(r_, slide(Fc, (2, 3), -1)) for r_ in on_ceiling] + [-sub(svc, slide(Fc, (2, 3), -1))]),
-        ("7: sliding left on the ceiling", slide(Fc, (2, 3), 1),
-         ceiling + [sub(r_, slide(Fc, (2, 3), 1)) for r_ in on_ceiling] + [sub(svc, slide(Fc, (2, 3), 1))]),
-    ]
-    modes = []
-    for label, F, rows in spec:
-        dyn = np.array([sub(rw, F) for rw in X])
-        reg = np.array(rows)
-        modes.append(PWAMode(dyn[:, :10], dyn[:, 10:12], dyn[:, 12], reg[:, :10], reg[:, 10:12], -reg[:, 12],
-                             label))
-    return modes
-
-
-def ball_and_paddle(horizon: int = 3, **overrides) -> HorizonProblem:
-    """A ball juggled by a paddle under a ceiling: 10 states, 2 inputs, 7 modes (Marcucci & Tedrake,
-    "Mixed-integer formulations for optimal control of piecewise-affine systems", HSCC 2019,
-    Section 7.2; data and derivation from its repeatability package, TobiaMarcucci/pympc commit
-    ffaecf3, ``repeatability_evaluation/numeric_parameters.py`` and ``pwa_dynamics.py``).
-
-    State ``x = [xb, yb, tb, xf, yf, xdb, ydb, tdb, xdf, ydf]`` (ball position and angle, paddle
-    position, their velocities), input ``u = [xd2f, yd2f]`` (the paddle's accelerations). A disc of
-    mass m = 1, radius r = 0.1 and inertia j = 0.4 m r^2 meets the paddle (the floor, width
-    2 l = 0.6) and a fixed ceiling (d = 0.4 above the floor's nominal height), friction mu = 0.2,
-    g = 10; semi-implicit Euler with h = 0.05: ``v+ = v + h (forces, gravity, u)``, ``q+ = q + h v+``.
-    Modes: 1 ball in the air (no force); 2-4 on the paddle, sticking (forces from zero slip and
-    zero gap at the next step, inside the friction cone) or sliding right/left (``ftf = -+mu fnf``);
-    5-7 the same on the ceiling. Regions are over (x, u) (the gaps and slips of the next step).
-    Bounds: |x| <= [l, d - 2r, 1.2 pi, l, d - 2r - 0.05, 2, 2, 10, 2, 2], |u| <= 30.
-    Weights: Q = diag(1, 1, .01, 1, 1, 1, 1, .01, 1, 1), R = diag(.01, .001), P = 0 (the source's
-    Q and R are written times 2 for its 1/2 x'Qx cost). Our choice: no terminal constraint (the
-    source's N = 20 ends at x_N = 0, infeasible from most states at short horizons; pass
-    ``terminal=np.eye(10)`` for it); the state bounds hold on x_1 .. x_N (the source puts them in
-    every region, i.e. on x_0 .. x_(N-1), and x_N = 0); no rate limit.
-    """
-    x_max = np.array([0.3, 0.2, 1.2 * np.pi, 0.3, 0.15, 2.0, 2.0, 10.0, 2.0, 2.0])
-    names = ("xb", "yb", "tb", "xf", "yf", "xdb", "ydb", "tdb", "xdf", "ydf")
-    system = PWASystem(_ball_and_paddle_modes(**BALL_AND_PADDLE), names)
-    args = dict(Q=np.diag([1.0, 1.0, 0.01, 1.0, 1.0, 1.0, 1.0, 0.01, 1.0, 1.0]), R=np.diag([0.01, 0.001]),
-                rate_limit=None, input_bounds=(-30.0, 30.0), state_bounds=(-x_max, x_max), P=np.zeros((10, 10)),
-                terminal=None)
-    args.update(overrides)
-    return HorizonProblem(system, horizon, **args)
-
-
 #: Humanoid balanced by its hands against two walls (Lin et al. 2024): humanoid_balancing_param.hpp.
 HUMANOID = dict(m=25.0, h_com=0.4, h_arm=0.55, l_arm=0.3, I=0.8, mu=0.6, tau_max=7.0, f_max=500.0,
                 d_right=0.4, d_left=-0.4, g=9.81, dt=0.02)
@@ -402,39 +308,6 @@ def pendulum_wall(horizon: int = 4, **overrides) -> HorizonProblem:
                 P=0.5 * (P + P.T), terminal=None)
     args.update(overrides)
     return HorizonProblem(PWASystem(modes, ("xc", "theta", "xc_dot", "theta_dot")), horizon, **args)
-
-
-#: The flip's initial state (the REP's table_3_data.py): the ball on the paddle at rest, turned by pi.
-FLIP_X0 = np.array([0.0, 0.0, np.pi, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-FLIP_HORIZON = 20  #: the flip's horizon (numeric_parameters.py)
-
-
-def ball_and_paddle_flip(horizon: int = FLIP_HORIZON, **overrides) -> HorizonProblem:
-    """The ball-and-paddle flip: :func:`ball_and_paddle` with ``x_N = 0`` (``terminal = I``), solved
-    from :data:`FLIP_X0` (Marcucci & Tedrake, HSCC 2019, Section 7.2, Table 3 and Figure 6).
-
-    Parameters
-    ----------
-    horizon : int
-        N (the source's: 20). ``**overrides``: any :class:`HorizonProblem` argument.
-
-    Notes
-    -----
-    Source: TobiaMarcucci/pympc ``repeatability_evaluation/`` at c69e679 (numeric files as in
-    ffaecf3): ``numeric_parameters.py`` (N, bounds, Q, R, P = 0, X_N = {0}), ``pwa_dynamics.py``
-    (modes; domains bound (x_t, u_t)), ``table_3_data.py`` (x0), ``pympc/control/hscc/utils.py``
-    (cost ``sum_{t<N} 1/2 (x_t'Q x_t + u_t'R u_t)``, its Q, R twice ours: the cost (13), x_0 included).
-    It bounds x_0 .. x_(N-1), (13) x_1 .. x_N: the same set (x0 inside, x_N = 0). No rate limit;
-    the quadratic objective only. In :data:`BENCHMARKS` (run from its one state), not :data:`PROBLEMS`.
-    Caveat, the source's too: its ceiling sliding modes 6, 7 (``ftc = -+ mu fnc``) push the contact
-    point along its slip, so modes 5-7 overlap (:func:`ball_and_paddle`'s ModelWarning); the
-    source's MICP may pick any mode whose region holds, the true system takes the first listed.
-    Every answer of the source's 1-hour runs plans mode 6 inside mode 5's region
-    (``benchmarks/flip/source.csv``), which the front door rejects (a SolverError).
-    """
-    args = dict(terminal=np.eye(10))
-    args.update(overrides)
-    return ball_and_paddle(horizon, **args)
 
 
 # ---------------------------------------------------------------------------------------------
