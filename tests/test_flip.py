@@ -306,6 +306,62 @@ def test_from_the_flips_state_n3_is_infeasible_for_every_method():
             p.solve(ex.FLIP_X0, **kw)
 
 
+#: Ball and paddle states touching the ceiling, rising and sliding (right; left with spin): their
+#: optima at N = 3 slide on the ceiling first (modes 6 1 1 and 7 1 1), the modes that differ
+#: between the models.
+CEILING_STATES = [
+    [0.0, 0.19, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0],
+    [0.0, 0.19, 0.0, 0.0, 0.0, -1.0, 1.5, 2.0, 0.0, 0.0],
+]
+
+
+def test_every_method_agrees_on_ceiling_slides_at_n3():
+    """The flip's modes (ball_and_paddle, no x_N = 0: out of reach from the ceiling in 3 steps):
+    enumerate, bnb and miqp (bigm, hull) find the same optimum through a ceiling sliding mode, which
+    the true system follows."""
+    p = _flip(3, terminal=None)
+    planned = set()
+    for x0 in map(np.array, CEILING_STATES):
+        ref = p.solve(x0, method="enumerate")
+        planned.add(int(ref.modes[0]))
+        for sol in [ref, p.solve(x0, method="bnb")] + [p.solve(x0, method="miqp", formulation=f, time_limit=20)
+                                                       for f in ("bigm", "hull")]:
+            assert sol.status == "optimal", (sol.method, sol.status)
+            assert sol.cost == pytest.approx(ref.cost, rel=REL, abs=ABS), (sol.method, sol.modes, ref.modes)
+            assert list(sol.modes) == list(ref.modes)
+            ev = p.evaluate(x0, None, sol.inputs)
+            assert ev.violation <= 1e-6 and ev.cost == pytest.approx(sol.cost, rel=1e-9)
+    assert planned == {6, 7}
+
+
+# ---------------------------------------------------------------------------------------------
+# the front door's message for a plan the true system does not follow
+# ---------------------------------------------------------------------------------------------
+def test_a_plan_through_overlapping_regions_is_named_so():
+    """The source's convex-hull answer (source.csv) planned through the source model's overlap
+    (stage 3: mode 6 inside mode 5's region) is rejected as an overlap, a plan on a shared boundary
+    (Coulomb friction's v = 0, owned by mode 1) as a boundary."""
+    from hybridmpc.methods._common import BoundaryMismatch, finish
+
+    path = DATA / "source.csv"
+    if not path.exists():
+        pytest.skip("benchmarks/flip/source.csv not written yet")
+    df = pd.read_csv(path)
+    row = df[(df["formulation"] == "CH") & (df["gurobi"] == "8.1.0")].iloc[0]
+    p = _flip(ex.FLIP_HORIZON, "source")
+    modes = np.array([int(m) for m in row["modes"].split()])
+    u = np.array(json.loads(row["inputs"]))
+    kw = dict(method="test", solver="none", status="optimal", solve_time=0.0)
+    with pytest.raises(BoundaryMismatch, match=r"inside overlapping regions that the true system gives to other "
+                                               r"modes .*at stage 3 mode 6's planned point lies \S+ inside the "
+                                               r"region of mode 5, listed first"):
+        finish(p, p.theta(ex.FLIP_X0, None), u, modes - 1, **kw)
+    c = ex.coulomb_friction(1)
+    with pytest.raises(BoundaryMismatch, match=r"planned modes \[2\] on region boundaries that the true system "
+                                               r"gives to other modes \(\[1\]\): the dynamics jump there"):
+        finish(c, c.theta(np.zeros(2), 0.0), np.zeros(1), [1], **kw)
+
+
 # ---------------------------------------------------------------------------------------------
 # the relaxations of benchmarks/flip.py
 # ---------------------------------------------------------------------------------------------

@@ -91,10 +91,10 @@ def finish(problem: HorizonProblem, theta: np.ndarray, inputs: np.ndarray, seque
         followed, same = _followed_modes(problem, theta, inputs, modes, tol)
         if not same:
             bound = problem.evaluate_theta(theta, inputs, modes).cost if status == NAMES[OPTIMAL] else None
+            where = _mismatch(problem, x0, inputs, modes, followed, tol)
             raise BoundaryMismatch(
-                f"{method} ({solver}) planned modes {modes.tolist()} on region boundaries that the true system "
-                f"gives to other modes ({followed.tolist()}): the dynamics jump there (see Boundaries in "
-                f"hybridmpc.systems)", bound=bound, planned=modes, followed=followed, inputs=inputs,
+                f"{method} ({solver}) planned modes {modes.tolist()} {where}",
+                bound=bound, planned=modes, followed=followed, inputs=inputs,
                 fields=dict(method=method, solver=solver, solve_time=solve_time, extra=extra, **counts))
         if not np.array_equal(followed, modes):
             extra = {**extra, "planned_modes": modes}
@@ -113,6 +113,28 @@ def finish(problem: HorizonProblem, theta: np.ndarray, inputs: np.ndarray, seque
         inputs=inputs, states=ev.states, modes=modes, cost=ev.cost, status=status, method=method,
         solver=solver, solve_time=solve_time, violation=ev.violation, extra=extra, slack=ev.slack, **counts,
     )
+
+
+def _mismatch(problem: HorizonProblem, x0: np.ndarray, inputs: np.ndarray, planned: np.ndarray,
+              followed: np.ndarray, tol: float) -> str:
+    """The message's tail for a plan the true system leaves (1-based ``planned``, ``followed``): at the
+    first stage where they differ, the planned point on the boundary of the followed mode's region
+    (a jump row) or inside it, at more than ``tol`` from its boundary (overlapping regions)."""
+    system = problem.system.true_system
+    U = inputs if problem.nu > 1 else inputs.reshape(-1)
+    plan = system.rollout_modes(x0, U, planned)
+    k = int(np.flatnonzero(planned != followed)[0])
+    mode = system.modes[int(followed[k]) - 1]
+    rows = np.hstack([mode.Ex, mode.Eum])
+    slack = mode.e - rows @ np.concatenate([plan[k], np.atleast_1d(U[k])])
+    depth = float(np.min(slack / np.maximum(np.linalg.norm(rows, axis=1), 1e-300), initial=np.inf))
+    if depth > tol:
+        return (f"inside overlapping regions that the true system gives to other modes ({followed.tolist()}): at "
+                f"stage {k} mode {planned[k]}'s planned point lies {depth:.3g} inside the region of mode "
+                f"{followed[k]}, listed first; the regions overlap on a full-dimensional set where their dynamics "
+                f"differ (the system's ModelWarning; see Boundaries in hybridmpc.systems)")
+    return (f"on region boundaries that the true system gives to other modes ({followed.tolist()}): the dynamics "
+            f"jump there (see Boundaries in hybridmpc.systems)")
 
 
 def _followed_modes(problem: HorizonProblem, theta: np.ndarray, inputs: np.ndarray, planned: np.ndarray,
