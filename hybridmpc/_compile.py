@@ -18,12 +18,15 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
 from numba.core import event
 
-__all__ = ["watch_compilation", "compiling", "announce", "FASTMATH", "purge_stale_cache", "STAMP_NAME"]
+__all__ = ["watch_compilation", "compiling", "announce", "compile_aside", "await_aside", "FASTMATH",
+           "purge_stale_cache", "STAMP_NAME"]
 
 #: The file beside numba's cache files that records which sources they were compiled from.
 STAMP_NAME = "hybridmpc-sources.sha256"
@@ -108,6 +111,57 @@ def compiling(what: str, seconds: float, where: Callable[[], str] | str, logger:
     compiled earlier in the process, nor when ``what`` was announced before.
     """
     return watch_compilation(lambda: announce(what, seconds, where, logger))
+
+
+#: Child processes compiling a part into numba's on-disk cache, by part (:func:`compile_aside`).
+_ASIDE: dict[str, subprocess.Popen] = {}
+#: Seconds :func:`await_aside` waits for a child before it compiles the part itself.
+ASIDE_TIMEOUT = 600.0
+
+
+def compile_aside(part: str, statement: str) -> bool:
+    """Start compiling ``part`` in a child process while this one compiles something else.
+
+    numba compiles in one thread per process; two parts that do not call each other (the
+    branch and bound's search and its control step) compile on two cores at once when a child
+    process compiles one into numba's on-disk cache, shared through the environment
+    (``NUMBA_CACHE_DIR``), and this process then loads it (:func:`await_aside` first). A child
+    that fails costs nothing but its time: this process compiles what the cache lacks.
+
+    Parameters
+    ----------
+    part : str
+        The part's name (one child per part and process).
+    statement : str
+        Python code that compiles the part, run as ``python -c statement`` with this
+        interpreter and environment; its output is discarded.
+
+    Returns
+    -------
+    bool
+        Whether a child was started.
+    """
+    if part in _ASIDE or not sys.executable:
+        return False
+    try:
+        _ASIDE[part] = subprocess.Popen([sys.executable, "-c", statement], stdin=subprocess.DEVNULL,
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    except OSError:  # pragma: no cover - no interpreter to run (e.g. an embedded Python)
+        return False
+    return True
+
+
+def await_aside(part: str) -> None:
+    """Wait for the child process compiling ``part`` (:func:`compile_aside`), if one runs; after
+    :data:`ASIDE_TIMEOUT` seconds it is stopped (the caller compiles what the cache lacks)."""
+    proc = _ASIDE.pop(part, None)
+    if proc is None:
+        return
+    try:
+        proc.wait(ASIDE_TIMEOUT)
+    except subprocess.TimeoutExpired:  # pragma: no cover - a child stuck for 10 minutes
+        proc.kill()
+        proc.wait()
 
 
 def purge_stale_cache(dispatcher, module_file: str | Path, also: tuple[str | Path, ...] = ()) -> bool:

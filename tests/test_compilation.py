@@ -80,11 +80,11 @@ def test_each_compiled_part_is_announced_with_its_measured_duration(fresh_proces
             _fake_compile()
 
     monkeypatch.setattr(kernel, "_compile_search", lambda args: _fake_compile())
-    monkeypatch.setattr(compiled_step, "check_plan", Stub())
+    monkeypatch.setattr(compiled_step, "step_signatures", lambda: ((Stub(), ()),))
     with caplog.at_level(logging.WARNING):
         kernel.compile_search(())  # the first compiled 'bnb' solve
         kernel.compile_search(())  # ... and a later one in the same process
-        compiled_step.compile_check()  # the first CompiledStep (BnBController, BnBSolver)
+        compiled_step.compile_step()  # the first CompiledStep (BnBController, BnBSolver)
         with svd_kernel.compiling():  # the first 'svd' solve or SVDController
             _fake_compile()
     got = _notices(caplog)

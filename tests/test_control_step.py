@@ -154,29 +154,45 @@ def test_a_time_limit_stays_on_the_compiled_path():
     assert ev.violation <= 1e-6 and ev.cost == pytest.approx(stopped.cost, rel=1e-12)
 
 
-def test_the_packed_constants_are_the_step_data():
-    from hybridmpc.methods.bnb import method
-    from hybridmpc.methods.bnb.compiled_step import FIRST_TABLE, STEP_LAYOUT, flat, pack
-
-    problem = examples.humanoid_walls(3)  # 3 inputs: every dimension of the layout is used
-    step = CompiledStep(problem)
-    F, I, L = step._packed
-    assert L.shape == (len(STEP_LAYOUT), 5) and F.dtype == float and I.dtype == np.int64
-    tables = method.problem_cache(problem.working_at(problem.unit)).search_tables
-    data = dict(zip([name for name, _ in STEP_LAYOUT[FIRST_TABLE:]], flat(tables + plan_data(problem))))
-    for k, (name, ndim) in enumerate(STEP_LAYOUT[FIRST_TABLE:], start=FIRST_TABLE):
+def _assert_unpacks(packed, layout, data):
+    """Each entry of ``layout`` cut from ``packed = (F, I, L)`` is the array ``data[name]``."""
+    F, I, L = packed
+    assert L.shape == (len(layout), 5) and F.dtype == float and I.dtype == np.int64
+    for k, (name, ndim) in enumerate(layout):
         kind, offset, *shape = L[k].tolist()
         value = np.asarray(data[name])
         buf = F if kind == 0 else I
         view = buf[offset:offset + value.size].reshape(value.shape)
         assert kind == (0 if value.dtype.kind == "f" else 2 if value.dtype.kind == "b" else 1), name
         assert tuple(shape[:ndim]) == value.shape and np.array_equal(view, value), name
-    scalars = dict(last=np.zeros(2, dtype=np.int64), auto=True, unit=1.0, data_scale=1.0, rate_matters=True,
-                   check_value=True, max_nodes=0, time_limit=0.0, guess_after=1, prune_tol=1e-9, clock_id=1,
-                   slot_bytes=0, resolve=False)
-    bad = dict(data, **scalars, N=np.zeros(2))  # N is a scalar
+
+
+def test_the_packed_constants_are_the_step_data_and_the_tables():
+    from hybridmpc.methods.bnb import kernel, method
+    from hybridmpc.methods.bnb.compiled_step import FIRST_PLAN, STEP_LAYOUT
+    from hybridmpc.methods.bnb.packing import flat, pack
+    from hybridmpc.methods.bnb.tables import TABLE_LAYOUT
+
+    problem = examples.humanoid_walls(3)  # 3 inputs: every dimension of the layout is used
+    step = CompiledStep(problem)
+    tree = method.problem_cache(problem.working_at(problem.unit))
+    plan = dict(zip([name for name, _ in STEP_LAYOUT[FIRST_PLAN:]], plan_data(problem)))
+    own = dict(last=np.array(method.shift_modes(problem)), auto=problem.auto_unit, unit=float(problem.unit),
+               data_scale=float(problem.data_scale), rate_matters=problem.has_rate_limit, check_value=True,
+               resolve=bool(tree.tables.regularization), N=3, nm=problem.system.n_modes,
+               allowed=tree.search_tables.allowed)
+    _assert_unpacks(step._packed, STEP_LAYOUT, {**own, **plan})
+    tables = dict(zip([name for name, _ in TABLE_LAYOUT], flat(tuple(tree.search_tables))))
+    _assert_unpacks(tree.packed_tables, TABLE_LAYOUT, tables)
+    # the compiled reader gives back the named tables, field by field
+    unpacked = kernel.unpack_tables(*tree.packed_tables)
+    for name, got, want in zip(tree.search_tables._fields, unpacked, tree.search_tables):
+        if isinstance(want, tuple):
+            assert all(np.array_equal(a, b) for a, b in zip(got, want)), name
+        else:
+            assert np.array_equal(got, want) and np.asarray(got).dtype == np.asarray(want).dtype, name
     with pytest.raises(ValueError, match="pack: N has 1 dimensions, the layout says 0"):
-        pack(bad)
+        pack(dict(tables, N=np.zeros(2)), TABLE_LAYOUT)  # N is a scalar
 
 
 def test_a_trusted_solution_is_the_dataclasss():

@@ -5,24 +5,26 @@ A controller calls 'bnb' at every sampling instant with a new state. Through the
 the working unit, validates the incumbent sequences and re-simulates the answer in Python: a
 single solve at N = 5 takes 85 us that way against 40 us through this step
 (``benchmarks/control_step/``, commit 031f9de). :class:`CompiledStep` does that work once,
-at construction (the problem's data, the tables, the compilation), and per state only
+at construction (the problem's data, the tables, the compilation), and per state runs three
+compiled calls:
 
-1. writes ``theta = [u_{-1}; x_0]`` in the working unit of the problem's data
+1. :func:`begin` writes ``theta = [u_{-1}; x_0]`` in the working unit of the problem's data
    (:attr:`HorizonProblem.unit`; a state that needs another unit, :meth:`HorizonProblem.unit_for`,
-   takes the full path),
-2. shifts the previous plan into incumbent sequences (:func:`.method.shift_modes` at the last
-   stage, as :meth:`.solver.BnBSolver.candidates` does),
-3. runs the compiled search (:func:`.kernel.search`) -- with a regularised lifted Hessian the
-   winning leaf is then re-solved as its condensed QP (by DAQP, in Python, as the full path
-   does) -- and
-4. re-simulates the inputs through the true system in compiled code (:func:`verify` and
-   :func:`check_plan`: the
-   backlash (3) itself for a :class:`~hybridmpc.BacklashSystem`, else the first region that
-   contains ``(x_j, u_j)``, as :meth:`PWASystem.step`), with the cost (13), the constraint
-   violation and the checks of :func:`hybridmpc.methods.bnb.solve_bnb` (the feasibility
-   tolerance of :meth:`HorizonProblem.feasibility_tol`; for the backlash and for a discontinuous
-   system, the re-simulated cost within :data:`.rules.COST_TOL` of the search's QP value, so that an answer on a
-   boundary its mode does not own takes the full path, which solves it again with margins).
+   takes the full path) and shifts the previous plan into incumbent sequences
+   (:func:`.method.shift_modes` at the last stage, as :meth:`.solver.BnBSolver.candidates` does);
+2. the compiled search (:func:`.kernel.search`) runs on the problem's packed tables -- called
+   from Python, not from compiled code, so that numba does not compile the search a second time
+   into the step (measured: 13.7 s of a 51 s first use) -- and with a regularised lifted Hessian
+   the winning leaf is then re-solved as its condensed QP (by DAQP, in Python, as the full path
+   does);
+3. :func:`finish` re-simulates the inputs through the true system (:func:`verify` and
+   :func:`check_plan`: the backlash (3) itself for a :class:`~hybridmpc.BacklashSystem`, else
+   the first region that contains ``(x_j, u_j)``, as :meth:`PWASystem.step`), with the cost
+   (13), the constraint violation and the checks of :func:`hybridmpc.methods.bnb.solve_bnb` (the
+   feasibility tolerance of :meth:`HorizonProblem.feasibility_tol`; for the backlash and for a
+   discontinuous system, the re-simulated cost within :data:`.rules.COST_TOL` of the search's QP
+   value, so that an answer on a boundary its mode does not own takes the full path, which
+   solves it again with margins).
 
 Anything outside that path -- another working unit, a search that did not end optimal, a check
 that fails, a state of the wrong shape -- returns None, and the caller takes the full path
@@ -38,26 +40,21 @@ from collections import namedtuple
 import numpy as np
 from numba import njit, typeof
 
-from ..._compile import compiling, watch_compilation
+from ..._compile import await_aside, compiling, watch_compilation
 from ...errors import SolverError
 from ...problem import HorizonProblem, Solution
 from ...status import NAMES, OPTIMAL, USER_LIMIT
 from ...systems import REGION_TOL, BacklashSystem
 from . import rules
-from .kernel import _SEARCH, cache_dir  # the compiled search itself (tests may wrap the module attribute)
-from .method import shift_modes
-from .rules import (
-    COST_TOL,  # (re-exported)
-    SearchLimits,
-)
-from .tables import SearchTables
+from .kernel import _SEARCH, cache_dir, scalar, view1, view2, view3  # (_SEARCH: tests may wrap kernel.search)
+from .method import STEP_ASIDE, shift_modes
+from .packing import pack, positions
+from .rules import COST_TOL  # (re-exported)
 
-__all__ = ["CompiledStep", "control_step", "verify", "check_plan", "plan_data", "compile_check", "pack", "flat",
-           "STEP_LAYOUT", "FIRST_TABLE", "FULL_PATH", "COST_TOL", "COMPILE_SECONDS", "COMPILING"]
+__all__ = ["CompiledStep", "begin", "finish", "verify", "check_plan", "plan_data", "compile_step", "step_signatures",
+           "STEP_LAYOUT", "FIRST_PLAN", "COST_TOL", "COMPILE_SECONDS", "COMPILING"]
 
-#: :func:`control_step`'s code for "take the full path".
-FULL_PATH = -100
-#: Seconds the compilation of the step (:func:`check_plan`, :func:`control_step`) from an empty
+#: Seconds the compilation of the step (:func:`step_signatures`) from an empty
 #: cache takes on the development machine, after the search's (:data:`.kernel.COMPILE_SECONDS`),
 #: quoted by its notice (:func:`hybridmpc._compile.compiling`): ``BnBSolver(examples.seron2005(5))`` after
 #: ``bnb.prepare`` of it in a process with a fresh ``NUMBA_CACHE_DIR`` took 15.5 s (wall; load
@@ -157,145 +154,41 @@ def check_plan(x0, U, u_prev, plan, states):
 
 
 # ----------------------------------------------------------------------------------------------
-# the step's data, packed: three arrays instead of 60 arguments
+# the step's constants, packed (:mod:`.packing`): three arrays instead of 30 arguments
 # ----------------------------------------------------------------------------------------------
-#: The index in :data:`STEP_LAYOUT` of the search's first table (after the scalars).
-FIRST_TABLE = 13
-#: The step's constants, in the order of :func:`pack` (scalars, then :meth:`.tables.Tables.search_tables`
-#: with the compressed rows ``Cs`` as three entries, then :func:`plan_data`), with their number of
-#: dimensions. :func:`control_step` and :func:`verify` read them by position.
+#: The step's constants, in the order of :func:`.packing.pack`, with their number of dimensions:
+#: the step's own (``last`` the modes tried at the last stage of the shifted plan, the working
+#: ``unit``, ...; ``N, nm, allowed`` of the search's tables), then :func:`plan_data` (the
+#: re-simulation, in the caller's units). The search's tables travel packed on their own
+#: (:data:`.tables.TABLE_LAYOUT`).
 STEP_LAYOUT = (
     ("last", 1), ("auto", 0), ("unit", 0), ("data_scale", 0), ("rate_matters", 0), ("check_value", 0),
-    ("max_nodes", 0), ("time_limit", 0), ("guess_after", 0), ("prune_tol", 0), ("clock_id", 0), ("slot_bytes", 0),
-    ("resolve", 0),
-    # the search's tables (working unit)
-    ("N", 0), ("nm", 0), ("H", 2), ("J0", 2), ("Kf", 2), ("Yhat", 2), ("Cp", 1), ("Ci", 1), ("Cv", 1), ("Rt", 2),
-    ("tol", 1), ("Fx", 2), ("ftol", 1), ("blocks", 2), ("ginv", 1), ("common", 0), ("term", 0), ("relax", 1),
-    ("region", 2), ("dyn_eq", 2),
-    ("Xw", 3), ("Xt", 3), ("allowed", 2), ("sA", 3), ("sB", 3), ("sc", 2), ("sreg_ptr", 1), ("sEx", 2), ("sEu", 2),
-    ("se", 1),
+    ("resolve", 0), ("N", 0), ("nm", 0), ("allowed", 2),
     # the re-simulation (the caller's units)
     ("backlash", 1), ("Ap", 2), ("Bp", 1), ("A", 3), ("B", 3), ("c", 2), ("reg_ptr", 1), ("Ex", 2), ("Eu", 2),
     ("e", 1), ("W", 2), ("Rm", 2), ("rate", 1), ("u_lo", 1), ("u_hi", 1), ("x_lo", 1), ("x_hi", 1), ("T", 2))
-#: The position of each entry of :data:`STEP_LAYOUT`, by name (``K.H`` is the row of ``L`` that
-#: locates ``H``): a named tuple of ints, which numba reads as constants.
-K = namedtuple("StepLayout", [name for name, _ in STEP_LAYOUT])(*range(len(STEP_LAYOUT)))
-
-
-def flat(args: tuple) -> tuple:
-    """``args`` with each tuple among them (the compressed rows ``Cs``) spliced in: the values of
-    ``STEP_LAYOUT[FIRST_TABLE:]`` from ``search_tables + plan_data(problem)``."""
-    return tuple(x for a in args for x in (a if isinstance(a, tuple) else (a,)))
-
-
-def pack(values: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The step's constants ``values`` (name -> scalar or array, the names of :data:`STEP_LAYOUT`)
-    as ``(F, I, L)``: the floats in ``F``, the integers and booleans in ``I`` (int64), and row ``k``
-    of ``L`` = ``[kind (0 float, 1 int, 2 bool), offset, shape (up to 3, padded with 1)]`` for entry
-    ``k`` of :data:`STEP_LAYOUT`.
-
-    Numba unboxes each array argument into a fresh reference (about 60 ns each) and a ctypes one
-    costs 1.5 us; three arrays instead of 60 arguments save about 4 us per call. The views
-    :func:`control_step` cuts from them are C-contiguous, the types the search is compiled for.
-    """
-    floats, ints, layout = [], [], []
-    n_f = n_i = 0
-    for name, ndim in STEP_LAYOUT:
-        a = np.asarray(values[name])
-        if a.ndim != ndim:
-            raise ValueError(f"pack: {name} has {a.ndim} dimensions, the layout says {ndim}")
-        kind = 0 if a.dtype.kind == "f" else 2 if a.dtype.kind == "b" else 1
-        if kind == 0:
-            floats.append(a.astype(float).ravel())
-            offset, n_f = n_f, n_f + a.size
-        else:
-            ints.append(a.astype(np.int64).ravel())
-            offset, n_i = n_i, n_i + a.size
-        layout.append([kind, offset, *a.shape, *(1,) * (3 - ndim)])
-    return (np.concatenate(floats), np.concatenate(ints) if ints else np.zeros(0, dtype=np.int64),
-            np.array(layout, dtype=np.int64))
-
-
-@njit(cache=True, inline="always")
-def _v1(buf, L, k):
-    o = L[k, 1]
-    return buf[o:o + L[k, 2]]
-
-
-@njit(cache=True, inline="always")
-def _v2(buf, L, k):
-    o = L[k, 1]
-    return buf[o:o + L[k, 2] * L[k, 3]].reshape((L[k, 2], L[k, 3]))
-
-
-@njit(cache=True, inline="always")
-def _v3(buf, L, k):
-    o = L[k, 1]
-    return buf[o:o + L[k, 2] * L[k, 3] * L[k, 4]].reshape((L[k, 2], L[k, 3], L[k, 4]))
-
-
-@njit(cache=True, inline="always")
-def _at(buf, L, k):
-    """The scalar of entry ``k`` (``buf``: ``F`` for a float, ``I`` for an integer or a boolean)."""
-    return buf[L[k, 1]]
-
-
-@njit(cache=True, inline="always")
-def _search_data(F, I, L):
-    """The search's :class:`.rules.SearchLimits` and :class:`.tables.SearchTables`, cut from the packed constants."""
-    limits = SearchLimits(_at(I, L, K.max_nodes), _at(F, L, K.time_limit), _at(I, L, K.guess_after),
-                          _at(F, L, K.prune_tol), _at(I, L, K.clock_id), _at(I, L, K.slot_bytes))
-    tables = SearchTables(
-        _at(I, L, K.N), _at(I, L, K.nm), _v2(F, L, K.H), _v2(F, L, K.J0), _v2(F, L, K.Kf), _v2(F, L, K.Yhat),
-        (_v1(I, L, K.Cp), _v1(I, L, K.Ci), _v1(F, L, K.Cv)), _v2(F, L, K.Rt), _v1(F, L, K.tol), _v2(F, L, K.Fx),
-        _v1(F, L, K.ftol), _v2(I, L, K.blocks), _v1(F, L, K.ginv), _at(I, L, K.common), _at(I, L, K.term),
-        _v1(I, L, K.relax), _v2(I, L, K.region), _v2(I, L, K.dyn_eq), _v3(F, L, K.Xw), _v3(F, L, K.Xt),
-        _v2(I, L, K.allowed) != 0, _v3(F, L, K.sA), _v3(F, L, K.sB), _v2(F, L, K.sc), _v1(I, L, K.sreg_ptr),
-        _v2(F, L, K.sEx), _v2(F, L, K.sEu), _v1(F, L, K.se))
-    return limits, tables
-
-
-@njit(cache=True, inline="always")
-def _no_stats():
-    """The search's statistics (:func:`.kernel.search`'s ``stats``) when it did not run."""
-    return np.array([0.0, 0.0, 0.0, np.nan, np.inf, 0.0, 0.0, -np.inf])
+#: The index in :data:`STEP_LAYOUT` of the first entry of :func:`plan_data`.
+FIRST_PLAN = 10
+#: The position of each entry of :data:`STEP_LAYOUT`, by name.
+K = positions("StepPositions", STEP_LAYOUT)
 
 
 @njit(cache=True)
-def control_step(x, u_prev, previous, warm, F, I, L):
-    """One step: ``theta``, the shifted incumbents, :func:`.kernel.search`, :func:`verify`.
+def begin(x, u_prev, previous, warm, F, I, L):
+    """The search's arguments at ``(x, u_prev)``: ``(ok, theta, seeds)``.
 
-    ``previous`` (N,) is the previous plan's modes (1-based; read when ``warm``; a mode outside
-    ``1 .. nm`` takes the full path, which reports it); ``F``,
-    ``I``, ``L`` the step's constants (:func:`pack`, :data:`STEP_LAYOUT`): ``last`` the modes tried
-    at the last stage of the shifted plan; ``max_nodes``, ``time_limit``, ``guess_after`` are
-    passed to the search. The search's tables are those of the problem in the working ``unit``;
-    the re-simulation's data (``backlash`` ... ``T``) the caller's. With ``auto``, a state whose
-    working unit (:meth:`HorizonProblem.unit_for`) is not ``unit`` takes the full path.
-
-    Returns ``(code, modes, U, states, cost, violation, value, stats)`` (``modes`` 1-based, ``U``
-    the inputs stage by stage, flat, ``value`` the search's QP value in the working unit, ``stats``
-    the search's, :func:`.kernel.search`): ``code`` OPTIMAL
-    when the answer passed every check, USER_LIMIT when the search stopped at ``time_limit``
-    (with the best leaf, checked, when ``cost`` is finite; none found otherwise), else
-    :data:`FULL_PATH` (the caller decides with the full path). With ``resolve`` (a regularised
-    lifted Hessian) the search's leaf is returned unchecked (``cost`` its lifted QP value,
-    ``states`` not written): the caller re-solves the leaf of ``modes`` and checks its inputs with
-    :func:`verify`.
+    ``theta = [u_{-1}; x_0]`` in the working ``unit``; ``seeds`` the previous plan's modes
+    ``previous`` (N,) (1-based; read when ``warm``) shifted by one, each mode of ``last`` at the
+    last stage (:func:`.method.shift_modes`). ``ok`` is False where the full path must decide: a
+    state that is not finite, one whose working unit (:meth:`HorizonProblem.unit_for`, with
+    ``auto``) is not ``unit``, or a mode of ``previous`` outside ``1 .. nm`` (the full path reports
+    it). ``F, I, L`` the step's constants (:data:`STEP_LAYOUT`).
     """
-    # the entries of STEP_LAYOUT, by name
-    last = _v1(I, L, K.last)
-    auto, unit, data_scale = _at(I, L, K.auto) != 0, _at(F, L, K.unit), _at(F, L, K.data_scale)
-    rate_matters, resolve = _at(I, L, K.rate_matters) != 0, _at(I, L, K.resolve) != 0
-    limits, tables = _search_data(F, I, L)
-    N, nm, allowed = tables.N, tables.nm, tables.allowed
-
+    last = view1(I, L, K.last)
+    auto, unit, data_scale = scalar(I, L, K.auto) != 0, scalar(F, L, K.unit), scalar(F, L, K.data_scale)
+    rate_matters, N, nm = scalar(I, L, K.rate_matters) != 0, scalar(I, L, K.N), scalar(I, L, K.nm)
+    allowed = view2(I, L, K.allowed)
     nx, nu = x.shape[0], u_prev.shape[0]
-    states = np.empty((N + 1, nx))
-    U = np.empty((N, nu))
-    modes = np.empty(N, dtype=np.int64)
-    flat = U.reshape(N * nu)
-    nan = np.nan
     theta = np.empty(nu + nx)
     big = 0.0
     for i in range(nu):
@@ -305,43 +198,55 @@ def control_step(x, u_prev, previous, warm, F, I, L):
     for i in range(nx):
         theta[nu + i] = x[i] / unit
         big = max(big, abs(x[i]))
+    no_seeds = np.empty((0, N), dtype=np.int64)
     if not np.isfinite(big):
-        return FULL_PATH, modes, flat, states, np.inf, np.inf, np.inf, _no_stats()
+        return False, theta, no_seeds
     if auto:
         scale = max(data_scale, big)
         here = 1.0
         if scale != 0.0 and not 2.0 ** -6 <= scale <= 2.0 ** 6:
             here = 2.0 ** np.round(np.log2(scale))
         if here != unit:
-            return FULL_PATH, modes, flat, states, np.inf, np.inf, np.inf, _no_stats()  # another unit
-    n_seeds = 0
-    if warm:
-        ok = True
-        for j in range(N):
-            if not 1 <= previous[j] <= nm:
-                return FULL_PATH, modes, flat, states, np.inf, np.inf, np.inf, _no_stats()  # not a plan
-            if j > 0 and not allowed[j - 1, previous[j] - 1]:
-                ok = False
-        n_seeds = last.shape[0] if ok else 0
-    seeds = np.empty((n_seeds, N), dtype=np.int64)
-    for s in range(n_seeds):
+            return False, theta, no_seeds  # another unit
+    if not warm:
+        return True, theta, no_seeds
+    shiftable = True
+    for j in range(N):
+        if not 1 <= previous[j] <= nm:
+            return False, theta, no_seeds  # not a plan
+        if j > 0 and allowed[j - 1, previous[j] - 1] == 0:
+            shiftable = False
+    seeds = np.empty((last.shape[0] if shiftable else 0, N), dtype=np.int64)
+    for s in range(seeds.shape[0]):
         for j in range(N - 1):
             seeds[s, j] = previous[j + 1] - 1
         seeds[s, N - 1] = last[s]
-    code, seq, w, value, stats = _SEARCH(theta, seeds, limits, tables)
+    return True, theta, seeds
+
+
+@njit(cache=True)
+def finish(x, u_prev, seq, w, value, F, I, L):
+    """The search's best leaf ``seq`` (0-based), its lifted minimizer ``w`` and QP ``value`` (working
+    unit) as an answer: ``(ok, modes, U, states, cost, violation)``, ``modes`` 1-based, ``U`` the
+    inputs stage by stage (flat) in the caller's units, checked by :func:`verify`. With ``resolve``
+    (a regularised lifted Hessian) they are returned unchecked (``cost`` the lifted QP value,
+    ``states`` not written): the caller re-solves the leaf of ``modes`` and checks its inputs with
+    :func:`verify`.
+    """
+    unit, resolve = scalar(F, L, K.unit), scalar(I, L, K.resolve) != 0
+    N, nx, nu = seq.shape[0], x.shape[0], u_prev.shape[0]
+    modes = np.empty(N, dtype=np.int64)
     for j in range(N):
         modes[j] = seq[j] + 1
-    if code == USER_LIMIT and not value < np.inf:  # the time limit, and no incumbent
-        return USER_LIMIT, modes, flat, states, np.inf, np.inf, np.inf, stats
-    if (code != OPTIMAL and code != USER_LIMIT) or not value < np.inf:
-        return FULL_PATH, modes, flat, states, np.inf, np.inf, np.inf, stats
+    U = np.empty((N, nu))
     for j in range(N):
         for i in range(nu):
             U[j, i] = w[j * nu + i] * unit
-    if resolve:  # the caller re-solves the leaf of ``modes``, then calls verify
-        return code, modes, flat, states, value, nan, value, stats
+    states = np.empty((N + 1, nx))
+    if resolve:
+        return True, modes, U.reshape(N * nu), states, value, np.nan
     ok, cost, viol = verify(x, u_prev, U, value, states, F, I, L)
-    return code if ok else FULL_PATH, modes, flat, states, cost, viol, value, stats
+    return ok, modes, U.reshape(N * nu), states, cost, viol
 
 
 _cost_differs = njit(cache=True, inline="always")(rules.cost_differs)
@@ -352,14 +257,14 @@ def verify(x, u_prev, U, value, states, F, I, L):
     """Re-simulate the inputs ``U`` (N, nu) from ``(x, u_prev)`` with :func:`check_plan` (the states
     into ``states``) and check them as :func:`hybridmpc.methods.bnb.solve_bnb` does: a point in
     every region, the violation within :meth:`HorizonProblem.feasibility_tol`, and for the backlash
-    (``check_value``) the cost within :data:`COST_TOL` of the search's QP value ``value`` (in the
-    working unit). Returns ``(ok, cost, violation)``.
+    and a discontinuous system (``check_value``) the cost within :data:`COST_TOL` of the search's
+    QP value ``value`` (in the working unit). Returns ``(ok, cost, violation)``.
     """
-    unit, data_scale, check_value = _at(F, L, K.unit), _at(F, L, K.data_scale), _at(I, L, K.check_value) != 0
-    plan = PlanData(_v1(F, L, K.backlash), _v2(F, L, K.Ap), _v1(F, L, K.Bp), _v3(F, L, K.A), _v3(F, L, K.B),
-                    _v2(F, L, K.c), _v1(I, L, K.reg_ptr), _v2(F, L, K.Ex), _v2(F, L, K.Eu), _v1(F, L, K.e),
-                    _v2(F, L, K.W), _v2(F, L, K.Rm), _v1(F, L, K.rate), _v1(F, L, K.u_lo), _v1(F, L, K.u_hi),
-                    _v1(F, L, K.x_lo), _v1(F, L, K.x_hi), _v2(F, L, K.T))
+    unit, data_scale, check_value = scalar(F, L, K.unit), scalar(F, L, K.data_scale), scalar(I, L, K.check_value) != 0
+    plan = PlanData(view1(F, L, K.backlash), view2(F, L, K.Ap), view1(F, L, K.Bp), view3(F, L, K.A),
+                    view3(F, L, K.B), view2(F, L, K.c), view1(I, L, K.reg_ptr), view2(F, L, K.Ex), view2(F, L, K.Eu),
+                    view1(F, L, K.e), view2(F, L, K.W), view2(F, L, K.Rm), view1(F, L, K.rate), view1(F, L, K.u_lo),
+                    view1(F, L, K.u_hi), view1(F, L, K.x_lo), view1(F, L, K.x_hi), view2(F, L, K.T))
     ok, cost, viol = check_plan(x, U, u_prev, plan, states)
     big = unit
     for i in range(u_prev.shape[0]):
@@ -374,21 +279,31 @@ def verify(x, u_prev, U, value, states, F, I, L):
     return True, cost, viol
 
 
-def compile_check(plan: PlanData | None = None, on_compile=None) -> None:
-    """Compile :func:`check_plan` for its one signature, that of ``plan`` (default: the paper's
-    problem's; every problem's :func:`plan_data` has the same types), or load it from numba's disk
-    cache, so that :func:`control_step` calls that one; ``on_compile()`` runs before a compilation
-    (default: the step's notice, once per process)."""
-    if plan is None:
-        from ... import examples
+def step_signatures() -> tuple:
+    """``(function, signature)`` of each compiled part of the step, in the order they compile
+    (callees first): the same for every problem (the constants are packed, :data:`STEP_LAYOUT`)."""
+    f1, f2 = typeof(np.zeros(1)), typeof(np.zeros((1, 1)))
+    i1, i2 = typeof(np.zeros(1, dtype=np.int64)), typeof(np.zeros((1, 1), dtype=np.int64))
+    plan = typeof(PlanData(*(np.zeros((1,) * ndim, dtype=np.int64 if name == "reg_ptr" else float)
+                             for name, ndim in STEP_LAYOUT[FIRST_PLAN:])))
+    packed = (f1, i1, i2)
+    return ((check_plan, (f1, f2, f1, plan, f2)),                  # (x0, U, u_prev, plan, states)
+            (verify, (f1, f1, f2, typeof(0.0), f2, *packed)),      # (x, u_prev, U, value, states, F, I, L)
+            (begin, (f1, f1, i1, typeof(True), *packed)),          # (x, u_prev, previous, warm, F, I, L)
+            (finish, (f1, f1, i1, f1, typeof(0.0), *packed)))      # (x, u_prev, seq, w, value, F, I, L)
 
-        plan = plan_data(examples.seron2005(1))
-    F1, F2 = typeof(np.zeros(1)), typeof(np.zeros((1, 1)))
-    sig = (F1, F2, F1, typeof(plan), F2)  # (x0, U, u_prev, plan, states)
-    if sig in check_plan.overloads:
+
+def compile_step(on_compile=None) -> None:
+    """Compile the step's parts (:func:`check_plan`, :func:`verify`, :func:`begin`, :func:`finish`)
+    for their one signature each (:func:`step_signatures`), or load them from numba's disk cache;
+    ``on_compile()`` runs before a compilation (default: the step's notice, once per process)."""
+    await_aside(STEP_ASIDE[0])  # (the first search's compilation may have started it)
+    todo = [(fn, sig) for fn, sig in step_signatures() if sig not in fn.overloads]
+    if not todo:
         return
     with _compiling() if on_compile is None else watch_compilation(on_compile):
-        check_plan.compile(sig)
+        for fn, sig in todo:
+            fn.compile(sig)
 
 
 def plan_data(problem: HorizonProblem) -> PlanData:
@@ -464,35 +379,25 @@ class CompiledStep:
         self._resolve = bool(self._regularization)  # the winning leaf re-solved (condensed)
         # the search compiled (or loaded) for these tables, then the re-simulation and the step
         method._search_compiled(tree, np.zeros(tree.tables.nt), [], None, None, "lifted")
-        compile_check(plan_data(problem))
         p = problem
-        self.N, self.nx, self.nu = N, nx, nu = p.horizon, p.nx, p.nu
+        self.N, self.nx, self.nu = p.horizon, p.nx, p.nu
+        N, nu = self.N, self.nu
         self._n_sequences = p.n_sequences
         self._node_bound = tree.node_bound
         self._rate_matters = p.has_rate_limit
-        last = shift_modes(p)
-        backlash = isinstance(p.system, BacklashSystem)
-        check = plan_data(p)
         self._cold = np.zeros(N, dtype=np.int64)  # (no previous plan: not read)
         self._zero_input = np.zeros(nu)
         self._u_one = np.zeros(1)  # u_{-1} of a one-input call, written in place
-        values = dict(zip([name for name, _ in STEP_LAYOUT[FIRST_TABLE:]], flat(tree.search_tables + check)))
-        values.update(last=np.array(last, dtype=np.int64), auto=bool(p.auto_unit), unit=float(unit),
+        backlash = isinstance(p.system, BacklashSystem)
+        values = dict(zip([name for name, _ in STEP_LAYOUT[FIRST_PLAN:]], plan_data(p), strict=True))
+        values.update(last=np.array(shift_modes(p), dtype=np.int64), auto=bool(p.auto_unit), unit=float(unit),
                       data_scale=float(p.data_scale), rate_matters=bool(p.has_rate_limit),
-                      check_value=backlash or not p.system.continuous,
-                      max_nodes=0, time_limit=rules.time_limit_value(time_limit),
-                      guess_after=rules.guess_after(None, time_limit), prune_tol=float(rules.PRUNE_TOL),
-                      clock_id=int(kernel.CLOCK_ID), slot_bytes=int(kernel.SLOT_BYTES), resolve=self._resolve)
-        self._packed = pack(values)
-        args = (np.zeros(nx), np.zeros(nu), self._cold, False) + self._packed
-        sig = tuple(typeof(a) for a in args)
-        check_sig = tuple(typeof(a) for a in (np.zeros(nx), np.zeros(nu), np.zeros((N, nu)), 0.0,
-                                              np.zeros((N + 1, nx)))) + sig[4:]
-        with _compiling():
-            if sig not in control_step.overloads:
-                control_step.compile(sig)
-            if self._resolve and check_sig not in verify.overloads:
-                verify.compile(check_sig)
+                      check_value=backlash or not p.system.continuous, resolve=self._resolve, N=N,
+                      nm=tree.tables.nm, allowed=tree.search_tables.allowed)
+        self._packed = pack(values, STEP_LAYOUT)
+        self._tables = tree.packed_tables
+        self._limits = rules.limits(None, time_limit, kernel.CLOCK_ID, kernel.SLOT_BYTES)
+        compile_step()
 
     def __call__(self, x, u_prev, previous: np.ndarray | None = None) -> Solution | None:
         """The exact 'bnb' Solution at ``(x, u_prev)``, or None where the full path must decide.
@@ -529,13 +434,18 @@ class CompiledStep:
             if prev.dtype.kind not in "iu" or prev.shape != (self.N,):
                 return None  # the full path validates (and reports) the plan
             prev = np.ascontiguousarray(prev, dtype=np.int64)
-        code, modes, U, states, cost, viol, value, stats = control_step(x, u, prev, previous is not None,
-                                                                        *self._packed)
-        nodes, n_qp, child_pruned, root, first_ub, iterations, deferred, proven = stats.tolist()
-        if code == USER_LIMIT and not cost < np.inf:
-            raise SolverError(f"bnb: no feasible mode sequence found within time_limit = {self.time_limit:g} s")
-        if code != OPTIMAL and code != USER_LIMIT:
+        ok, theta, seeds = begin(x, u, prev, previous is not None, *self._packed)
+        if not ok:
             return None
+        code, seq, w, value, stats = _SEARCH(theta, seeds, self._limits, *self._tables)
+        if code == USER_LIMIT and not value < np.inf:
+            raise SolverError(f"bnb: no feasible mode sequence found within time_limit = {self.time_limit:g} s")
+        if (code != OPTIMAL and code != USER_LIMIT) or not value < np.inf:
+            return None
+        ok, modes, U, states, cost, viol = finish(x, u, seq, w, value, *self._packed)
+        if not ok:
+            return None
+        nodes, n_qp, child_pruned, root, first_ub, iterations, deferred, proven = stats.tolist()
         solver, qp_value, leaves = self._solver, value, "lifted"
         if self._resolve:
             resolved = self._resolved(x, u, modes)

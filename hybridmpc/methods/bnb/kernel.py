@@ -21,16 +21,17 @@ import time
 import numpy as np
 from numba import njit, typeof, types as nbt
 
-from ..._compile import compiling, purge_stale_cache, watch_compilation
+from ..._compile import announce, compile_aside, purge_stale_cache, watch_compilation
 from ...backends import activeset, gisteps
 from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 from . import nodes, rules
 from .nodes import grow_slots, node_qp, release, save, slot_arrays
 from .rules import GUESS_AFTER, GUESS_SHARE  # (re-exported: the search's policy constants)
-from .tables import StateData
+from .tables import TP, SearchTables, StateData
 from .tree import child_bounds, match
 
-__all__ = ["search", "HAS_CLOCK", "CLOCK_ID", "GUESS_AFTER", "GUESS_SHARE", "SLOT_BYTES", "compile_search", "cache_dir",
+__all__ = ["search", "unpack_tables", "view1", "view2", "view3", "scalar", "HAS_CLOCK", "CLOCK_ID", "GUESS_AFTER",
+           "GUESS_SHARE", "SLOT_BYTES", "compile_search", "cache_dir",
            "COMPILE_SECONDS", "COMPILING"]
 
 #: A node's QP is deferred once its dual value passes the next node's bound by this fraction of it
@@ -117,8 +118,52 @@ def _code(prefix, N, nm):
     return code
 
 
+# ----------------------------------------------------------------------------------------------
+# packed constants (:mod:`.packing`): views by an entry's position
+# ----------------------------------------------------------------------------------------------
+@njit(cache=True, inline="always")
+def view1(buf, L, k):
+    """The 1-D entry ``k`` of the packed constants (``buf``: ``F`` for floats, ``I`` otherwise)."""
+    o = L[k, 1]
+    return buf[o:o + L[k, 2]]
+
+
+@njit(cache=True, inline="always")
+def view2(buf, L, k):
+    """The 2-D entry ``k`` (as :func:`view1`)."""
+    o = L[k, 1]
+    return buf[o:o + L[k, 2] * L[k, 3]].reshape((L[k, 2], L[k, 3]))
+
+
+@njit(cache=True, inline="always")
+def view3(buf, L, k):
+    """The 3-D entry ``k`` (as :func:`view1`)."""
+    o = L[k, 1]
+    return buf[o:o + L[k, 2] * L[k, 3] * L[k, 4]].reshape((L[k, 2], L[k, 3], L[k, 4]))
+
+
+@njit(cache=True, inline="always")
+def scalar(buf, L, k):
+    """The scalar entry ``k`` (as :func:`view1`)."""
+    return buf[L[k, 1]]
+
+
+@njit(cache=True, inline="always")
+def unpack_tables(F, I, L):
+    """The :class:`.tables.SearchTables` of the packed tables ``(F, I, L)`` (:meth:`.tables.Tables.packed`),
+    as views."""
+    return SearchTables(
+        scalar(I, L, TP.N), scalar(I, L, TP.nm), view2(F, L, TP.H), view2(F, L, TP.J0), view2(F, L, TP.Kf),
+        view2(F, L, TP.Yhat), (view1(I, L, TP.Cp), view1(I, L, TP.Ci), view1(F, L, TP.Cv)), view2(F, L, TP.Rt),
+        view1(F, L, TP.tol), view2(F, L, TP.Fx), view1(F, L, TP.ftol), view2(I, L, TP.blocks), view1(F, L, TP.ginv),
+        scalar(I, L, TP.common), scalar(I, L, TP.term), view1(I, L, TP.relax), view2(I, L, TP.region),
+        view2(I, L, TP.dyn_eq), view3(F, L, TP.Xw), view3(F, L, TP.Xt), view2(I, L, TP.allowed) != 0,
+        view3(F, L, TP.A), view3(F, L, TP.B), view2(F, L, TP.c), view1(I, L, TP.reg_ptr), view2(F, L, TP.Ex),
+        view2(F, L, TP.Eu), view1(F, L, TP.e))
+
+
 @njit(cache=True)
-def search(theta, seeds, limits, tables):
+def search(theta, seeds, limits, F, I, L):
     """The best-first search at ``theta`` (see :func:`hybridmpc.methods.bnb.solve_bnb`).
 
     ``seeds`` (s, N) int64: incumbent sequences (0-based) solved first; ``limits`` a
@@ -127,7 +172,9 @@ def search(theta, seeds, limits, tables):
     ``guess_after``: from this many nodes on, while no incumbent is known, solve the leaf that
     best matches each relaxed optimum (an early feasible answer for a search that may be
     stopped) -- under a time limit alone only once :data:`GUESS_SHARE` of it has passed;
-    ``tables`` the problem's :class:`.tables.SearchTables`.
+    ``(F, I, L)`` the problem's tables packed (:meth:`.tables.Tables.packed`; read as the
+    :class:`.tables.SearchTables` of :func:`unpack_tables`). Every argument's type is the same for
+    every problem, so one compilation serves them all.
 
     Returns ``(code, best_sequence, best_w, best_value, stats)``: ``code`` OPTIMAL, USER_LIMIT,
     INFEASIBLE (no feasible sequence) or SOLVER_ERROR (:mod:`hybridmpc.status`); ``best_w`` the
@@ -145,7 +192,7 @@ def search(theta, seeds, limits, tables):
     """
     max_nodes, time_limit, guess_after = limits.max_nodes, limits.time_limit, limits.guess_after
     prune_tol, clock_id, slot_bytes = limits.prune_tol, limits.clock_id, limits.slot_bytes
-    T = tables
+    T = unpack_tables(F, I, L)
     N, nm, H, Kf, Yhat, Rt, Fx, Xt, allowed = T.N, T.nm, T.H, T.Kf, T.Yhat, T.Rt, T.Fx, T.Xt, T.allowed
     n = H.shape[0]
     nt1 = theta.shape[0] + 1
@@ -439,12 +486,16 @@ def cache_dir() -> str:
         return os.environ.get("NUMBA_CACHE_DIR") or "numba's cache"
 
 
-def compile_search(args, on_compile=None) -> None:
-    """Compile :func:`search` for the types of ``args`` (its arguments, or a function returning
-    them, called once the compilation is watched: the tables' factorization is compiled too), or
-    load it from numba's on-disk cache; ``on_compile()`` is called once, before anything is
-    actually compiled (default: the notice of :func:`hybridmpc._compile.compiling`, once per process,
-    quoting :data:`COMPILE_SECONDS`).
+def compile_search(tables, on_compile=None, aside: tuple[str, str] | None = None) -> None:
+    """Compile :func:`search` (or load it from numba's on-disk cache) with the types of the
+    arguments it takes for ``tables`` (a :class:`.tables.Tables`, or a function returning one,
+    called once the compilation is watched: the tables' factorization is compiled too) -- the
+    same types for every problem.
+
+    ``on_compile()`` is called once, before anything is actually compiled (default: the notice
+    of :func:`hybridmpc._compile.announce`, once per process, quoting :data:`COMPILE_SECONDS`);
+    then too ``aside = (part, statement)``, if given, starts compiling another part in a child
+    process (:func:`hybridmpc._compile.compile_aside`; 'bnb' passes its control step's).
 
     Calling :func:`search` cold would compile its callees several times: numba types a call as
     soon as the argument types are known, and an argument first seen as a literal (``0``, ``-1``)
@@ -454,20 +505,28 @@ def compile_search(args, on_compile=None) -> None:
     callees are private to the search (the active-set helpers take only the solver's own work
     arrays), so no other caller is restricted.
     """
-    watch = compiling(COMPILING, COMPILE_SECONDS, cache_dir, "hybridmpc.methods.bnb") if on_compile is None \
-        else watch_compilation(on_compile)
-    with watch:
-        _compile_search(args() if callable(args) else args)
+    def first_compilation():
+        if aside is not None:
+            compile_aside(*aside)
+        if on_compile is None:
+            announce(COMPILING, COMPILE_SECONDS, cache_dir, "hybridmpc.methods.bnb")
+        else:
+            on_compile()
+
+    with watch_compilation(first_compilation):
+        _compile_search(tables() if callable(tables) else tables)
 
 
-def _compile_search(args) -> None:
-    sig = tuple(typeof(a) for a in args)  # (theta, seeds, SearchLimits, SearchTables)
+def _compile_search(tables) -> None:
+    T = tables.search_tables()
+    limits = rules.limits(None, None, CLOCK_ID, SLOT_BYTES)
+    sig = tuple(typeof(a) for a in (np.zeros(tables.nt), np.zeros((0, T.N), dtype=np.int64), limits,
+                                    *tables.packed()))
     if sig in _SEARCH.overloads:
         return
     # The callees, bottom up, each for the arguments the search passes, given as arrays of the
     # kinds it allocates (a literal 0 or -1 for an int argument compiled a specialization of its
     # own at each call site: 115 functions, 27-32 s, before these pins).
-    T = args[3]
     n, M = T.H.shape[0], T.Rt.shape[0]
     I1, B1 = np.zeros(n + 1, dtype=np.int64), np.zeros(M, dtype=np.bool_)
     ws = activeset.workspace(n, M)

@@ -44,6 +44,10 @@ MAX_CACHED = 20000
 #: ``Solution.solver`` of the compiled engine: its node QPs are the library's own Goldfarb–Idnani
 #: solver (:mod:`.activeset`).
 ACTIVESET = "hybridmpc-activeset"
+#: The compiled control step's parts, compiled in a child process while the first search compiles
+#: (:func:`hybridmpc._compile.compile_aside`; :func:`.compiled_step.compile_step` waits for it).
+STEP_ASIDE = ("bnb control step",
+              "from hybridmpc.methods.bnb.compiled_step import compile_step; compile_step(on_compile=lambda: None)")
 
 
 @functools.cache
@@ -107,8 +111,13 @@ class ProblemCache:
 
     @functools.cached_property
     def search_tables(self) -> SearchTables:
-        """The packed tables as :func:`.kernel.search` takes them (the Hessian factored on first use)."""
+        """The tables by name (:class:`.tables.SearchTables`; the Hessian factored on first use)."""
         return self.tables.search_tables()
+
+    @functools.cached_property
+    def packed_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The tables packed as :func:`.kernel.search` takes them, ``(F, I, L)`` (:meth:`.tables.Tables.packed`)."""
+        return self.tables.packed()
 
     def terms(self, theta: np.ndarray) -> StateTerms:
         """The per-state data of every QP of the tree at ``theta``."""
@@ -351,9 +360,9 @@ def _search_compiled(tree: ProblemCache, theta: np.ndarray, seeds: list, max_nod
     slot_bytes = kernel.SLOT_BYTES if slot_bytes is None else slot_bytes
     limits = rules.limits(max_nodes, time_limit, kernel.CLOCK_ID, slot_bytes)
     if not tree.compiled:  # once per problem: compiled (or loaded) for its tables' types
-        kernel.compile_search(lambda: (theta, seed_arr, limits, tree.search_tables))  # announced once per process
+        kernel.compile_search(lambda: tree.tables, aside=STEP_ASIDE)  # announced once per process
         tree.compiled = True
-    code, seq, w, value, stats = kernel.search(theta, seed_arr, limits, tree.search_tables)
+    code, seq, w, value, stats = kernel.search(theta, seed_arr, limits, *tree.packed_tables)
     nodes, n_qp, child_pruned, root, first_ub, iterations, deferred, proven = stats.tolist()
     root = None if root != root else root
     sequence = inputs = None

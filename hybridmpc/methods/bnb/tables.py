@@ -39,8 +39,9 @@ from ...condense import condenser
 from ...problem import HorizonProblem
 from ...relaxation import relaxation
 from ...stages import bound_rows, reference_map, region_rows, slack_cost, slack_map, successor
+from .packing import flat, pack, positions
 
-__all__ = ["SearchTables", "StateData", "Lifted", "Tables", "independent", "split", "REG_EPS"]
+__all__ = ["SearchTables", "TABLE_LAYOUT", "TP", "StateData", "Lifted", "Tables", "independent", "split", "REG_EPS"]
 
 _ZERO_ROW_TOL = 1e-12
 #: Regularization added on the null space of a singular lifted Hessian, relative to the largest
@@ -64,6 +65,15 @@ EDGE_SHARE = 0.99
 SearchTables = namedtuple("SearchTables", (
     "N", "nm", "H", "J0", "Kf", "Yhat", "Cs", "Rt", "tol", "Fx", "ftol", "blocks", "ginv", "common", "term", "relax",
     "region", "dyn_eq", "Xw", "Xt", "allowed", "A", "B", "c", "reg_ptr", "Ex", "Eu", "e"))
+#: The entries of :class:`SearchTables` as :func:`.packing.pack` packs them for :func:`.kernel.search`
+#: (``Cs`` as its three arrays ``Cp, Ci, Cv``), with their number of dimensions.
+TABLE_LAYOUT = (
+    ("N", 0), ("nm", 0), ("H", 2), ("J0", 2), ("Kf", 2), ("Yhat", 2), ("Cp", 1), ("Ci", 1), ("Cv", 1), ("Rt", 2),
+    ("tol", 1), ("Fx", 2), ("ftol", 1), ("blocks", 2), ("ginv", 1), ("common", 0), ("term", 0), ("relax", 1),
+    ("region", 2), ("dyn_eq", 2), ("Xw", 3), ("Xt", 3), ("allowed", 2), ("A", 3), ("B", 3), ("c", 2), ("reg_ptr", 1),
+    ("Ex", 2), ("Eu", 2), ("e", 1))
+#: The position of each entry of :data:`TABLE_LAYOUT`, by name.
+TP = positions("TablePositions", TABLE_LAYOUT)
 #: The search's data at one state ``t = [theta; 1]``: the linear term ``f = Kf t``, the right-hand
 #: sides ``d = Rt t``, the round-off margins ``tol`` (times ``scale``, the state's largest entry
 #: and at least 1), the values ``fixv = Fx t`` of the rows without variables, and the state
@@ -315,3 +325,9 @@ class Tables:
         return SearchTables(self.N, self.nm, self.H, self.J0, self.Kf, self.Yhat, self.Cs, self.Rt, self.tol, self.Fx,
                 self.ftol, self.blocks, self.ginv, self.common, self.term, self.relax, self.region, self.dyn_eq,
                 self.Xw, self.Xt, self.allowed, self.A, self.B, self.c, self.reg_ptr, self.Ex, self.Eu, self.e)
+
+    def packed(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The tables as :func:`.kernel.search` takes them: :meth:`search_tables` packed
+        (:func:`.packing.pack`, :data:`TABLE_LAYOUT`) into ``(F, I, L)``."""
+        values = flat(tuple(self.search_tables()))
+        return pack(dict(zip([name for name, _ in TABLE_LAYOUT], values, strict=True)), TABLE_LAYOUT)
