@@ -31,6 +31,7 @@ of the disjunction "mode ``i`` is active at stage ``j``" are available (``formul
         Ex_i x^i_j + Eu_i u^i_j <= e_i d                                       (region (6))
         x_lo_j d <= x^i_j <= x_hi_j d,   u_lo_j d <= u^i_j <= u_hi_j d           (reachable box)
         x_{j+1} = sum_i (A_i x^i_j + B_i u^i_j + c_i d)                         (dynamics (4), (1))
+        L (A_i x^i_{N-1} + B_i u^i_{N-1} + c_i d) = 0   for each i               (terminal, per copy)
 
     The backlash regions are unbounded (R_1 and R_3 are half-planes of (u, z)), and the
     perspective of an unbounded polyhedron is not closed, so each region is intersected with the
@@ -42,6 +43,16 @@ of the disjunction "mode ``i`` is active at stage ``j``" are available (``formul
     what the full disaggregation implies for them (each disjunct is ``P_i x box``, and
     ``conv(U_i P_i x box) = conv(U_i P_i) x box``), so the relaxation is the same with fewer
     variables.
+
+    The terminal equality ``T x_N = 0`` holds for ``x_N`` (the sum of the copies' successors) and,
+    as the source of the flip writes its convex hull (Marcucci & Tedrake 2019, pympc's
+    ``build_mip_ch.py``: ``X_N`` on each copy, ``A_N z^i <= b_N d``), for each mode's successor
+    copy ``z^i = A_i x^i_{N-1} + B_i u^i_{N-1} + c_i d`` in the directions ``L`` it can be written in:
+    the rows of ``T``'s row space that read only the switched state rows (all of them when ``T``
+    has full rank). Valid: at an integer point the active copy's ``z^i`` is ``x_N`` and the others
+    are 0 (their boxes scale with ``d = 0``); tighter: the sum no longer lets copies cancel. With
+    ``T`` the identity it is the convex hull of the last stage's disjunction intersected with
+    ``x_N = 0``.
 
 Soft state bounds (``HorizonProblem(soft_weight=w)``) add a slack per softened component and
 stage, in cost units (``t = w s >= 0``: ``lo - t / w <= x <= hi + t / w``, cost
@@ -151,6 +162,22 @@ def _hull_columns(sys, switched: np.ndarray) -> np.ndarray:
         if switched.size:
             used |= np.any(m.A[switched] != 0, axis=0)
     return np.flatnonzero(used)
+
+
+def _copy_terminal(T: np.ndarray | None, switched: np.ndarray, nx: int) -> np.ndarray:
+    """The rows ``L`` (on the switched state rows) of ``T``'s row space that are 0 off them: ``L x[s] = 0``
+    for every ``x`` with ``T x = 0`` (an orthonormal basis, (k, s.size); k = 0 without ``T``)."""
+    if T is None or not switched.size:
+        return np.zeros((0, switched.size))
+    rest = np.setdiff1d(np.arange(nx), switched)
+    rows = T
+    if rest.size:  # y' T with y' T[:, rest] = 0
+        u, sv, _ = np.linalg.svd(T[:, rest])
+        rank = int(np.sum(sv > 1e-12 * max(1.0, sv.max(initial=0.0))))
+        rows = u[:, rank:].T @ T
+    _, sv, vt = np.linalg.svd(rows[:, switched])
+    rank = int(np.sum(sv > 1e-12 * max(1.0, sv.max(initial=0.0))))
+    return vt[:rank]
 
 
 def _col(v) -> cp.Expression:
@@ -309,6 +336,7 @@ class MLDModel:
         if rest.size:
             cons += [x[:-1, rest] >= self.box_x_lo[:, rest], x[:-1, rest] <= self.box_x_hi[:, rest]]
         succ = 0
+        L = _copy_terminal(self.hp.terminal, s, nx)
         for i, m in enumerate(sys.modes):
             dc = _col(d[:, i])
             Du = dc @ np.ones((1, nu))
@@ -321,9 +349,12 @@ class MLDModel:
             if m.e.size:
                 cons.append(term <= dc @ m.e[None, :])
             if s.size:
-                succ = succ + U[i] @ m.Bm[s].T + dc @ m.c[s][None, :]
+                own = U[i] @ m.Bm[s].T + dc @ m.c[s][None, :]
                 if c.size:
-                    succ = succ + X[i] @ m.A[np.ix_(s, c)].T
+                    own = own + X[i] @ m.A[np.ix_(s, c)].T
+                succ = succ + own
+                if L.shape[0]:  # the terminal equality on this copy's successor (module docstring)
+                    cons.append(L @ own[N - 1] == 0)
         if s.size:
             cons.append(x[1:, s] == succ)
         return cons

@@ -393,6 +393,57 @@ def test_mld_relaxations_bound_the_optimum_and_hull_is_tightest(answers, script)
         assert all(h >= b - 1e-6 * max(1.0, ref.cost) for h, b in zip(vals["hull"], vals["bigm"]))
 
 
+def _jump_and_return(N: int) -> hm.HorizonProblem:
+    """x+ = x + 1 for x <= 0, x - 1 for x >= 0 (no input effect), x_N = 0: from x0 = 0 reachable
+    only at even N, from x0 = 1 only at odd N."""
+    from hybridmpc.systems import PWAMode, PWASystem
+
+    modes = [PWAMode([[1.0]], [0.0], [1.0], [[1.0]], [0.0], [0.0], "x <= 0: x + 1"),
+             PWAMode([[1.0]], [0.0], [-1.0], [[-1.0]], [0.0], [0.0], "x >= 0: x - 1")]
+    return hm.HorizonProblem(PWASystem(modes), N, Q=1.0, R=1.0, rate_limit=None, input_bounds=(-1.0, 1.0),
+                             state_bounds=(-3.0, 3.0), P=0.0, terminal=np.eye(1))
+
+
+def test_the_hull_puts_the_terminal_equality_on_each_copy(monkeypatch):
+    """'hull' writes T x_N = 0 on each mode's successor copy (as the source's CH does), in the
+    directions of T's row space on the switched rows: valid (the MIQP's answers are enumeration's,
+    here and at N = 3 on the flip above) and tighter than on their sum alone, which lets the copies
+    cancel: from x0 = 0 at N = 1 and x0 = 1 at N = 2 (both infeasible) the sum's relaxation is
+    feasible, the copies' is not."""
+    from hybridmpc import mld
+    from hybridmpc.methods.miqp import root_relaxation
+
+    T = np.array([[1.0, 1.0, 0.0], [0.0, 1.0, 0.0]])
+    np.testing.assert_allclose(np.abs(mld._copy_terminal(T, np.array([0]), 3)), [[1.0]])  # x0 = x1 = 0
+    assert mld._copy_terminal(T[:1], np.array([0]), 3).shape == (0, 1)  # x0 + x1 = 0 says nothing of x0
+    assert mld._copy_terminal(None, np.array([0, 2]), 3).shape == (0, 2)
+    assert mld._copy_terminal(np.eye(10), np.array([0, 1, 5]), 10).shape == (3, 3)
+
+    def roots(x0, N):
+        p = _jump_and_return(N)
+        return root_relaxation(p, p.theta(np.array([x0]), 0.0), "hull")
+
+    for x0, N in ((0.0, 1), (1.0, 2), (0.0, 2), (1.0, 1)):
+        p = _jump_and_return(N)
+        try:
+            ref = p.solve(np.array([x0]), 0.0, method="enumerate")
+        except hm.InfeasibleError:
+            ref = None
+        for f in ("hull", "bigm"):
+            if ref is None:
+                with pytest.raises(hm.InfeasibleError):
+                    p.solve(np.array([x0]), 0.0, method="miqp", formulation=f)
+            else:
+                assert p.solve(np.array([x0]), 0.0, method="miqp", formulation=f).cost == pytest.approx(ref.cost)
+    copies = {(x0, N): roots(x0, N) for x0, N in ((0.0, 1), (1.0, 2), (0.0, 2), (1.0, 1))}
+    monkeypatch.setattr(mld, "_copy_terminal", lambda T, s, nx: np.zeros((0, s.size)))
+    summed = {key: roots(*key) for key in copies}
+    for key in ((0.0, 1), (1.0, 2)):
+        assert np.isnan(copies[key]) and np.isfinite(summed[key]), key
+    for key in ((0.0, 2), (1.0, 1)):
+        assert copies[key] >= summed[key] - 1e-9
+
+
 # ---------------------------------------------------------------------------------------------
 # the committed results
 # ---------------------------------------------------------------------------------------------
