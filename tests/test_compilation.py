@@ -79,11 +79,12 @@ def test_each_compiled_part_is_announced_with_its_measured_duration(fresh_proces
         def compile(self, sig):
             _fake_compile()
 
-    monkeypatch.setattr(kernel, "_compile_search", lambda args: _fake_compile())
+    monkeypatch.setattr(kernel, "_compile_search", lambda aside: _fake_compile())
+    monkeypatch.setattr(kernel, "compile_aside", lambda part, statement: False)  # (no child process)
     monkeypatch.setattr(compiled_step, "step_signatures", lambda: ((Stub(), ()),))
     with caplog.at_level(logging.WARNING):
-        kernel.compile_search(())  # the first compiled 'bnb' solve
-        kernel.compile_search(())  # ... and a later one in the same process
+        kernel.compile_search()  # the first compiled 'bnb' solve
+        kernel.compile_search()  # ... and a later one in the same process
         compiled_step.compile_step()  # the first CompiledStep (BnBController, BnBSolver)
         with svd_kernel.compiling():  # the first 'svd' solve or SVDController
             _fake_compile()

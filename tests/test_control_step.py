@@ -158,7 +158,7 @@ def _assert_unpacks(packed, layout, data):
     """Each entry of ``layout`` cut from ``packed = (F, I, L)`` is the array ``data[name]``."""
     F, I, L = packed
     assert L.shape == (len(layout), 5) and F.dtype == float and I.dtype == np.int64
-    for k, (name, ndim) in enumerate(layout):
+    for k, (name, ndim, _) in enumerate(layout):
         kind, offset, *shape = L[k].tolist()
         value = np.asarray(data[name])
         buf = F if kind == 0 else I
@@ -176,13 +176,13 @@ def test_the_packed_constants_are_the_step_data_and_the_tables():
     problem = examples.humanoid_walls(3)  # 3 inputs: every dimension of the layout is used
     step = CompiledStep(problem)
     tree = method.problem_cache(problem.working_at(problem.unit))
-    plan = dict(zip([name for name, _ in STEP_LAYOUT[FIRST_PLAN:]], plan_data(problem)))
+    plan = dict(zip([entry[0] for entry in STEP_LAYOUT[FIRST_PLAN:]], plan_data(problem)))
     own = dict(last=np.array(method.shift_modes(problem)), auto=problem.auto_unit, unit=float(problem.unit),
                data_scale=float(problem.data_scale), rate_matters=problem.has_rate_limit, check_value=True,
                resolve=bool(tree.tables.regularization), N=3, nm=problem.system.n_modes,
                allowed=tree.search_tables.allowed)
     _assert_unpacks(step._packed, STEP_LAYOUT, {**own, **plan})
-    tables = dict(zip([name for name, _ in TABLE_LAYOUT], flat(tuple(tree.search_tables))))
+    tables = dict(zip([entry[0] for entry in TABLE_LAYOUT], flat(tuple(tree.search_tables))))
     _assert_unpacks(tree.packed_tables, TABLE_LAYOUT, tables)
     # the compiled reader gives back the named tables, field by field
     unpacked = kernel.unpack_tables(*tree.packed_tables)
@@ -193,6 +193,8 @@ def test_the_packed_constants_are_the_step_data_and_the_tables():
             assert np.array_equal(got, want) and np.asarray(got).dtype == np.asarray(want).dtype, name
     with pytest.raises(ValueError, match="pack: N has 1 dimensions, the layout says 0"):
         pack(dict(tables, N=np.zeros(2)), TABLE_LAYOUT)  # N is a scalar
+    with pytest.raises(ValueError, match="pack: blocks has dtype float64, the layout says kind 'i'"):
+        pack(dict(tables, blocks=tables["blocks"].astype(float)), TABLE_LAYOUT)
 
 
 def test_a_trusted_solution_is_the_dataclasss():

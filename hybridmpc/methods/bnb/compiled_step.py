@@ -48,7 +48,7 @@ from ...systems import REGION_TOL, BacklashSystem
 from . import rules
 from .kernel import _SEARCH, cache_dir, scalar, view1, view2, view3  # (_SEARCH: tests may wrap kernel.search)
 from .method import STEP_ASIDE, shift_modes
-from .packing import pack, positions
+from .packing import example, pack, positions
 from .rules import COST_TOL  # (re-exported)
 
 __all__ = ["CompiledStep", "begin", "finish", "verify", "check_plan", "plan_data", "compile_step", "step_signatures",
@@ -156,17 +156,18 @@ def check_plan(x0, U, u_prev, plan, states):
 # ----------------------------------------------------------------------------------------------
 # the step's constants, packed (:mod:`.packing`): three arrays instead of 30 arguments
 # ----------------------------------------------------------------------------------------------
-#: The step's constants, in the order of :func:`.packing.pack`, with their number of dimensions:
+#: The step's constants, in the order of :func:`.packing.pack`, with their number of dimensions and kind:
 #: the step's own (``last`` the modes tried at the last stage of the shifted plan, the working
 #: ``unit``, ...; ``N, nm, allowed`` of the search's tables), then :func:`plan_data` (the
 #: re-simulation, in the caller's units). The search's tables travel packed on their own
 #: (:data:`.tables.TABLE_LAYOUT`).
 STEP_LAYOUT = (
-    ("last", 1), ("auto", 0), ("unit", 0), ("data_scale", 0), ("rate_matters", 0), ("check_value", 0),
-    ("resolve", 0), ("N", 0), ("nm", 0), ("allowed", 2),
+    ("last", 1, "i"), ("auto", 0, "b"), ("unit", 0, "f"), ("data_scale", 0, "f"), ("rate_matters", 0, "b"),
+    ("check_value", 0, "b"), ("resolve", 0, "b"), ("N", 0, "i"), ("nm", 0, "i"), ("allowed", 2, "b"),
     # the re-simulation (the caller's units)
-    ("backlash", 1), ("Ap", 2), ("Bp", 1), ("A", 3), ("B", 3), ("c", 2), ("reg_ptr", 1), ("Ex", 2), ("Eu", 2),
-    ("e", 1), ("W", 2), ("Rm", 2), ("rate", 1), ("u_lo", 1), ("u_hi", 1), ("x_lo", 1), ("x_hi", 1), ("T", 2))
+    ("backlash", 1, "f"), ("Ap", 2, "f"), ("Bp", 1, "f"), ("A", 3, "f"), ("B", 3, "f"), ("c", 2, "f"),
+    ("reg_ptr", 1, "i"), ("Ex", 2, "f"), ("Eu", 2, "f"), ("e", 1, "f"), ("W", 2, "f"), ("Rm", 2, "f"),
+    ("rate", 1, "f"), ("u_lo", 1, "f"), ("u_hi", 1, "f"), ("x_lo", 1, "f"), ("x_hi", 1, "f"), ("T", 2, "f"))
 #: The index in :data:`STEP_LAYOUT` of the first entry of :func:`plan_data`.
 FIRST_PLAN = 10
 #: The position of each entry of :data:`STEP_LAYOUT`, by name.
@@ -284,8 +285,7 @@ def step_signatures() -> tuple:
     (callees first): the same for every problem (the constants are packed, :data:`STEP_LAYOUT`)."""
     f1, f2 = typeof(np.zeros(1)), typeof(np.zeros((1, 1)))
     i1, i2 = typeof(np.zeros(1, dtype=np.int64)), typeof(np.zeros((1, 1), dtype=np.int64))
-    plan = typeof(PlanData(*(np.zeros((1,) * ndim, dtype=np.int64 if name == "reg_ptr" else float)
-                             for name, ndim in STEP_LAYOUT[FIRST_PLAN:])))
+    plan = typeof(PlanData(**example(STEP_LAYOUT[FIRST_PLAN:])))
     packed = (f1, i1, i2)
     return ((check_plan, (f1, f2, f1, plan, f2)),                  # (x0, U, u_prev, plan, states)
             (verify, (f1, f1, f2, typeof(0.0), f2, *packed)),      # (x, u_prev, U, value, states, F, I, L)
@@ -389,7 +389,7 @@ class CompiledStep:
         self._zero_input = np.zeros(nu)
         self._u_one = np.zeros(1)  # u_{-1} of a one-input call, written in place
         backlash = isinstance(p.system, BacklashSystem)
-        values = dict(zip([name for name, _ in STEP_LAYOUT[FIRST_PLAN:]], plan_data(p), strict=True))
+        values = dict(zip([entry[0] for entry in STEP_LAYOUT[FIRST_PLAN:]], plan_data(p), strict=True))
         values.update(last=np.array(shift_modes(p), dtype=np.int64), auto=bool(p.auto_unit), unit=float(unit),
                       data_scale=float(p.data_scale), rate_matters=bool(p.has_rate_limit),
                       check_value=backlash or not p.system.continuous, resolve=self._resolve, N=N,

@@ -21,13 +21,13 @@ import time
 import numpy as np
 from numba import njit, typeof, types as nbt
 
-from ..._compile import announce, compile_aside, purge_stale_cache, watch_compilation
+from ..._compile import announce, await_aside, compile_aside, purge_stale_cache, watch_compilation
 from ...backends import activeset, gisteps
 from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 from . import nodes, rules
 from .nodes import grow_slots, node_qp, release, save, slot_arrays
 from .rules import GUESS_AFTER, GUESS_SHARE  # (re-exported: the search's policy constants)
-from .tables import TP, SearchTables, StateData
+from .tables import TP, SearchTables, StateData, example_tables
 from .tree import child_bounds, match
 
 __all__ = ["search", "unpack_tables", "view1", "view2", "view3", "scalar", "HAS_CLOCK", "CLOCK_ID", "GUESS_AFTER",
@@ -486,16 +486,24 @@ def cache_dir() -> str:
         return os.environ.get("NUMBA_CACHE_DIR") or "numba's cache"
 
 
-def compile_search(tables, on_compile=None, aside: tuple[str, str] | None = None) -> None:
-    """Compile :func:`search` (or load it from numba's on-disk cache) with the types of the
-    arguments it takes for ``tables`` (a :class:`.tables.Tables`, or a function returning one,
-    called once the compilation is watched: the tables' factorization is compiled too) -- the
-    same types for every problem.
+#: The search's callees outside the QP solver (:func:`compile_tree_part`), compiled in a child
+#: process while this one compiles the solver's (:func:`hybridmpc._compile.compile_aside`).
+TREE_ASIDE = ("bnb tree helpers", "from hybridmpc.methods.bnb import kernel; kernel.compile_tree_part()")
+
+
+def compile_search(tables=None, on_compile=None, aside: tuple[str, str] | None = None) -> None:
+    """Compile :func:`search` (or load it from numba's on-disk cache) for the types of its
+    arguments, the same for every problem; then call ``tables`` (a function, optional: e.g. the
+    problem's tables, whose factorization compiles too) under the same notice.
 
     ``on_compile()`` is called once, before anything is actually compiled (default: the notice
-    of :func:`hybridmpc._compile.announce`, once per process, quoting :data:`COMPILE_SECONDS`);
-    then too ``aside = (part, statement)``, if given, starts compiling another part in a child
-    process (:func:`hybridmpc._compile.compile_aside`; 'bnb' passes its control step's).
+    of :func:`hybridmpc._compile.announce`, once per process, quoting :data:`COMPILE_SECONDS`).
+
+    The work goes to both cores: numba compiles in one thread per process, so a child process
+    compiles the search's callees outside the QP solver (:data:`TREE_ASIDE`) while this one
+    compiles the solver's, and ``aside = (part, statement)``, if given, starts another part in a
+    child once the search itself compiles ('bnb' passes its control step's;
+    :func:`hybridmpc._compile.compile_aside`).
 
     Calling :func:`search` cold would compile its callees several times: numba types a call as
     soon as the argument types are known, and an argument first seen as a literal (``0``, ``-1``)
@@ -506,32 +514,67 @@ def compile_search(tables, on_compile=None, aside: tuple[str, str] | None = None
     arrays), so no other caller is restricted.
     """
     def first_compilation():
-        if aside is not None:
-            compile_aside(*aside)
+        compile_aside(*TREE_ASIDE)
         if on_compile is None:
             announce(COMPILING, COMPILE_SECONDS, cache_dir, "hybridmpc.methods.bnb")
         else:
             on_compile()
 
     with watch_compilation(first_compilation):
-        _compile_search(tables() if callable(tables) else tables)
+        _compile_search(aside)
+        if tables is not None:
+            tables()
 
 
-def _compile_search(tables) -> None:
-    T = tables.search_tables()
-    limits = rules.limits(None, None, CLOCK_ID, SLOT_BYTES)
-    sig = tuple(typeof(a) for a in (np.zeros(tables.nt), np.zeros((0, T.N), dtype=np.int64), limits,
-                                    *tables.packed()))
+def search_signature() -> tuple:
+    """The numba types of :func:`search`'s arguments (every problem's)."""
+    example = (np.zeros(1), np.zeros((0, 1), dtype=np.int64), rules.limits(None, None, CLOCK_ID, SLOT_BYTES),
+               np.zeros(1), np.zeros(1, dtype=np.int64), np.zeros((1, 5), dtype=np.int64))
+    return tuple(typeof(a) for a in example)
+
+
+def _examples():
+    """Example arguments of the search's callees: ``(T, ws, qp, at, slots)`` with one variable and
+    one row (their types are those of every problem; nothing is run on them)."""
+    T = example_tables()
+    ws = activeset.workspace.py_func(1, 1)
+    qp = activeset.QP(T.H, T.J0, np.zeros(1), T.Cs, np.zeros(1), np.zeros(1))
+    at = StateData(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1), 1.0, np.zeros((1, 1)))
+    return T, ws, qp, at, nodes.slot_arrays.py_func(1, 1)
+
+
+def compile_tree_part() -> None:
+    """Compile the search's callees outside the QP solver (:func:`_pin_tree`) and the tables'
+    factorization (:data:`TREE_ASIDE`: run in a child process)."""
+    activeset.factor(np.eye(1))
+    activeset.sparse_rows(np.zeros((1, 1)))
+    activeset.workspace(1, 1)
+    _pin_tree(*_examples())
+
+
+def _pin_tree(T, ws, qp, at, slots) -> None:
+    """Pin the search's callees outside the QP solver (the realizability test, the children's
+    bounds, the slots of node QPs) for the types the search passes (compiled, or loaded from the
+    cache that :func:`compile_tree_part` wrote)."""
+    w, I1 = np.zeros(1), np.zeros(1, dtype=np.int64)
+    _pin(match, w, 0, at, T, I1, w, w)
+    _pin(child_bounds, 0, 1.0, w, at, T, w)
+    _pin(nodes.slot_arrays, 0, 0)
+    _pin(nodes.grow_slots, slots, 0, 0)
+    _pin(nodes.save, slots, 0, ws, w, 0, 0, 0, 1.0)
+    _pin(_grown, np.zeros((1, 1), dtype=np.int64), 0, 0)
+
+
+def _compile_search(aside) -> None:
+    sig = search_signature()
     if sig in _SEARCH.overloads:
         return
     # The callees, bottom up, each for the arguments the search passes, given as arrays of the
     # kinds it allocates (a literal 0 or -1 for an int argument compiled a specialization of its
     # own at each call site: 115 functions, 27-32 s, before these pins).
-    n, M = T.H.shape[0], T.Rt.shape[0]
-    I1, B1 = np.zeros(n + 1, dtype=np.int64), np.zeros(M, dtype=np.bool_)
-    ws = activeset.workspace(n, M)
-    qp = activeset.QP(T.H, T.J0, np.zeros(n), T.Cs, np.zeros(M), np.zeros(M))
-    w, rows = np.zeros(n), np.zeros(M, dtype=np.int64)
+    T, ws, qp, at, slots = _examples()
+    I1, B1 = np.zeros(2, dtype=np.int64), np.zeros(1, dtype=np.bool_)
+    w, rows = np.zeros(1), np.zeros(1, dtype=np.int64)
     _pin(gisteps._project, ws.JT, T.Cs, 0, 1.0, 0, ws.R, ws.dv, ws.z, ws.r)
     _pin(gisteps._add_constraint, ws.JT, ws.R, ws.dv, 0)
     _pin(gisteps._drop_constraint, ws.JT, ws.R, ws.act, ws.u, 0, 0)
@@ -543,13 +586,13 @@ def _compile_search(tables) -> None:
     _pin(activeset._loop_and_finish, qp, rows, 0, B1, w, I1, ws, 0, 0, 0, 1.0, 1.0)
     _pin(activeset.solve_in, qp, rows, 0, B1, w, I1, 0, I1, ws, 1.0)
     _pin(activeset.resume, qp, rows, 0, 0, B1, w, I1, ws, 0, 0, 1.0, 1.0)
-    slots = nodes.slot_arrays(1, n)
-    _pin(nodes.slot_arrays, 0, 0)
-    _pin(nodes.grow_slots, slots, 0, 0)
     _pin(nodes.release, slots[5], 0, I1, 0)
-    at = StateData(np.zeros(n), np.zeros(M), np.zeros(M), np.zeros(1), 1.0, np.zeros((1, 1)))
     work = (np.zeros(1, np.int64), rows, B1, w, I1)
     _pin(nodes.node_qp, I1, 0, 0, T, at, work, I1, 0, ws, slots, 1.0)
+    await_aside(TREE_ASIDE[0])
+    _pin_tree(T, ws, qp, at, slots)  # (loaded from the cache the child wrote)
+    if aside is not None:
+        compile_aside(*aside)
     _SEARCH.compile(sig)
 
 

@@ -360,7 +360,7 @@ def _search_compiled(tree: ProblemCache, theta: np.ndarray, seeds: list, max_nod
     slot_bytes = kernel.SLOT_BYTES if slot_bytes is None else slot_bytes
     limits = rules.limits(max_nodes, time_limit, kernel.CLOCK_ID, slot_bytes)
     if not tree.compiled:  # once per problem: compiled (or loaded) for its tables' types
-        kernel.compile_search(lambda: tree.tables, aside=STEP_ASIDE)  # announced once per process
+        kernel.compile_search(lambda: tree.packed_tables, aside=STEP_ASIDE)  # announced once per process
         tree.compiled = True
     code, seq, w, value, stats = kernel.search(theta, seed_arr, limits, *tree.packed_tables)
     nodes, n_qp, child_pruned, root, first_ub, iterations, deferred, proven = stats.tolist()

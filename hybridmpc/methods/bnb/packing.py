@@ -14,16 +14,27 @@ from collections import namedtuple
 
 import numpy as np
 
-__all__ = ["pack", "positions", "flat", "FLOAT", "INT", "BOOL"]
+__all__ = ["pack", "positions", "example", "flat", "FLOAT", "INT", "BOOL"]
 
 #: The kinds of an entry (column 0 of ``L``).
 FLOAT, INT, BOOL = 0, 1, 2
 
 
 def positions(name: str, layout: tuple) -> tuple:
-    """The position of each entry of ``layout`` (``(name, ndim)`` pairs), by name: a named tuple
-    of ints (``P.H`` is the row of ``L`` that locates ``H``), which numba reads as constants."""
-    return namedtuple(name, [entry for entry, _ in layout])(*range(len(layout)))
+    """The position of each entry of ``layout`` (``(name, ndim, kind)`` triples), by name: a named
+    tuple of ints (``P.H`` is the row of ``L`` that locates ``H``), which numba reads as constants."""
+    return namedtuple(name, [entry[0] for entry in layout])(*range(len(layout)))
+
+
+def example(layout: tuple) -> dict:
+    """A value of each entry of ``layout`` with its kind and number of dimensions (zeros; a
+    scalar as a Python int, float or bool): the types compiled code is compiled for, without data."""
+    dtypes = {"f": float, "i": np.int64, "b": np.bool_}
+    out = {}
+    for name, ndim, kind in layout:
+        a = np.zeros((1,) * ndim, dtype=dtypes[kind])
+        out[name] = a if ndim else a.item()
+    return out
 
 
 def flat(args: tuple) -> tuple:
@@ -34,23 +45,26 @@ def flat(args: tuple) -> tuple:
 def pack(values: dict, layout: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The constants ``values`` (name -> scalar or array) of ``layout`` as ``(F, I, L)``.
 
+    ``layout`` lists ``(name, ndim, kind)``, ``kind`` 'f' (float), 'i' (integer) or 'b' (boolean).
     ``F`` holds the floats, ``I`` the integers and booleans (int64), and row ``k`` of ``L`` is
-    ``[kind (FLOAT, INT, BOOL), offset, shape (up to 3, padded with 1)]`` for entry ``k`` of
-    ``layout``. The views cut from them are C-contiguous, the types the compiled code is
-    compiled for.
+    ``[FLOAT, INT or BOOL, offset, shape (up to 3, padded with 1)]`` for entry ``k`` of ``layout``.
+    The views cut from them are C-contiguous, the types the compiled code is compiled for.
 
     Raises
     ------
     ValueError
-        When an entry's number of dimensions is not the layout's.
+        When an entry's number of dimensions or kind is not the layout's.
     """
     floats, ints, rows = [], [], []
     n_f = n_i = 0
-    for name, ndim in layout:
+    for name, ndim, want in layout:
         a = np.asarray(values[name])
         if a.ndim != ndim:
             raise ValueError(f"pack: {name} has {a.ndim} dimensions, the layout says {ndim}")
-        kind = FLOAT if a.dtype.kind == "f" else BOOL if a.dtype.kind == "b" else INT
+        have = "i" if a.dtype.kind == "u" else a.dtype.kind
+        if have != want:
+            raise ValueError(f"pack: {name} has dtype {a.dtype}, the layout says kind {want!r}")
+        kind = {"f": FLOAT, "i": INT, "b": BOOL}[want]
         if kind == FLOAT:
             floats.append(a.astype(float).ravel())
             offset, n_f = n_f, n_f + a.size

@@ -39,9 +39,10 @@ from ...condense import condenser
 from ...problem import HorizonProblem
 from ...relaxation import relaxation
 from ...stages import bound_rows, reference_map, region_rows, slack_cost, slack_map, successor
-from .packing import flat, pack, positions
+from .packing import example, flat, pack, positions
 
-__all__ = ["SearchTables", "TABLE_LAYOUT", "TP", "StateData", "Lifted", "Tables", "independent", "split", "REG_EPS"]
+__all__ = ["SearchTables", "TABLE_LAYOUT", "TP", "example_tables", "StateData", "Lifted", "Tables", "independent",
+           "split", "REG_EPS"]
 
 _ZERO_ROW_TOL = 1e-12
 #: Regularization added on the null space of a singular lifted Hessian, relative to the largest
@@ -66,14 +67,26 @@ SearchTables = namedtuple("SearchTables", (
     "N", "nm", "H", "J0", "Kf", "Yhat", "Cs", "Rt", "tol", "Fx", "ftol", "blocks", "ginv", "common", "term", "relax",
     "region", "dyn_eq", "Xw", "Xt", "allowed", "A", "B", "c", "reg_ptr", "Ex", "Eu", "e"))
 #: The entries of :class:`SearchTables` as :func:`.packing.pack` packs them for :func:`.kernel.search`
-#: (``Cs`` as its three arrays ``Cp, Ci, Cv``), with their number of dimensions.
+#: (``Cs`` as its three arrays ``Cp, Ci, Cv``): name, number of dimensions, kind ('f' float,
+#: 'i' integer, 'b' boolean).
 TABLE_LAYOUT = (
-    ("N", 0), ("nm", 0), ("H", 2), ("J0", 2), ("Kf", 2), ("Yhat", 2), ("Cp", 1), ("Ci", 1), ("Cv", 1), ("Rt", 2),
-    ("tol", 1), ("Fx", 2), ("ftol", 1), ("blocks", 2), ("ginv", 1), ("common", 0), ("term", 0), ("relax", 1),
-    ("region", 2), ("dyn_eq", 2), ("Xw", 3), ("Xt", 3), ("allowed", 2), ("A", 3), ("B", 3), ("c", 2), ("reg_ptr", 1),
-    ("Ex", 2), ("Eu", 2), ("e", 1))
+    ("N", 0, "i"), ("nm", 0, "i"), ("H", 2, "f"), ("J0", 2, "f"), ("Kf", 2, "f"), ("Yhat", 2, "f"), ("Cp", 1, "i"),
+    ("Ci", 1, "i"), ("Cv", 1, "f"), ("Rt", 2, "f"), ("tol", 1, "f"), ("Fx", 2, "f"), ("ftol", 1, "f"),
+    ("blocks", 2, "i"), ("ginv", 1, "f"), ("common", 0, "i"), ("term", 0, "i"), ("relax", 1, "i"),
+    ("region", 2, "i"), ("dyn_eq", 2, "i"), ("Xw", 3, "f"), ("Xt", 3, "f"), ("allowed", 2, "b"), ("A", 3, "f"),
+    ("B", 3, "f"), ("c", 2, "f"), ("reg_ptr", 1, "i"), ("Ex", 2, "f"), ("Eu", 2, "f"), ("e", 1, "f"))
 #: The position of each entry of :data:`TABLE_LAYOUT`, by name.
 TP = positions("TablePositions", TABLE_LAYOUT)
+
+
+def example_tables() -> SearchTables:
+    """:class:`SearchTables` of zeros with the types of every problem's (:data:`TABLE_LAYOUT`): what
+    the search's callees are compiled for, without a problem."""
+    values = example(TABLE_LAYOUT)
+    values["Cs"] = (values.pop("Cp"), values.pop("Ci"), values.pop("Cv"))
+    return SearchTables(**values)
+
+
 #: The search's data at one state ``t = [theta; 1]``: the linear term ``f = Kf t``, the right-hand
 #: sides ``d = Rt t``, the round-off margins ``tol`` (times ``scale``, the state's largest entry
 #: and at least 1), the values ``fixv = Fx t`` of the rows without variables, and the state
@@ -330,4 +343,4 @@ class Tables:
         """The tables as :func:`.kernel.search` takes them: :meth:`search_tables` packed
         (:func:`.packing.pack`, :data:`TABLE_LAYOUT`) into ``(F, I, L)``."""
         values = flat(tuple(self.search_tables()))
-        return pack(dict(zip([name for name, _ in TABLE_LAYOUT], values, strict=True)), TABLE_LAYOUT)
+        return pack(dict(zip([entry[0] for entry in TABLE_LAYOUT], values, strict=True)), TABLE_LAYOUT)
