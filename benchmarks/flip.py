@@ -2,7 +2,11 @@
 as stages are fixed (Marcucci & Tedrake, HSCC 2019, Section 7.2: Table 3 and Figure 6).
 
 The problem is :func:`hybridmpc.examples.ball_and_paddle_flip` from
-:data:`hybridmpc.examples.FLIP_X0` (the source's setup: x_N = 0, its weights and bounds).
+:data:`hybridmpc.examples.FLIP_X0` (the source's setup: x_N = 0, its weights and bounds), in one of
+two models (:data:`MODELS`, ``--model``, a ``model`` column in every CSV but ``source.csv``):
+'opposing' (the default, the library's: ceiling friction against the slip) or 'source' (the
+source's ``ceiling_friction="source"``, whose ceiling regions overlap). ``source`` and the
+comparisons with the source's answers (``bounds`` at N = 20) use the source's model.
 
 Subcommands (each appends to or writes a CSV under ``--out``, default ``benchmarks/flip``)::
 
@@ -483,7 +487,10 @@ CELLS = [
 Marcucci & Tedrake, "Mixed-integer formulations for optimal control of piecewise-affine systems",
 HSCC 2019, Section 7.2: flip the ball on the paddle by pi, `x0 = [0, 0, pi, 0, ..., 0]`, N = 20,
 terminal state `x_N = 0`, the quadratic objective (`hybridmpc.examples.ball_and_paddle_flip`; its
-docstring cites the source's files). This notebook only **reads** the CSVs that
+docstring cites the source's files). Two models (the `model` column): `opposing`, the library's
+default, with the ceiling's sliding friction against the slip, and `source`
+(`ceiling_friction="source"`), the source's, whose ceiling sliding modes push the contact point
+along its slip so that modes 5-7 overlap. This notebook only **reads** the CSVs that
 `benchmarks/flip.py` wrote into `benchmarks/flip/` (see `benchmarks/flip/README.md` for the
 commands and columns); nothing here solves an MIQP.
 
@@ -498,14 +505,14 @@ import pandas as pd
 import matplotlib.pyplot as plt
 import hybridmpc as hm
 
-warnings.simplefilter("ignore", hm.ModelWarning)  # ball_and_paddle's overlapping ceiling regions (below)
+warnings.simplefilter("ignore", hm.ModelWarning)  # the source model's overlapping ceiling regions (below)
 DATA = pathlib.Path("../benchmarks/flip")
 source = pd.read_csv(DATA / "source.csv")
 runs = pd.read_csv(DATA / "miqp.csv")
 bounds = pd.read_csv(DATA / "bounds.csv")
 rate = pd.read_csv(DATA / "bnb_rate.csv")
 pd.set_option("display.width", 200)"""),
-    ("md", """## The source's answers in our model
+    ("md", """## The source's answers in the source's model
 
 Each row is one of the source's 1-hour Gurobi runs (quadratic objective). `cost` is our QP of its
 mode sequence: the Gurobi 8.1.0 convex-hull answer is reproduced to 1e-10, the 8.0.0 one (proven
@@ -518,18 +525,19 @@ true system (the first mode listed) takes another mode and the re-simulation lea
 source[cols]"""),
     ("md", """## The MIQP peer and `bnb` as it is today
 
-One row per solve (SCIP with each formulation, `bnb` through the front door; `bound` is SCIP's proven
+One row per solve and model (SCIP with each formulation, `bnb` through the front door; `bound` is SCIP's proven
 dual bound, or bnb's root bound when it returns an answer; `wall_time_s` includes everything but the
 model's construction, `prepare_time_s`)."""),
-    ("code", """cols = ["method", "formulation", "horizon", "time_limit_s", "status", "cost", "bound", "nodes", "wall_time_s",
-        "prepare_time_s"]
-runs.sort_values(["horizon", "method", "formulation"], na_position="first")[cols]"""),
+    ("code", """cols = ["model", "method", "formulation", "horizon", "time_limit_s", "status", "cost", "bound", "nodes",
+        "wall_time_s", "prepare_time_s"]
+runs.sort_values(["model", "horizon", "method", "formulation"], na_position="first")[cols]"""),
     ("md", """`bnb`'s time per node: searches stopped at `max_nodes` without a feasible leaf."""),
-    ("code", """rate[["horizon", "max_nodes", "status", "wall_time_s", "time_per_node_s"]]"""),
+    ("code", """rate[["model", "horizon", "max_nodes", "status", "wall_time_s", "time_per_node_s"]]"""),
     ("md", """## Relaxation bounds as stages are fixed (the source's Figure 6)
 
 The relaxation's value with the modes of stages 0 .. k-1 fixed to those of the reference answer,
-divided by the reference's cost. 'bnb' is its node QP (relaxed stages keep only the directions in
+divided by the reference's cost. The only references are the source's answers (N = 20, the source's
+model): in the library's model no method has found an answer at any horizon measured. 'bnb' is its node QP (relaxed stages keep only the directions in
 which all modes agree), rebuilt from `hybridmpc.relaxation` and checked against bnb's own root
 bound in `tests/test_flip.py`."""),
     ("code", """styles = {"bigm": ("b", "-"), "bigm-lp": ("c", "--"), "hull": ("r", "-."), "bnb": ("g", ":")}
@@ -550,14 +558,14 @@ plt.show()
 bounds.pivot_table(index="k", columns=["horizon", "relaxation"], values="ratio").round(4)"""),
     ("md", """## The reference answer, checked
 
-The reference at N = 20 rolled out through its planned modes meets the bounds and x_N = 0 (the
-source's MICP admits it); the true system, which takes the first listed mode where regions
-overlap, follows other modes."""),
+The reference at N = 20 rolled out through its planned modes in the source's model meets the
+bounds and x_N = 0 (the source's MICP admits it); the true system, which takes the first listed
+mode where regions overlap, follows other modes."""),
     ("code", """ref = bounds[bounds["horizon"] == bounds["horizon"].max()].iloc[0]
 N = int(ref["horizon"])
 _, gurobi, form = ref["reference"].split(":") if ref["reference"].startswith("source:") else (None, None, None)
 row = source[(("gurobi-" + source["gurobi"]) == gurobi) & (source["formulation"] == form)]
-problem = hm.examples.ball_and_paddle_flip(N) if len(row) else None
+problem = hm.examples.ball_and_paddle_flip(N, ceiling_friction="source") if len(row) else None
 if problem is not None:
     r = row.iloc[0]
     u = np.array(json.loads(r["inputs"]))
@@ -586,24 +594,31 @@ if problem is not None:
 
 CELLS.append(("md", """## What the committed numbers say
 
-* **The MIQP peer (SCIP, one core, 200 s per solve) finds no answer at N = 15 or 20** with any
-  formulation. It proves the flip infeasible at N = 5 and 8 with every formulation, and at
-  N = 10 and 12 with 'hull' only (in 4 s and 13 s; 'bigm' and 'bigm-lp' do not finish). These
-  verdicts are not cross-checked by another method: `bnb` proves N = 5 and 8 infeasible (under
-  1 s) but finds nothing at N = 10-20 within 90 s. 'bigm-lp' spends its whole budget at N = 20
-  on its LP bounds (454 s against a limit of 200 s) before SCIP starts.
-* **The root bound is about 7 % of the optimum at N = 20** for every relaxation: 'bigm' and bnb's
-  node QP give the same values at every k, 'hull' is at most a few per cent of the optimum above
-  them. The bound stays below 10 % of the optimum until the mode of stage 3 (the ball's first
+* **The library's model (`opposing`, friction against the slip) has no overlapping regions, and
+  no answer has been found at any horizon.** `bnb` and 'hull' both prove the flip infeasible at
+  N = 5, 8 and 10 (bnb in 7 s, 0.7 s, 105 s; hull in 0.2 s, 2.6 s, 9.4 s), 'bigm' at N = 5 and 8;
+  'hull' also at N = 12 (37 s). At N = 15 and 20 'hull' finds nothing in 150 s (SCIP's bound
+  4.16 and 2.96); `bnb` finds
+  nothing at N = 12 or 20 in 120 s.
+* **In the source's model (`source`) the MIQP peer (SCIP, one core, 200 s per solve) finds no
+  answer at N = 15 or 20** with any formulation. It proves the flip infeasible at N = 5 and 8
+  with every formulation, and at N = 10 and 12 with 'hull' only (in 4 s and 13 s; 'bigm' and
+  'bigm-lp' do not finish); `bnb` proves N = 5 and 8 infeasible (under 1 s) but finds nothing at
+  N = 10-20 within 90 s. 'bigm-lp' spends its whole budget at N = 20 on its LP bounds (454 s
+  against a limit of 200 s) before SCIP starts.
+* **The root bound is about 7 % of the source's answer at N = 20** for every relaxation: 'bigm'
+  and bnb's node QP give the same values at every k, 'hull' is at most a few per cent of the
+  optimum above them. The bound stays below 10 % until the mode of stage 3 (the ball's first
   touch of the ceiling, mode 6) is fixed, jumps to 38 % there, creeps to 45 % by k = 13, and
   jumps again when stage 13 (the second ceiling contact) is fixed: as long as a contact stage is
   free, every relaxation here lets the ball's state move freely at almost no cost.
-* **The reference is an answer of the source's MICP, not of the library's true system**: its
-  plan meets every constraint when rolled out through its own modes, but at stage 3 it plans
-  mode 6 (sliding on the ceiling) where mode 5's region holds too, and the true system takes
-  mode 5 (at stages 13 and 14 it plans modes 6 and 7 where modes 1 and 5 hold). In the source's
-  ceiling sliding modes the friction acts along the slip, so modes 5-7 overlap; every one of the
-  source's answers plans mode 6 inside mode 5's region."""))
+* **The reference is an answer of the source's MICP, not of its true system**: its plan meets
+  every constraint when rolled out through its own modes, but at stage 3 it plans mode 6
+  (sliding on the ceiling) where mode 5's region holds too, and the true system takes mode 5 (at
+  stages 13 and 14 it plans modes 6 and 7 where modes 1 and 5 hold). In the source's ceiling
+  sliding modes the friction acts along the slip, so modes 5-7 overlap; every one of the
+  source's answers plans mode 6 inside mode 5's region, and the library's model, where the
+  friction opposes the slip, has none of them."""))
 
 
 def write_notebook(execute: bool = True) -> Path:

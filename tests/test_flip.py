@@ -241,6 +241,17 @@ def test_the_harness_runs_it_from_its_state():
     assert n_sequences("ball_and_paddle_flip", "exact", 5) == 7 ** 5
 
 
+def test_the_bench_help_names_every_problem_and_benchmark():
+    import argparse
+
+    from hybridmpc.bench.cli import add_parser
+
+    action = next(a for a in add_parser(argparse.ArgumentParser().add_subparsers())._actions if a.dest == "problem")
+    assert "hybridmpc.examples.BENCHMARKS" in action.help
+    for name in [*ex.PROBLEMS, *ex.BENCHMARKS]:
+        assert name in action.help, name
+
+
 def test_a_harness_run(tmp_path):
     from hybridmpc.bench import default_spec, run_benchmark
 

@@ -44,7 +44,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
                    help="problems of hybridmpc.examples.PROBLEMS to run (seron2005, bemporad_morari1999, "
                         "saturation, dead_zone, pendulum_wall, humanoid_walls, ball_and_paddle, coulomb_friction, "
                         "dc_motor_servo, two_mass_backlash), or 'all' (default: seron2005; with --quick seron2005 "
-                        "bemporad_morari1999 dead_zone)")
+                        "bemporad_morari1999 dead_zone); or fixed-state benchmarks of "
+                        "hybridmpc.examples.BENCHMARKS (ball_and_paddle_flip: its one initial state; not in 'all')")
     p.add_argument("--quick", action="store_true",
                    help="small deterministic grid of every selected suite (< 1 min on 2 cores)")
     p.add_argument("--out", default=None,

@@ -183,7 +183,9 @@ def ball_and_paddle_flip(horizon: int = FLIP_HORIZON, *, ceiling_friction: str =
     listed. Every answer of the source's 1-hour runs plans mode 6 inside mode 5's region, and
     re-simulated through the true system misses x_N = 0 by 1.6-1.8 (``benchmarks/flip/source.csv``,
     the source's model). The default, ``"opposing"``, is the physical law (friction against the
-    slip); its regions meet only on their boundaries. See ``benchmarks/flip/README.md`` for both.
+    slip); its regions meet only on their boundaries. In it, bnb and the 'hull' MIQP prove the flip
+    infeasible at N = 5, 8 and 10 (as in the source's model); no method has found an answer at
+    N = 12-20 within 120-150 s. See ``benchmarks/flip/README.md`` for both models.
     """
     args = dict(terminal=np.eye(10))
     args.update(overrides)
