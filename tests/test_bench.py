@@ -70,10 +70,17 @@ def _one_commit(monkeypatch):
     monkeypatch.setattr(report, "_git", lambda: {"commit": "0000000000test", "dirty": False})
 
 
+#: The quick run of the default tier: ``--quick`` (its three problems, every method and suite, the
+#: plots) with one open-loop state instead of two and 4 closed-loop steps instead of 10 (measured CPU of
+#: the fixture 31 s -> 22 s);
+#: ``test_the_quick_grid_as_given`` runs ``--quick`` alone, in the slow tier.
+QUICK = ["bench", "--quick", "--instances", "1", "--steps", "4"]
+
+
 @pytest.fixture(scope="module")
 def quick_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("quick")
-    assert main(["bench", "--quick", "--out", str(out), "--no-progress"]) == 0
+    assert main(QUICK + ["--out", str(out), "--no-progress"]) == 0
     return out
 
 
@@ -89,6 +96,10 @@ def tiny_reference(tmp_path_factory):
 # the quick run (also the CLI entry point)
 # ------------------------------------------------------------------------------------------------
 def test_quick_writes_every_table(quick_dir):
+    _check_quick_tables(quick_dir)
+
+
+def _check_quick_tables(quick_dir):
     for name in SUITE_FILES:
         df = pd.read_csv(quick_dir / f"{name}.csv")
         assert len(df) > 0
@@ -114,6 +125,10 @@ def test_quick_writes_every_table(quick_dir):
 
 
 def test_quick_gaps(quick_dir):
+    _check_quick_gaps(quick_dir)
+
+
+def _check_quick_gaps(quick_dir):
     for name in ("openloop", "scaling"):
         df = pd.read_csv(quick_dir / f"{name}.csv")
         ok = df[df["status"].isin(["optimal", "feasible"])]
@@ -130,6 +145,10 @@ def test_quick_gaps(quick_dir):
 
 
 def test_quick_closedloop(quick_dir):
+    _check_quick_closedloop(quick_dir)
+
+
+def _check_quick_closedloop(quick_dir):
     df = pd.read_csv(quick_dir / "closedloop.csv")
     assert (df["status"] == "completed").all(), df[["method", "status", "message"]]
     assert "linear" in set(df["controller"]) and "rhoptc" in set(df["controller"])
@@ -141,6 +160,17 @@ def test_quick_closedloop(quick_dir):
         assert svd["fallback_rate"].between(0, 1).all()
     traj = pd.read_csv(quick_dir / "closedloop_trajectories.csv")
     assert len(traj) == int(df["steps"].sum())
+
+
+@pytest.mark.slow
+def test_the_quick_grid_as_given(tmp_path):
+    """``hybridmpc bench --quick`` without overrides (the default tier runs :data:`QUICK`): the same
+    checks on its grid, two open-loop states and 10 closed-loop steps."""
+    assert main(["bench", "--quick", "--out", str(tmp_path), "--no-progress"]) == 0
+    for check in (_check_quick_tables, _check_quick_gaps, _check_quick_closedloop, _check_step_split):
+        check(tmp_path)
+    assert set(pd.read_csv(tmp_path / "openloop.csv")["instance"]) == {0, 1}
+    assert set(pd.read_csv(tmp_path / "closedloop.csv")["steps"]) == {10}
 
 
 # ------------------------------------------------------------------------------------------------
@@ -414,6 +444,10 @@ def test_svd_rows_carry_their_interior_rule(tmp_path):
 def test_closed_loop_rows_split_the_step_into_the_call_and_the_method(quick_dir):
     """A step's time is the wall time of the controller call; the method's share and (for bnb) the
     nodes per step sit beside it, per row and per step."""
+    _check_step_split(quick_dir)
+
+
+def _check_step_split(quick_dir):
     df = pd.read_csv(quick_dir / "closedloop.csv")
     bnb = df[(df["method"] == "bnb") & (df["status"] == "completed")]
     assert len(bnb)

@@ -20,14 +20,29 @@ ROOT = Path(__file__).resolve().parents[1]
 PROBLEMS = ("seron2005", "dead_zone")  # the backlash (y, v, z) and a problem without an output
 
 
+def _recording(seen: list, save):
+    """``plots._save`` that first draws the figure and keeps its name, the figure, and the window
+    extents of its axes and legends in ``seen``."""
+    def keep(plt, fig, path):
+        fig.canvas.draw()
+        seen.append((Path(path).name, fig, [ax.get_window_extent() for ax in fig.axes],
+                     [lg.get_window_extent() for lg in fig.legends]))
+        return save(plt, fig, path)
+
+    return keep
+
+
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    """One tiny run of every suite (N = 2, one state): every table the harness writes."""
-    from hybridmpc.bench import report
+def tiny_run(tmp_path_factory):
+    """One tiny run of every suite (N = 2, one state): every table the harness writes, and the
+    figures of its plots (:func:`_recording`)."""
+    from hybridmpc.bench import plots, report
 
     out = tmp_path_factory.mktemp("explained")
     real = report._git  # the shared tree's HEAD can move while this runs
     report._git = lambda: {"commit": "0000000000test", "dirty": False}
+    seen, save = [], plots._save
+    plots._save = _recording(seen, save)
     try:
         grid = dict(horizons=[2], instances=1, problems=PROBLEMS)
         specs = [default_spec("openloop", methods=["enumerate:daqp", "miqp:SCIP", "bnb", "svd"], **grid),
@@ -38,7 +53,13 @@ def tiny(tmp_path_factory):
         run_benchmark(out, specs, progress=False, argv=["hybridmpc", "bench", "(tiny)"])
     finally:
         report._git = real
-    return out
+        plots._save = save
+    return out, seen
+
+
+@pytest.fixture(scope="module")
+def tiny(tiny_run):
+    return tiny_run[0]
 
 
 def _tables(out: Path) -> dict[str, pd.DataFrame]:
@@ -238,27 +259,16 @@ def figures(monkeypatch):
     from hybridmpc.bench import plots
 
     seen = []
-    real = plots._save
-
-    def keep(plt, fig, path):
-        fig.canvas.draw()
-        seen.append((Path(path).name, fig, [ax.get_window_extent() for ax in fig.axes],
-                     [lg.get_window_extent() for lg in fig.legends]))
-        return real(plt, fig, path)
-
-    monkeypatch.setattr(plots, "_save", keep)
+    monkeypatch.setattr(plots, "_save", _recording(seen, plots._save))
     return seen
 
 
-def test_legends_sit_outside_the_axes(tiny, figures, tmp_path):
-    from hybridmpc.bench import plots, report
-
-    frames = {s: report.load(tiny, s) for s in ("openloop", "scaling", "peers", "closedloop")}
-    for name in ("closedloop_trajectories",):
-        (tmp_path / f"{name}.csv").write_bytes((tiny / f"{name}.csv").read_bytes())
-    plots.write_plots(tmp_path, frames)
+def test_legends_sit_outside_the_axes(tiny_run):
+    """Every plot of the tiny run (its figures as they were saved; drawing them all again took 4.6 s)."""
+    tiny, figures = tiny_run
     assert {n for n, *_ in figures} >= {"openloop_time.png", "scaling_time.png", "peers_time.png", "openloop_gap.png",
                                         "closedloop_outputs.png", "closedloop_outputs_dead_zone.png"}
+    assert sorted(n for n, *_ in figures) == sorted(p.name for p in tiny.glob("*.png"))  # every plot written
     for name, fig, axes, legends in figures:
         assert len(legends) == 1 and all(ax.get_legend() is None for ax in fig.axes), name
         for box in axes:

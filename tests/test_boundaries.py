@@ -10,6 +10,7 @@ cost the true system attains).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import warnings
 
@@ -276,18 +277,19 @@ CASES = [dict(nu=nu, n_modes=m, horizon=n, terminal=t, soft=s)
 
 def _check_random(problem, x0, u_prev, methods, x_ref=None):
     closed = oracle(problem, x0, u_prev, x_ref=x_ref) if not problem.soft.any() else None
+    strict_value = functools.cache(lambda: oracle(problem, x0, u_prev, BOUNDARY_MARGIN, x_ref))  # once per state
     costs = []
     for method in methods:
         try:
             sol = problem.solve(x0, u_prev, method=method, x_ref=x_ref)
         except InfeasibleError:
-            assert closed is None or closed == np.inf or oracle(problem, x0, u_prev, BOUNDARY_MARGIN, x_ref) == np.inf
+            assert closed is None or closed == np.inf or strict_value() == np.inf
             costs.append(np.inf)
             continue
         check_followed(problem, sol)
         costs.append(sol.cost)
         if closed is not None:
-            strict = oracle(problem, x0, u_prev, BOUNDARY_MARGIN, x_ref)
+            strict = strict_value()
             assert closed * (1 - 1e-7) - 1e-9 <= sol.cost <= strict * (1 + 1e-6) + 1e-9, (method, closed, strict)
             if sol.status == "optimal":
                 assert sol.cost <= closed * (1 + 2e-6) + 1e-9, (method, sol.cost, closed)

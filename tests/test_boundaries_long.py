@@ -212,7 +212,11 @@ def _best_states(problem, x0, u_prev):
 
 @pytest.mark.parametrize("nu, n_modes, horizon, terminal, tracking, soft",
                          [(1, 2, 6, False, False, False), (2, 2, 10, True, False, False),
-                          (2, 3, 5, False, True, False), (1, 3, 5, True, False, True)])
+                          # the tracking and soft cases (with miqp) at N = 4 by default: 0.7 s, at N = 5
+                          # (243 sequences) 14 s, in the slow tier
+                          (2, 3, 4, False, True, False), (1, 3, 4, True, False, True),
+                          pytest.param(2, 3, 5, False, True, False, marks=pytest.mark.slow),
+                          pytest.param(1, 3, 5, True, False, True, marks=pytest.mark.slow)])
 def test_random_discontinuous_long_horizons(nu, n_modes, horizon, terminal, tracking, soft):
     rng = np.random.default_rng(300 + horizon)
     problem = random_discontinuous(rng, nu=nu, n_modes=n_modes, horizon=horizon, terminal=terminal, soft=soft)

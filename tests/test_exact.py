@@ -24,12 +24,14 @@ def assert_feasible(problem, x0, u_prev, sol):
     assert ev.cost == pytest.approx(sol.cost, rel=1e-9)
 
 
-@pytest.mark.parametrize("N, n", [(2, 12), (3, 12), (4, 12), (5, 12),
-                                  pytest.param(4, 200, marks=pytest.mark.slow),
-                                  pytest.param(5, 200, marks=pytest.mark.slow)])
-def test_miqp_equals_enumeration_on_random_states(N, n, paper_problems):
+# the default tier: 12 states at N = 2, the first 6 of the same 12 at N = 3..5 (a SCIP solve takes
+# 0.3 s there: 12 states were 20 s); 200 states at N = 4, 5 in the slow tier
+@pytest.mark.parametrize("N, n, seed", [(2, 12, 14), (3, 6, 15), (4, 6, 16), (5, 6, 17),
+                                        pytest.param(4, 200, 204, marks=pytest.mark.slow),
+                                        pytest.param(5, 200, 205, marks=pytest.mark.slow)])
+def test_miqp_equals_enumeration_on_random_states(N, n, seed, paper_problems):
     problem = paper_problems[N]
-    for x0, u_prev in random_states(problem, n, seed=N + n):
+    for x0, u_prev in random_states(problem, n, seed=seed):
         e = problem.solve(x0, u_prev, method="enumerate")
         m = problem.solve(x0, u_prev, method="miqp")
         assert m.cost == pytest.approx(e.cost, rel=REL, abs=1e-9), (x0, u_prev)

@@ -151,16 +151,20 @@ def test_steady_state_of_the_plant_and_of_the_backlash():
                          ids=["bnb", "enumerate"])
 def test_closed_loop_tracks_a_set_point_with_zero_offset_given_its_input(make):
     """The Section 4 plant behind an input saturation, steered to y = 1 (steady-state input
-    v = 1/60): without u_ref the cost pulls u to 0 and the loop settles with an offset."""
-    p = hm.examples.saturated_input(5, R=1.0)
+    v = 1/60): without u_ref the cost pulls u to 0 and the loop settles with an offset.
+
+    N = 4 and 45 steps (was N = 5, 60 steps: 20 s of enumeration): measured, both horizons settle
+    alike -- with u_ref |y - 1| < 1e-10 from step 25 on and < 1e-12 from step 30, so the last 10
+    steps are a settled tail; without it the offset is 1.8e-4 from step 15 on (2.0e-4 at N = 5)."""
+    p = hm.examples.saturated_input(4, R=1.0)
     xi, v = hm.examples.seron2005_plant().steady_state(1.0)
     y = {}
     for label, uref in (("without", None), ("with", v)):
-        f = simulate(p.system, make(p), [0.0, 0.0], 0.0, 60, reference=xi, input_reference=uref)
+        f = simulate(p.system, make(p), [0.0, 0.0], 0.0, 45, reference=xi, input_reference=uref)
         y[label] = (f.xi1 + 0.2 * f.xi2).to_numpy()
         if uref is not None:
             assert {"ur1", "r1", "r2"} <= set(f.columns) and np.all(f.ur1 == v)
-    assert abs(y["without"][-1] - 1.0) > 1e-4  # measured: 2.0e-4
+    assert abs(y["without"][-1] - 1.0) > 1e-4  # measured: 1.8e-4
     assert abs(y["with"][-1] - 1.0) < 1e-9
     assert np.abs(y["with"][-10:] - 1.0).max() < 1e-9
 

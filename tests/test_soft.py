@@ -67,8 +67,8 @@ def test_random_systems_with_soft_bounds_agree_with_enumeration(seed, nu):
         for name, sol in _solves(problem, x0, u_prev).items():
             assert sol.cost == pytest.approx(ref.cost, rel=REL, abs=ABS), (name, x0, u_prev)
             _check(problem, x0, u_prev, sol)
-        if solved == 3 and used:
-            break
+        if solved >= 3 and used:  # was `solved == 3`: seed 11 needs slack first at its 8th state and
+            break                 # then ran all 40 states (10 s); it now stops there (3 s)
     assert solved >= 3 and used >= 1  # some of the states needed slack
 
 
