@@ -168,7 +168,7 @@ def _assert_unpacks(packed, layout, data):
 
 
 def test_the_packed_constants_are_the_step_data_and_the_tables():
-    from hybridmpc.methods.bnb import kernel, method
+    from hybridmpc.methods.bnb import method, readers
     from hybridmpc.methods.bnb.compiled_step import FIRST_PLAN, STEP_LAYOUT
     from hybridmpc.methods.bnb.packing import flat, pack
     from hybridmpc.methods.bnb.tables import TABLE_LAYOUT
@@ -185,7 +185,7 @@ def test_the_packed_constants_are_the_step_data_and_the_tables():
     tables = dict(zip([entry[0] for entry in TABLE_LAYOUT], flat(tuple(tree.search_tables))))
     _assert_unpacks(tree.packed_tables, TABLE_LAYOUT, tables)
     # the compiled reader gives back the named tables, field by field
-    unpacked = kernel.unpack_tables(*tree.packed_tables)
+    unpacked = readers.unpack_tables(*tree.packed_tables)
     for name, got, want in zip(tree.search_tables._fields, unpacked, tree.search_tables):
         if isinstance(want, tuple):
             assert all(np.array_equal(a, b) for a, b in zip(got, want)), name

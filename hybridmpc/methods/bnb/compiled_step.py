@@ -46,9 +46,10 @@ from ...problem import HorizonProblem, Solution
 from ...status import NAMES, OPTIMAL, USER_LIMIT
 from ...systems import REGION_TOL, BacklashSystem
 from . import rules
-from .kernel import _SEARCH, cache_dir, scalar, view1, view2, view3  # (_SEARCH: tests may wrap kernel.search)
+from .kernel import _SEARCH, cache_dir  # (_SEARCH, the search itself: tests may wrap kernel.search)
 from .method import STEP_ASIDE, shift_modes
 from .packing import example, pack, positions
+from .readers import scalar, view1, view2, view3
 from .rules import COST_TOL  # (re-exported)
 
 __all__ = ["CompiledStep", "begin", "finish", "verify", "check_plan", "plan_data", "compile_step", "step_signatures",

@@ -26,12 +26,12 @@ from ...backends import activeset, gisteps
 from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 from . import nodes, rules
 from .nodes import grow_slots, node_qp, release, save, slot_arrays
+from .readers import unpack_tables
 from .rules import GUESS_AFTER, GUESS_SHARE  # (re-exported: the search's policy constants)
-from .tables import TP, SearchTables, StateData, example_tables
+from .tables import StateData, example_tables
 from .tree import child_bounds, match
 
-__all__ = ["search", "unpack_tables", "view1", "view2", "view3", "scalar", "HAS_CLOCK", "CLOCK_ID", "GUESS_AFTER",
-           "GUESS_SHARE", "SLOT_BYTES", "compile_search", "cache_dir",
+__all__ = ["search", "HAS_CLOCK", "CLOCK_ID", "GUESS_AFTER", "GUESS_SHARE", "SLOT_BYTES", "compile_search", "cache_dir",
            "COMPILE_SECONDS", "COMPILING"]
 
 #: A node's QP is deferred once its dual value passes the next node's bound by this fraction of it
@@ -116,50 +116,6 @@ def _code(prefix, N, nm):
     for j in range(N - 1, -1, -1):
         code = code * nm + prefix[j]
     return code
-
-
-# ----------------------------------------------------------------------------------------------
-# packed constants (:mod:`.packing`): views by an entry's position
-# ----------------------------------------------------------------------------------------------
-@njit(cache=True, inline="always")
-def view1(buf, L, k):
-    """The 1-D entry ``k`` of the packed constants (``buf``: ``F`` for floats, ``I`` otherwise)."""
-    o = L[k, 1]
-    return buf[o:o + L[k, 2]]
-
-
-@njit(cache=True, inline="always")
-def view2(buf, L, k):
-    """The 2-D entry ``k`` (as :func:`view1`)."""
-    o = L[k, 1]
-    return buf[o:o + L[k, 2] * L[k, 3]].reshape((L[k, 2], L[k, 3]))
-
-
-@njit(cache=True, inline="always")
-def view3(buf, L, k):
-    """The 3-D entry ``k`` (as :func:`view1`)."""
-    o = L[k, 1]
-    return buf[o:o + L[k, 2] * L[k, 3] * L[k, 4]].reshape((L[k, 2], L[k, 3], L[k, 4]))
-
-
-@njit(cache=True, inline="always")
-def scalar(buf, L, k):
-    """The scalar entry ``k`` (as :func:`view1`)."""
-    return buf[L[k, 1]]
-
-
-@njit(cache=True, inline="always")
-def unpack_tables(F, I, L):
-    """The :class:`.tables.SearchTables` of the packed tables ``(F, I, L)`` (:meth:`.tables.Tables.packed`),
-    as views."""
-    return SearchTables(
-        scalar(I, L, TP.N), scalar(I, L, TP.nm), view2(F, L, TP.H), view2(F, L, TP.J0), view2(F, L, TP.Kf),
-        view2(F, L, TP.Yhat), (view1(I, L, TP.Cp), view1(I, L, TP.Ci), view1(F, L, TP.Cv)), view2(F, L, TP.Rt),
-        view1(F, L, TP.tol), view2(F, L, TP.Fx), view1(F, L, TP.ftol), view2(I, L, TP.blocks), view1(F, L, TP.ginv),
-        scalar(I, L, TP.common), scalar(I, L, TP.term), view1(I, L, TP.relax), view2(I, L, TP.region),
-        view2(I, L, TP.dyn_eq), view3(F, L, TP.Xw), view3(F, L, TP.Xt), view2(I, L, TP.allowed) != 0,
-        view3(F, L, TP.A), view3(F, L, TP.B), view2(F, L, TP.c), view1(I, L, TP.reg_ptr), view2(F, L, TP.Ex),
-        view2(F, L, TP.Eu), view1(F, L, TP.e))
 
 
 @njit(cache=True)
