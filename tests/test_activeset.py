@@ -676,8 +676,8 @@ def test_a_search_without_slots_finds_the_same_optimum(instances):
         for inst in instances[:6]:
             theta = p.theta(np.asarray(inst.x0), inst.u_prev)
             none = np.zeros((0, N), dtype=np.int64)
-            out = [kernel.search(theta, none, limits(None, None, kernel.CLOCK_ID, slot_bytes),
-                                 *tree.packed_tables) for slot_bytes in (kernel.SLOT_BYTES, 0)]
+            out = [kernel.search(theta, none, limits(None, None, kernel.CLOCK_ID, slot_bytes), *tree.packed_tables,
+                                 kernel.node_qp_address()) for slot_bytes in (kernel.SLOT_BYTES, 0)]
             (code_a, seq_a, _, value_a, _), (code_b, seq_b, _, value_b, _) = out
             assert code_a == code_b == OPTIMAL
             assert value_a == pytest.approx(value_b, rel=1e-10) and np.array_equal(seq_a, seq_b)

@@ -79,7 +79,7 @@ def test_each_compiled_part_is_announced_with_its_measured_duration(fresh_proces
         def compile(self, sig):
             _fake_compile()
 
-    monkeypatch.setattr(kernel, "_compile_search", lambda aside: _fake_compile())
+    monkeypatch.setattr(kernel, "_compile_search", lambda: _fake_compile())
     monkeypatch.setattr(kernel, "compile_aside", lambda part, statement: False)  # (no child process)
     monkeypatch.setattr(compiled_step, "step_signatures", lambda: ((Stub(), ()),))
     with caplog.at_level(logging.WARNING):

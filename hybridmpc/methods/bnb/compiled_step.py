@@ -398,6 +398,7 @@ class CompiledStep:
         self._packed = pack(values, STEP_LAYOUT)
         self._tables = tree.packed_tables
         self._limits = rules.limits(None, time_limit, kernel.CLOCK_ID, kernel.SLOT_BYTES)
+        self._node_qp = kernel.node_qp_address()
         compile_step()
 
     def __call__(self, x, u_prev, previous: np.ndarray | None = None) -> Solution | None:
@@ -438,7 +439,7 @@ class CompiledStep:
         ok, theta, seeds = begin(x, u, prev, previous is not None, *self._packed)
         if not ok:
             return None
-        code, seq, w, value, stats = _SEARCH(theta, seeds, self._limits, *self._tables)
+        code, seq, w, value, stats = _SEARCH(theta, seeds, self._limits, *self._tables, self._node_qp)
         if code == USER_LIMIT and not value < np.inf:
             raise SolverError(f"bnb: no feasible mode sequence found within time_limit = {self.time_limit:g} s")
         if (code != OPTIMAL and code != USER_LIMIT) or not value < np.inf:

@@ -14,18 +14,21 @@ of :mod:`hybridmpc.backends` changed (:func:`hybridmpc._compile.purge_stale_cach
 from __future__ import annotations
 
 import ctypes
+import functools
 import heapq
 import pathlib
 import time
 
 import numpy as np
 from numba import njit, typeof, types as nbt
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from ..._compile import announce, await_aside, compile_aside, purge_stale_cache, watch_compilation
 from ...backends import activeset, gisteps
 from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 from . import nodes, rules
-from .nodes import grow_slots, node_qp, release, save, slot_arrays
+from .nodes import grow_slots, release, save, slot_arrays
 from .readers import unpack_tables
 from .rules import GUESS_AFTER, GUESS_SHARE  # (re-exported: the search's policy constants)
 from .tables import StateData, example_tables
@@ -62,6 +65,57 @@ CLOCK_ID = getattr(time, "CLOCK_MONOTONIC", 1)
 # object mode costs about 0.5 ms a call). An external function, not a ctypes pointer passed in:
 # it keeps the kernel cacheable and a ctypes argument costs 1.5 us of dispatch per call.
 _clock_gettime = nbt.ExternalFunction("clock_gettime", nbt.intc(nbt.intc, nbt.voidptr))
+
+
+# ----------------------------------------------------------------------------------------------
+# the node QP, called through its address
+# ----------------------------------------------------------------------------------------------
+def _examples():
+    """Example arguments of the search's callees: ``(T, ws, qp, at, slots)`` with one variable and
+    one row (their types are those of every problem; nothing is run on them)."""
+    T = example_tables()
+    ws = activeset.workspace.py_func(1, 1)
+    qp = activeset.QP(T.H, T.J0, np.zeros(1), T.Cs, np.zeros(1), np.zeros(1))
+    at = StateData(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1), 1.0, np.zeros((1, 1)))
+    return T, ws, qp, at, nodes.slot_arrays.py_func(1, 1)
+
+
+def _node_qp_signature():
+    T, ws, _, at, slots = _examples()
+    I1, B1, w = np.zeros(2, dtype=np.int64), np.zeros(1, dtype=np.bool_), np.zeros(1)
+    work = (I1, I1, B1, w, I1)
+    args = tuple(typeof(a) for a in (I1, 0, 0, T, at, work, I1, 0, ws, slots, 1.0))
+    return nbt.Tuple((nbt.int64, nbt.float64, *(nbt.int64,) * 5))(*args)
+
+
+#: The one signature of :func:`.nodes.node_qp` (``(prefix, k, slot, T, at, work, guess, n_guess,
+#: ws, slots, cap)`` -> ``(status, value, n_active, n_rows, iq, nea, iterations)``).
+NODE_QP_SIGNATURE = _node_qp_signature()
+_NODE_QP_TYPE = nbt.FunctionType(NODE_QP_SIGNATURE)
+
+
+@intrinsic
+def _node_qp_at(typingctx, address):
+    """The node QP as a first-class function at ``address`` (:func:`node_qp_address`), called by
+    numba's own calling convention. The search calls it there instead of compiling the node QP
+    (and the whole QP solver under it) into its own code a second time: both then compile at once,
+    in two processes."""
+    def codegen(context, builder, signature, args):
+        fn = cgutils.create_struct_proxy(_NODE_QP_TYPE)(context, builder)
+        fn.jit_addr = builder.inttoptr(args[0], context.get_value_type(nbt.voidptr))
+        return fn._getvalue()
+    return _NODE_QP_TYPE(nbt.int64), codegen
+
+
+@functools.cache
+def node_qp_address() -> int:
+    """The address of the compiled :func:`.nodes.node_qp` (compiled, or loaded from numba's cache
+    where a child process compiled it, :func:`compile_search`), the argument ``node_qp`` of
+    :func:`search` (numba's own entry point, the one its compiled callers call)."""
+    await_aside(SOLVER_ASIDE[0])
+    _pin_solver(*_examples())
+    cres = nodes.node_qp.overloads[NODE_QP_SIGNATURE.args]
+    return cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -119,7 +173,7 @@ def _code(prefix, N, nm):
 
 
 @njit(cache=True)
-def search(theta, seeds, limits, F, I, L):
+def search(theta, seeds, limits, F, I, L, node_qp):
     """The best-first search at ``theta`` (see :func:`hybridmpc.methods.bnb.solve_bnb`).
 
     ``seeds`` (s, N) int64: incumbent sequences (0-based) solved first; ``limits`` a
@@ -130,7 +184,8 @@ def search(theta, seeds, limits, F, I, L):
     stopped) -- under a time limit alone only once :data:`GUESS_SHARE` of it has passed;
     ``(F, I, L)`` the problem's tables packed (:meth:`.tables.Tables.packed`; read as the
     :class:`.tables.SearchTables` of :func:`unpack_tables`). Every argument's type is the same for
-    every problem, so one compilation serves them all.
+    every problem, so one compilation serves them all; ``node_qp`` the address of the compiled
+    :func:`.nodes.node_qp` (:func:`node_qp_address`).
 
     Returns ``(code, best_sequence, best_w, best_value, stats)``: ``code`` OPTIMAL, USER_LIMIT,
     INFEASIBLE (no feasible sequence) or SOLVER_ERROR (:mod:`hybridmpc.status`); ``best_w`` the
@@ -149,6 +204,7 @@ def search(theta, seeds, limits, F, I, L):
     max_nodes, time_limit, guess_after = limits.max_nodes, limits.time_limit, limits.guess_after
     prune_tol, clock_id, slot_bytes = limits.prune_tol, limits.clock_id, limits.slot_bytes
     T = unpack_tables(F, I, L)
+    node_qp = _node_qp_at(node_qp)
     N, nm, H, Kf, Yhat, Rt, Fx, Xt, allowed = T.N, T.nm, T.H, T.Kf, T.Yhat, T.Rt, T.Fx, T.Xt, T.allowed
     n = H.shape[0]
     nt1 = theta.shape[0] + 1
@@ -442,93 +498,74 @@ def cache_dir() -> str:
         return os.environ.get("NUMBA_CACHE_DIR") or "numba's cache"
 
 
-#: The search's callees outside the QP solver (:func:`compile_tree_part`), compiled in a child
-#: process while this one compiles the solver's (:func:`hybridmpc._compile.compile_aside`).
-TREE_ASIDE = ("bnb tree helpers", "from hybridmpc.methods.bnb import kernel; kernel.compile_tree_part()")
+#: The node QP and the QP solver under it (:func:`compile_solver_part`), compiled in a child
+#: process while this one compiles the search (:func:`hybridmpc._compile.compile_aside`).
+SOLVER_ASIDE = ("bnb node QPs", "from hybridmpc.methods.bnb import kernel; kernel.compile_solver_part()")
 
 
 def compile_search(tables=None, on_compile=None, aside: tuple[str, str] | None = None) -> None:
-    """Compile :func:`search` (or load it from numba's on-disk cache) for the types of its
-    arguments, the same for every problem; then call ``tables`` (a function, optional: e.g. the
-    problem's tables, whose factorization compiles too) under the same notice.
+    """Compile :func:`search` and the node QP it calls (or load them from numba's on-disk cache)
+    for the types of their arguments, the same for every problem; then call ``tables`` (a
+    function, optional: e.g. the problem's tables, whose factorization compiles too) under the
+    same notice.
 
     ``on_compile()`` is called once, before anything is actually compiled (default: the notice
     of :func:`hybridmpc._compile.announce`, once per process, quoting :data:`COMPILE_SECONDS`).
 
-    The work goes to both cores: numba compiles in one thread per process, so a child process
-    compiles the search's callees outside the QP solver (:data:`TREE_ASIDE`) while this one
-    compiles the solver's, and ``aside = (part, statement)``, if given, starts another part in a
-    child once the search itself compiles ('bnb' passes its control step's;
-    :func:`hybridmpc._compile.compile_aside`).
+    The work goes to both cores: numba compiles in one thread per process, and the search calls
+    the node QP through its address (:func:`node_qp_address`), so a child process compiles the
+    node QP and the QP solver under it (:data:`SOLVER_ASIDE`) while this one compiles the search;
+    ``aside = (part, statement)``, if given, starts another part in a child too ('bnb' passes its
+    control step's; :func:`hybridmpc._compile.compile_aside`).
 
-    Calling :func:`search` cold would compile its callees several times: numba types a call as
+    Calling the node QP cold would compile its callees several times: numba types a call as
     soon as the argument types are known, and an argument first seen as a literal (``0``, ``-1``)
     compiles a specialization of its own before the loop-carried ``int64`` one (measured: 29
-    functions compiled, 35-40 s on 2 shared cores). Here the callees are compiled first, each
-    for the one signature the search uses, with further compilation disabled. The pinned
+    functions compiled, 35-40 s on 2 shared cores). So each callee is compiled first, for the
+    one signature the search uses, with further compilation disabled (:func:`_pin`). The pinned
     callees are private to the search (the active-set helpers take only the solver's own work
     arrays), so no other caller is restricted.
     """
     def first_compilation():
-        compile_aside(*TREE_ASIDE)
+        compile_aside(*SOLVER_ASIDE)
+        if aside is not None:
+            compile_aside(*aside)
         if on_compile is None:
             announce(COMPILING, COMPILE_SECONDS, cache_dir, "hybridmpc.methods.bnb")
         else:
             on_compile()
 
     with watch_compilation(first_compilation):
-        _compile_search(aside)
+        _compile_search()
         if tables is not None:
             tables()
+
+
+def _compile_search() -> None:
+    sig = search_signature()
+    if sig not in _SEARCH.overloads:
+        _pin_tree(*_examples())
+        _SEARCH.compile(sig)
+    node_qp_address()
 
 
 def search_signature() -> tuple:
     """The numba types of :func:`search`'s arguments (every problem's)."""
     example = (np.zeros(1), np.zeros((0, 1), dtype=np.int64), rules.limits(None, None, CLOCK_ID, SLOT_BYTES),
-               np.zeros(1), np.zeros(1, dtype=np.int64), np.zeros((1, 5), dtype=np.int64))
+               np.zeros(1), np.zeros(1, dtype=np.int64), np.zeros((1, 5), dtype=np.int64), 0)
     return tuple(typeof(a) for a in example)
 
 
-def _examples():
-    """Example arguments of the search's callees: ``(T, ws, qp, at, slots)`` with one variable and
-    one row (their types are those of every problem; nothing is run on them)."""
-    T = example_tables()
-    ws = activeset.workspace.py_func(1, 1)
-    qp = activeset.QP(T.H, T.J0, np.zeros(1), T.Cs, np.zeros(1), np.zeros(1))
-    at = StateData(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1), 1.0, np.zeros((1, 1)))
-    return T, ws, qp, at, nodes.slot_arrays.py_func(1, 1)
+def compile_solver_part() -> None:
+    """Compile the node QP and the QP solver under it (:data:`SOLVER_ASIDE`: run in a child process)."""
+    _pin_solver(*_examples())
 
 
-def compile_tree_part() -> None:
-    """Compile the search's callees outside the QP solver (:func:`_pin_tree`) and the tables'
-    factorization (:data:`TREE_ASIDE`: run in a child process)."""
-    activeset.factor(np.eye(1))
-    activeset.sparse_rows(np.zeros((1, 1)))
-    activeset.workspace(1, 1)
-    _pin_tree(*_examples())
-
-
-def _pin_tree(T, ws, qp, at, slots) -> None:
-    """Pin the search's callees outside the QP solver (the realizability test, the children's
-    bounds, the slots of node QPs) for the types the search passes (compiled, or loaded from the
-    cache that :func:`compile_tree_part` wrote)."""
-    w, I1 = np.zeros(1), np.zeros(1, dtype=np.int64)
-    _pin(match, w, 0, at, T, I1, w, w)
-    _pin(child_bounds, 0, 1.0, w, at, T, w)
-    _pin(nodes.slot_arrays, 0, 0)
-    _pin(nodes.grow_slots, slots, 0, 0)
-    _pin(nodes.save, slots, 0, ws, w, 0, 0, 0, 1.0)
-    _pin(_grown, np.zeros((1, 1), dtype=np.int64), 0, 0)
-
-
-def _compile_search(aside) -> None:
-    sig = search_signature()
-    if sig in _SEARCH.overloads:
-        return
-    # The callees, bottom up, each for the arguments the search passes, given as arrays of the
-    # kinds it allocates (a literal 0 or -1 for an int argument compiled a specialization of its
-    # own at each call site: 115 functions, 27-32 s, before these pins).
-    T, ws, qp, at, slots = _examples()
+def _pin_solver(T, ws, qp, at, slots) -> None:
+    """Pin :func:`.nodes.node_qp` (:data:`NODE_QP_SIGNATURE`) and the QP solver's functions under
+    it, bottom up, each for the arguments it is passed, given as arrays of the kinds the search
+    allocates (a literal 0 or -1 for an int argument compiled a specialization of its own at each
+    call site: 115 functions, 27-32 s, before these pins)."""
     I1, B1 = np.zeros(2, dtype=np.int64), np.zeros(1, dtype=np.bool_)
     w, rows = np.zeros(1), np.zeros(1, dtype=np.int64)
     _pin(gisteps._project, ws.JT, T.Cs, 0, 1.0, 0, ws.R, ws.dv, ws.z, ws.r)
@@ -542,14 +579,22 @@ def _compile_search(aside) -> None:
     _pin(activeset._loop_and_finish, qp, rows, 0, B1, w, I1, ws, 0, 0, 0, 1.0, 1.0)
     _pin(activeset.solve_in, qp, rows, 0, B1, w, I1, 0, I1, ws, 1.0)
     _pin(activeset.resume, qp, rows, 0, 0, B1, w, I1, ws, 0, 0, 1.0, 1.0)
+    nodes.node_qp.disable_compile(False)
+    nodes.node_qp.compile(NODE_QP_SIGNATURE)
+    nodes.node_qp.disable_compile()
+
+
+def _pin_tree(T, ws, qp, at, slots) -> None:
+    """Pin the search's callees outside the QP solver (the realizability test, the children's
+    bounds, the slots of node QPs) for the types the search passes."""
+    w, I1 = np.zeros(1), np.zeros(1, dtype=np.int64)
+    _pin(match, w, 0, at, T, I1, w, w)
+    _pin(child_bounds, 0, 1.0, w, at, T, w)
+    _pin(nodes.slot_arrays, 0, 0)
+    _pin(nodes.grow_slots, slots, 0, 0)
+    _pin(nodes.save, slots, 0, ws, w, 0, 0, 0, 1.0)
     _pin(nodes.release, slots[5], 0, I1, 0)
-    work = (np.zeros(1, np.int64), rows, B1, w, I1)
-    _pin(nodes.node_qp, I1, 0, 0, T, at, work, I1, 0, ws, slots, 1.0)
-    await_aside(TREE_ASIDE[0])
-    _pin_tree(T, ws, qp, at, slots)  # (loaded from the cache the child wrote)
-    if aside is not None:
-        compile_aside(*aside)
-    _SEARCH.compile(sig)
+    _pin(_grown, np.zeros((1, 1), dtype=np.int64), 0, 0)
 
 
 # numba does not see a change in another file that this directory's compiled functions call

@@ -362,7 +362,7 @@ def _search_compiled(tree: ProblemCache, theta: np.ndarray, seeds: list, max_nod
     if not tree.compiled:  # once per problem: compiled (or loaded) for its tables' types
         kernel.compile_search(lambda: tree.packed_tables, aside=STEP_ASIDE)  # announced once per process
         tree.compiled = True
-    code, seq, w, value, stats = kernel.search(theta, seed_arr, limits, *tree.packed_tables)
+    code, seq, w, value, stats = kernel.search(theta, seed_arr, limits, *tree.packed_tables, kernel.node_qp_address())
     nodes, n_qp, child_pruned, root, first_ub, iterations, deferred, proven = stats.tolist()
     root = None if root != root else root
     sequence = inputs = None
