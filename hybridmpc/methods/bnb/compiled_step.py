@@ -46,8 +46,8 @@ from ...problem import HorizonProblem, Solution
 from ...status import NAMES, OPTIMAL, USER_LIMIT
 from ...systems import REGION_TOL, BacklashSystem
 from . import rules
-from .kernel import _SEARCH, cache_dir  # (_SEARCH, the search itself: tests may wrap kernel.search)
-from .method import STEP_ASIDE, shift_modes
+from .kernel import _SEARCH, ASIDE_PART, cache_dir  # (_SEARCH, the search itself: tests may wrap kernel.search)
+from .method import shift_modes
 from .packing import example, pack, positions
 from .readers import scalar, view1, view2, view3
 from .rules import COST_TOL  # (re-exported)
@@ -298,7 +298,7 @@ def compile_step(on_compile=None) -> None:
     """Compile the step's parts (:func:`check_plan`, :func:`verify`, :func:`begin`, :func:`finish`)
     for their one signature each (:func:`step_signatures`), or load them from numba's disk cache;
     ``on_compile()`` runs before a compilation (default: the step's notice, once per process)."""
-    await_aside(STEP_ASIDE[0])  # (the first search's compilation may have started it)
+    await_aside(ASIDE_PART)  # (the first search's compilation may have started it)
     todo = [(fn, sig) for fn, sig in step_signatures() if sig not in fn.overloads]
     if not todo:
         return

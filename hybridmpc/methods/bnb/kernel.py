@@ -112,7 +112,7 @@ def node_qp_address() -> int:
     """The address of the compiled :func:`.nodes.node_qp` (compiled, or loaded from numba's cache
     where a child process compiled it, :func:`compile_search`), the argument ``node_qp`` of
     :func:`search` (numba's own entry point, the one its compiled callers call)."""
-    await_aside(SOLVER_ASIDE[0])
+    await_aside(ASIDE_PART)
     _pin_solver(*_examples())
     cres = nodes.node_qp.overloads[NODE_QP_SIGNATURE.args]
     return cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name)
@@ -498,12 +498,13 @@ def cache_dir() -> str:
         return os.environ.get("NUMBA_CACHE_DIR") or "numba's cache"
 
 
-#: The node QP and the QP solver under it (:func:`compile_solver_part`), compiled in a child
-#: process while this one compiles the search (:func:`hybridmpc._compile.compile_aside`).
-SOLVER_ASIDE = ("bnb node QPs", "from hybridmpc.methods.bnb import kernel; kernel.compile_solver_part()")
+#: The child process that compiles the node QP and the QP solver under it (:func:`compile_solver_part`)
+#: while this one compiles the search (:func:`hybridmpc._compile.compile_aside`), and its statement.
+ASIDE_PART = "bnb node QPs"
+SOLVER_COMPILATION = "from hybridmpc.methods.bnb import kernel; kernel.compile_solver_part()"
 
 
-def compile_search(tables=None, on_compile=None, aside: tuple[str, str] | None = None) -> None:
+def compile_search(tables=None, on_compile=None, also: str | None = None) -> None:
     """Compile :func:`search` and the node QP it calls (or load them from numba's on-disk cache)
     for the types of their arguments, the same for every problem; then call ``tables`` (a
     function, optional: e.g. the problem's tables, whose factorization compiles too) under the
@@ -514,9 +515,9 @@ def compile_search(tables=None, on_compile=None, aside: tuple[str, str] | None =
 
     The work goes to both cores: numba compiles in one thread per process, and the search calls
     the node QP through its address (:func:`node_qp_address`), so a child process compiles the
-    node QP and the QP solver under it (:data:`SOLVER_ASIDE`) while this one compiles the search;
-    ``aside = (part, statement)``, if given, starts another part in a child too ('bnb' passes its
-    control step's; :func:`hybridmpc._compile.compile_aside`).
+    node QP and the QP solver under it (:data:`SOLVER_COMPILATION`) while this one compiles the
+    search, then runs the statement ``also`` if given ('bnb' passes its control step's
+    compilation): about as much work as this process has (:func:`hybridmpc._compile.compile_aside`).
 
     Calling the node QP cold would compile its callees several times: numba types a call as
     soon as the argument types are known, and an argument first seen as a literal (``0``, ``-1``)
@@ -527,9 +528,7 @@ def compile_search(tables=None, on_compile=None, aside: tuple[str, str] | None =
     arrays), so no other caller is restricted.
     """
     def first_compilation():
-        compile_aside(*SOLVER_ASIDE)
-        if aside is not None:
-            compile_aside(*aside)
+        compile_aside(ASIDE_PART, SOLVER_COMPILATION + (f"; {also}" if also else ""))
         if on_compile is None:
             announce(COMPILING, COMPILE_SECONDS, cache_dir, "hybridmpc.methods.bnb")
         else:
@@ -557,7 +556,7 @@ def search_signature() -> tuple:
 
 
 def compile_solver_part() -> None:
-    """Compile the node QP and the QP solver under it (:data:`SOLVER_ASIDE`: run in a child process)."""
+    """Compile the node QP and the QP solver under it (:data:`SOLVER_COMPILATION`: run in a child process)."""
     _pin_solver(*_examples())
 
 
