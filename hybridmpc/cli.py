@@ -37,11 +37,9 @@ def _run_reproduce(args, argv) -> int:
 
 
 #: Seconds of ``hybridmpc prepare`` from an empty numba cache on the 2-core development machine when
-#: it is idle: the sum of its parts' constants (search 29 + control step 15 + SVD 15 s; the Python
-#: engine's 3 s part went with the engine). Measured before that (commit 75ac41b; ``docs/bnb.md``,
-#: "Compilation"): 55.6-60.0 s of CPU, 94.9-142.8 s wall at load 3.2-6.4 (the machine is shared);
-#: 1.6-1.9 s of CPU on a warm cache.
-PREPARE_SECONDS = 59
+#: it is idle: the sum of its parts' constants (the search with its control step 21 + SVD 15 s; the
+#: control step itself is then loaded from what the search's child process compiled).
+PREPARE_SECONDS = 36
 
 
 def _prepare_parser(sub) -> None:

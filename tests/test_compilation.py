@@ -161,7 +161,8 @@ def test_from_an_empty_cache_each_compilation_is_announced_once(tmp_path):
         assert all(where.startswith(str(tmp_path / "cache")) for _, _, where in notices), notices
         return res.stdout, [(part, int(seconds)) for part, seconds, _ in notices]
 
-    session = [(part, seconds) for part, seconds, _ in PARTS]
+    # (the control step compiles in the search's child process: loaded here, without a notice)
+    session = [(part, seconds) for part, seconds, _ in PARTS if part != compiled_step.COMPILING]
     out, notices = run("-c", SESSION)
     assert out.strip() == "done" and notices == session
     out, notices = run("-m", "hybridmpc.cli", "prepare")
@@ -201,7 +202,7 @@ def test_first_compilation_notice_text(caplog, monkeypatch):
         for _ in range(2):  # the second call is silent
             _compile.announce(kernel.COMPILING, kernel.COMPILE_SECONDS, kernel.cache_dir, "hybridmpc.methods.bnb")
     (record,) = caplog.records
-    assert re.fullmatch(r"hybridmpc: compiling the branch and bound's search \(about \d+ s on 2 idle cores, once; "
+    assert re.fullmatch(r"hybridmpc: compiling the branch and bound's search and control step \(about \d+ s on 2 idle cores, once; "
                         r"cached in .+; `hybridmpc prepare` compiles every compiled method ahead\)",
                         record.getMessage())
 

@@ -55,14 +55,13 @@ from .rules import COST_TOL  # (re-exported)
 __all__ = ["CompiledStep", "begin", "finish", "verify", "check_plan", "plan_data", "compile_step", "step_signatures",
            "STEP_LAYOUT", "FIRST_PLAN", "COST_TOL", "COMPILE_SECONDS", "COMPILING"]
 
-#: Seconds the compilation of the step (:func:`step_signatures`) from an empty
-#: cache takes on the development machine, after the search's (:data:`.kernel.COMPILE_SECONDS`),
-#: quoted by its notice (:func:`hybridmpc._compile.compiling`): ``BnBSolver(examples.seron2005(5))`` after
-#: ``bnb.prepare`` of it in a process with a fresh ``NUMBA_CACHE_DIR`` took 15.5 s (wall; load
-#: 1.5-1.7), 15.4 s of CPU (issue 26; before it, commit 75ac41b: 12.6 s at load 0.9, 13.1 s of CPU;
-#: ``docs/bnb.md``, "Compilation"). Since issue 26 the first ``problem.solve(..., method='bnb')``
-#: compiles it (the front door takes this step), and the first ``BnBController`` nothing more.
-COMPILE_SECONDS = 15
+#: Seconds the compilation of the step's parts (:func:`step_signatures`) takes from an empty cache
+#: on the 2-core development machine when this process compiles them (the first compiled solve
+#: leaves them to the child process that compiles the node QPs, :func:`.kernel.compile_search`, and
+#: :func:`compile_step` then loads them): ``python -c "from hybridmpc.methods.bnb.compiled_step
+#: import compile_step; compile_step()"`` with a fresh ``NUMBA_CACHE_DIR`` took 6.7-6.8 s (wall and
+#: CPU, idle; ``docs/bnb.md``, "Compilation"), quoted by its notice (:func:`hybridmpc._compile.compiling`).
+COMPILE_SECONDS = 7
 #: The part the notice names.
 COMPILING = "the branch and bound's compiled control step"
 

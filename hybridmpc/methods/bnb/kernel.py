@@ -467,16 +467,16 @@ def search(theta, seeds, limits, F, I, L, node_qp):
 # ----------------------------------------------------------------------------------------------
 #: The compiled search itself (tests replace the module attribute ``search`` with wrappers).
 _SEARCH = search
-#: Seconds the compilation of :func:`search` from an empty cache takes on the development machine
-#: (2 shared cores; see :func:`compile_search`), quoted by the first-compilation notice
-#: (:func:`hybridmpc._compile.compiling`): ``bnb.prepare(examples.seron2005(5))`` in a process with a fresh
-#: ``NUMBA_CACHE_DIR`` took 29.1 s (wall; load 1.5-1.7), 29.0 s of CPU (issue 26; before it, on
-#: commit 75ac41b, 24.9 s at load 0.5-0.9 and 27.9-28.5 s of CPU under load 3.7-4.9; ``docs/bnb.md``,
-#: "Compilation"). The first ``problem.solve(..., method='bnb')`` compiles the control step after
-#: it (:data:`.compiled_step.COMPILE_SECONDS`: the front door takes that step).
-COMPILE_SECONDS = 29
+#: Seconds the first compiled solve takes from an empty cache on the 2-core development machine,
+#: idle (:func:`compile_search`: the search here, the node QPs and then the control step in a child
+#: process), quoted by the first-compilation notice (:func:`hybridmpc._compile.announce`): the first
+#: ``examples.seron2005(5).solve(SERON2005_X0, SERON2005_U_PREV, method='bnb')`` plus the first
+#: ``BnBController`` call took 19.7-21.4 s of wall time in 6 runs with a fresh ``NUMBA_CACHE_DIR``
+#: (issue 26; 44-48 s before the node QP was called through its address, 50.6 s mean before
+#: issue 26's named structures; ``docs/bnb.md``, "Compilation").
+COMPILE_SECONDS = 21
 #: The part the notice names.
-COMPILING = "the branch and bound's search"
+COMPILING = "the branch and bound's search and control step"
 
 
 def _pin(fn, *example) -> None:
