@@ -25,7 +25,7 @@ from pathlib import Path
 
 from numba.core import event
 
-__all__ = ["watch_compilation", "compiling", "announce", "compile_aside", "await_aside", "FASTMATH",
+__all__ = ["watch_compilation", "compiling", "announce", "compile_aside", "await_aside", "ASIDE_TIMEOUT", "FASTMATH",
            "purge_stale_cache", "STAMP_NAME"]
 
 #: The file beside numba's cache files that records which sources they were compiled from.

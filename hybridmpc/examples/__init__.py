@@ -18,8 +18,8 @@ from ..errors import ModelError
 from ..problem import HorizonProblem
 from ..systems import Backlash, BacklashSystem, LinearPlant, PWAMode, PWASystem
 from ..terminal import riccati
-from .contact import (BALL_AND_PADDLE, CEILING_FRICTION, FLIP_HORIZON, FLIP_X0, ball_and_paddle,
-                      ball_and_paddle_flip)
+from . import contact
+from .contact import BALL_AND_PADDLE, CEILING_FRICTION, FLIP_HORIZON, ball_and_paddle, ball_and_paddle_flip
 
 __all__ = ["seron2005", "seron2005_plant", "seron2005_backlash", "SERON2005_X0", "SERON2005_U_PREV",
            "two_mode_pwa", "saturated_input", "dead_zone", "bemporad_morari1999", "ball_and_paddle",
@@ -451,6 +451,9 @@ PROBLEMS: dict[str, Callable[..., HorizonProblem]] = {
 }
 
 
+#: The flip's initial state (the REP's table_3_data.py): the ball on the paddle at rest, turned by pi
+#: (:data:`hybridmpc.examples.contact.FLIP_X0`).
+FLIP_X0 = contact.FLIP_X0
 #: Fixed-state benchmarks (name -> (factory, initial state)), outside the sampled set; found by :func:`problem`.
 BENCHMARKS: dict[str, tuple[Callable[..., HorizonProblem], np.ndarray]] = {
     "ball_and_paddle_flip": (ball_and_paddle_flip, FLIP_X0),

@@ -7,18 +7,22 @@ trajectory closes it; a leaf is the QP (16)-(17) of its sequence. Modules, one j
 
 * :mod:`.method` -- :func:`solve_bnb`, :func:`prepare`: options, incumbents, the per-problem
   per-problem cache, re-simulation checks;
-* :mod:`.tables` -- the lifted tables of a problem, packed for the compiled search;
-* :mod:`.kernel` -- the tree logic (node rows, child bounds, realizability) and the compiled
-  search, in numba;
+* :mod:`.tables` -- the lifted tables of a problem, packed for the compiled search
+  (:mod:`.packing`: named constants as three arrays; :mod:`.readers`: their compiled readers);
+* :mod:`.tree`, :mod:`.nodes` -- the tree logic (node rows, child bounds, realizability) and the
+  node QPs, in numba;
+* :mod:`.kernel` -- the compiled best-first search and its compilation (on two cores);
+* :mod:`.rules` -- the rules the search, the control step and the front door share;
 * :mod:`.leaves` -- the QP of one mode prefix by DAQP: the answer's leaf re-solved as the caller
   asks (``leaves='condensed'``, a regularised Hessian), and the tests' oracle of the node QPs;
-* :mod:`.activeset` -- the Goldfarb–Idnani QP solver of the compiled engine, in numba;
-* :mod:`.compiled_step` -- the compiled control step (state in, checked answer out, one compiled call);
+* :mod:`.compiled_step` -- the compiled control step (state in, checked answer out: the search
+  between two compiled halves); the node QPs' Goldfarb–Idnani solver is
+  :mod:`hybridmpc.backends.activeset`;
 * :mod:`.solver` -- :class:`BnBSolver`, the persistent solver of one problem (the compiled step,
   the full path where it does not apply).
 
-Importing this package loads no numba: :mod:`.kernel`, :mod:`.activeset`, :mod:`.leaves` and
-:mod:`.compiled_step` are imported by the first solve that needs them.
+Importing this package loads no numba: :mod:`.kernel`, :mod:`.leaves` and :mod:`.compiled_step`
+are imported by the first solve that needs them.
 """
 
 from ...relaxation import StageRelaxation, stage_relaxation

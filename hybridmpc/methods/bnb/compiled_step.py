@@ -34,6 +34,7 @@ the same; only the Python around it is gone.
 
 from __future__ import annotations
 
+import math
 import time
 from collections import namedtuple
 
@@ -134,10 +135,20 @@ def check_plan(x0, U, u_prev, plan, states):
                 acc += B[mode, r, q] * U[j, q]
             states[j + 1, r] = acc
     # the cost (13): x'Wx over the stacked states, plus u_j'R u_j
+    # (loops: a matrix product compiles numba's BLAS binding, about 0.7 s of a first use)
     flat = states.ravel()
-    cost = flat @ (W @ flat)
+    cost = 0.0
+    for a in range(flat.shape[0]):
+        acc = 0.0
+        for b in range(flat.shape[0]):
+            acc += W[a, b] * flat[b]
+        cost += flat[a] * acc
     for j in range(N):
-        cost += U[j] @ (Rm @ U[j])
+        for a in range(nu):
+            acc = 0.0
+            for b in range(nu):
+                acc += Rm[a, b] * U[j, b]
+            cost += U[j, a] * acc
     viol = 0.0
     for j in range(N):
         for i in range(nu):
@@ -206,7 +217,7 @@ def begin(x, u_prev, previous, warm, F, I, L):
         scale = max(data_scale, big)
         here = 1.0
         if scale != 0.0 and not 2.0 ** -6 <= scale <= 2.0 ** 6:
-            here = 2.0 ** np.round(np.log2(scale))
+            here = 2.0 ** round(math.log2(scale))  # (HorizonProblem.unit_for's rule)
         if here != unit:
             return False, theta, no_seeds  # another unit
     if not warm:

@@ -4,7 +4,7 @@ numba unboxes each argument of a compiled function from Python: a named tuple of
 costs about 8 us a call, three arrays 0.6 us. So the search's tables (:data:`.tables.TABLE_LAYOUT`)
 and the control step's constants (:data:`.compiled_step.STEP_LAYOUT`) travel as ``(F, I, L)``
 (:func:`pack`): the floats, the integers and booleans, and a row per entry locating it. The
-compiled readers (:func:`.kernel.view`) cut views by an entry's position, which
+compiled readers (:mod:`.readers`) cut views by an entry's position, which
 :func:`positions` names. Plain Python (no numba).
 """
 
