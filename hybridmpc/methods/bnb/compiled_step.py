@@ -49,7 +49,7 @@ from ...systems import REGION_TOL, BacklashSystem
 from . import rules
 from .kernel import _SEARCH, ASIDE_PART, cache_dir  # (_SEARCH, the search itself: tests may wrap kernel.search)
 from .method import shift_modes
-from .packing import example, pack, positions
+from .packing import pack, positions
 from .readers import scalar, view1, view2, view3
 from .rules import COST_TOL  # (re-exported)
 
@@ -60,7 +60,7 @@ __all__ = ["CompiledStep", "begin", "finish", "verify", "check_plan", "plan_data
 #: on the 2-core development machine when this process compiles them (the first compiled solve
 #: leaves them to the child process that compiles the node QPs, :func:`.kernel.compile_search`, and
 #: :func:`compile_step` then loads them): ``python -c "from hybridmpc.methods.bnb.compiled_step
-#: import compile_step; compile_step()"`` with a fresh ``NUMBA_CACHE_DIR`` took 6.7-6.8 s (wall and
+#: import compile_step; compile_step()"`` with a fresh ``NUMBA_CACHE_DIR`` took 6.5 s (wall and
 #: CPU, idle; ``docs/bnb.md``, "Compilation"), quoted by its notice (:func:`hybridmpc._compile.compiling`).
 COMPILE_SECONDS = 7
 #: The part the notice names.
@@ -77,7 +77,7 @@ PlanData = namedtuple("PlanData", ("backlash", "Ap", "Bp", "A", "B", "c", "reg_p
                                    "u_lo", "u_hi", "x_lo", "x_hi", "T"))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def check_plan(x0, U, u_prev, plan, states):
     """Re-simulate the inputs ``U`` (N, nu) from ``x0`` through the true system and evaluate them.
 
@@ -237,15 +237,16 @@ def begin(x, u_prev, previous, warm, F, I, L):
 
 
 @njit(cache=True)
-def finish(x, u_prev, seq, w, value, F, I, L):
+def finish(x, u_prev, seq, w, value, check, F, I, L):
     """The search's best leaf ``seq`` (0-based), its lifted minimizer ``w`` and QP ``value`` (working
     unit) as an answer: ``(ok, modes, U, states, cost, violation)``, ``modes`` 1-based, ``U`` the
     inputs stage by stage (flat) in the caller's units, checked by :func:`verify`. With ``resolve``
     (a regularised lifted Hessian) they are returned unchecked (``cost`` the lifted QP value,
-    ``states`` not written): the caller re-solves the leaf of ``modes`` and checks its inputs with
-    :func:`verify`.
+    ``states`` not written) unless ``check``: the caller re-solves the leaf of ``modes`` and checks
+    its inputs by a second call, with ``check``. (:func:`verify` and :func:`check_plan` are inlined
+    here: one compiled function, compiled once.)
     """
-    unit, resolve = scalar(F, L, K.unit), scalar(I, L, K.resolve) != 0
+    unit, resolve = scalar(F, L, K.unit), scalar(I, L, K.resolve) != 0 and not check
     N, nx, nu = seq.shape[0], x.shape[0], u_prev.shape[0]
     modes = np.empty(N, dtype=np.int64)
     for j in range(N):
@@ -264,7 +265,7 @@ def finish(x, u_prev, seq, w, value, F, I, L):
 _cost_differs = njit(cache=True, inline="always")(rules.cost_differs)
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, inline="always")
 def verify(x, u_prev, U, value, states, F, I, L):
     """Re-simulate the inputs ``U`` (N, nu) from ``(x, u_prev)`` with :func:`check_plan` (the states
     into ``states``) and check them as :func:`hybridmpc.methods.bnb.solve_bnb` does: a point in
@@ -294,19 +295,17 @@ def verify(x, u_prev, U, value, states, F, I, L):
 def step_signatures() -> tuple:
     """``(function, signature)`` of each compiled part of the step, in the order they compile
     (callees first): the same for every problem (the constants are packed, :data:`STEP_LAYOUT`)."""
-    f1, f2 = typeof(np.zeros(1)), typeof(np.zeros((1, 1)))
+    f1 = typeof(np.zeros(1))
     i1, i2 = typeof(np.zeros(1, dtype=np.int64)), typeof(np.zeros((1, 1), dtype=np.int64))
-    plan = typeof(PlanData(**example(STEP_LAYOUT[FIRST_PLAN:])))
     packed = (f1, i1, i2)
-    return ((check_plan, (f1, f2, f1, plan, f2)),                  # (x0, U, u_prev, plan, states)
-            (verify, (f1, f1, f2, typeof(0.0), f2, *packed)),      # (x, u_prev, U, value, states, F, I, L)
-            (begin, (f1, f1, i1, typeof(True), *packed)),          # (x, u_prev, previous, warm, F, I, L)
-            (finish, (f1, f1, i1, f1, typeof(0.0), *packed)))      # (x, u_prev, seq, w, value, F, I, L)
+    return ((begin, (f1, f1, i1, typeof(True), *packed)),                # (x, u_prev, previous, warm, F, I, L)
+            (finish, (f1, f1, i1, f1, typeof(0.0), typeof(True), *packed)))  # (x, u_prev, seq, w, value, check, ...)
 
 
 def compile_step(on_compile=None) -> None:
-    """Compile the step's parts (:func:`check_plan`, :func:`verify`, :func:`begin`, :func:`finish`)
-    for their one signature each (:func:`step_signatures`), or load them from numba's disk cache;
+    """Compile the step's parts (:func:`begin`, :func:`finish` with :func:`verify` and
+    :func:`check_plan` inlined) for their one signature each (:func:`step_signatures`), or load
+    them from numba's disk cache;
     ``on_compile()`` runs before a compilation (default: the step's notice, once per process)."""
     await_aside(ASIDE_PART)  # (the first search's compilation may have started it)
     todo = [(fn, sig) for fn, sig in step_signatures() if sig not in fn.overloads]
@@ -364,7 +363,7 @@ class CompiledStep:
     -----
     With a regularised lifted Hessian (``docs/bnb.md``) the compiled search ranks the leaves by
     their lifted QPs and the winning leaf is re-solved as its condensed QP (16)-(17) by DAQP, as
-    the full path does, before :func:`verify` re-simulates its inputs.
+    the full path does, before :func:`finish` re-simulates its inputs.
     """
 
     def __init__(self, problem: HorizonProblem, time_limit: float | None = None) -> None:
@@ -454,7 +453,7 @@ class CompiledStep:
             raise SolverError(f"bnb: no feasible mode sequence found within time_limit = {self.time_limit:g} s")
         if (code != OPTIMAL and code != USER_LIMIT) or not value < np.inf:
             return None
-        ok, modes, U, states, cost, viol = finish(x, u, seq, w, value, *self._packed)
+        ok, modes, U, states, cost, viol = finish(x, u, seq, w, value, False, *self._packed)
         if not ok:
             return None
         nodes, n_qp, child_pruned, root, first_ub, iterations, deferred, proven = stats.tolist()
@@ -477,7 +476,7 @@ class CompiledStep:
                    "path": "compiled step", "gap": rules.proven_gap(value, proven)})
 
     def _resolved(self, x: np.ndarray, u: np.ndarray, modes: np.ndarray) -> tuple | None:
-        """The leaf of ``modes`` (1-based) re-solved as its condensed QP and checked by :func:`verify`:
+        """The leaf of ``modes`` (1-based) re-solved as its condensed QP and checked (:func:`finish`):
         ``(U, states, cost, violation, qp_value, solver)``, or None (the full path decides)."""
         unit = self._unit
         # theta = [u_{-1}; x_0] in the working unit
@@ -485,9 +484,9 @@ class CompiledStep:
         if res is None:
             return None
         value, inputs, backend = float(res[0]), res[1], res[2]
-        U = np.ascontiguousarray(np.reshape(inputs, (self.N, self.nu)) * unit)
-        states = np.empty((self.N + 1, self.nx))
-        ok, cost, viol = verify(x, u, U, value, states, *self._packed)
+        # (finish scales w by the unit, a power of 2: exact)
+        ok, _, U, states, cost, viol = finish(x, u, modes - 1, np.ascontiguousarray(inputs, dtype=float).reshape(-1),
+                                             value, True, *self._packed)
         if not ok:
             return None
         return U.reshape(-1), states, cost, viol, value, f"{self._solver}+{backend}"

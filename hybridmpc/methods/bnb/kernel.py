@@ -471,7 +471,7 @@ _SEARCH = search
 #: idle (:func:`compile_search`: the search here, the node QPs and then the control step in a child
 #: process), quoted by the first-compilation notice (:func:`hybridmpc._compile.announce`): the first
 #: ``examples.seron2005(5).solve(SERON2005_X0, SERON2005_U_PREV, method='bnb')`` plus the first
-#: ``BnBController`` call took 19.7-21.4 s of wall time in 6 runs with a fresh ``NUMBA_CACHE_DIR``
+#: ``BnBController`` call took 19.3-24.8 s of wall time in 18 runs (median 20.6 s) with a fresh ``NUMBA_CACHE_DIR``
 #: (issue 26; 44-48 s before the node QP was called through its address, 50.6 s mean before
 #: issue 26's named structures; ``docs/bnb.md``, "Compilation").
 COMPILE_SECONDS = 21
