@@ -484,7 +484,7 @@ class CompiledStep:
         if res is None:
             return None
         value, inputs, backend = float(res[0]), res[1], res[2]
-        # (finish scales w by the unit, a power of 2: exact)
+        # (the inputs in the working unit, as the search's w: finish scales them to the caller's)
         ok, _, U, states, cost, viol = finish(x, u, modes - 1, np.ascontiguousarray(inputs, dtype=float).reshape(-1),
                                              value, True, *self._packed)
         if not ok:
