@@ -317,14 +317,21 @@ def mld_relaxation(problem: hm.HorizonProblem, formulation: str, modes, k: int, 
     relaxed = mld.relaxation
     delta = next(v for v in relaxed.variables() if v.name() == "delta")
     fixed = [delta[j, int(modes[j]) - 1] == 1 for j in range(k)]
-    prob = cp.Problem(relaxed.objective, relaxed.constraints + fixed)
+    return _clarabel_value(cp.Problem(relaxed.objective, relaxed.constraints + fixed), unit ** 2)
+
+
+def _clarabel_value(prob, scale: float = 1.0) -> tuple[float, str]:
+    """``prob`` solved by Clarabel: ``(value * scale, status)``, nan with the status (or the
+    solver's error) when it has no optimum."""
+    import cvxpy as cp
+
     try:
         prob.solve(solver="CLARABEL")
     except cp.error.SolverError as exc:
         return float("nan"), f"solver_error: {exc}"[:80]
     if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
         return float("nan"), prob.status
-    return float(prob.value) * unit ** 2, prob.status
+    return float(prob.value) * scale, prob.status
 
 
 def bnb_relaxation(problem: hm.HorizonProblem, modes, k: int, x0=None) -> tuple[float, str]:
@@ -344,8 +351,8 @@ def bnb_relaxation(problem: hm.HorizonProblem, modes, k: int, x0=None) -> tuple[
     cons = [x[0] == (ex.FLIP_X0 if x0 is None else np.asarray(x0, dtype=float))]
     every = tuple(range(sys_.n_modes))
     for j in range(N):
-        if j < k:  # an exact stage: its mode's dynamics and region (stage_relaxation's 'exact' record
-            mode = sys_.modes[int(modes[j]) - 1]  # has its Bv and c fields swapped: read the mode itself)
+        if j < k:  # an exact stage: its mode's dynamics and region
+            mode = sys_.modes[int(modes[j]) - 1]
             cons += [x[j + 1] == mode.A @ x[j] + mode.Bm @ u[j] + mode.c, mode.Ex @ x[j] + mode.Eum @ u[j] <= mode.e]
         else:
             rel = stage_relaxation(sys_, every)
@@ -356,14 +363,7 @@ def bnb_relaxation(problem: hm.HorizonProblem, modes, k: int, x0=None) -> tuple[
     cons.append(problem.terminal @ x[N] == 0)
     cost = sum(cp.quad_form(x[j], problem.Q) + cp.quad_form(u[j], problem.Rm) for j in range(N))
     cost = cost + cp.quad_form(x[N], problem.P)
-    prob = cp.Problem(cp.Minimize(cost), cons)
-    try:
-        prob.solve(solver="CLARABEL")
-    except cp.error.SolverError as exc:
-        return float("nan"), f"solver_error: {exc}"[:80]
-    if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-        return float("nan"), prob.status
-    return float(prob.value), prob.status
+    return _clarabel_value(cp.Problem(cp.Minimize(cost), cons))
 
 
 def run_source(out: Path, pympc: Path) -> None:
