@@ -255,3 +255,18 @@ def test_a_numba_cache_from_other_sources_is_purged(tmp_path):
     from hybridmpc.methods.bnb import kernel
 
     assert (Path(kernel.cache_dir()) / STAMP_NAME).exists()
+
+
+def test_a_part_compiled_aside_runs_in_a_child_that_may_fail(tmp_path):
+    """``compile_aside`` starts one child per part (a second start is refused while it runs or
+    until it is awaited); ``await_aside`` waits for it; a child that fails is only waited for."""
+    from hybridmpc import _compile
+
+    marker = tmp_path / "ran"
+    assert _compile.compile_aside("test part", f"open({str(marker)!r}, 'w').write('1')")
+    assert not _compile.compile_aside("test part", "pass")  # one child per part
+    _compile.await_aside("test part")
+    assert marker.read_text() == "1"
+    _compile.await_aside("test part")  # nothing to wait for: returns
+    assert _compile.compile_aside("failing part", "raise SystemExit(3)")
+    _compile.await_aside("failing part")  # no error: the caller compiles what the cache lacks
