@@ -139,7 +139,7 @@ class BnBController:
     every mode allowed at the last stage is tried. The incumbent only changes the work; the
     result is the exact optimum (the same as a cold solve). Each step runs through a persistent
     :class:`~hybridmpc.methods.bnb.BnBSolver`: the compiled control step (state checked, search
-    and re-simulation through the true system in one compiled call, validation done once at
+    and re-simulation through the true system in three compiled calls, validation done once at
     construction) wherever it applies, the full path (``problem.solve``) otherwise
     (``info['path']``).
 
