@@ -62,20 +62,24 @@ def seron2005(horizon: int = 5, *, restricted: bool = False, **overrides) -> Hor
     return problem.restricted() if restricted else problem
 
 
+def _rotating_modes(labels: tuple[str, str]) -> list[PWAMode]:
+    """The two modes of Bemporad & Morari's Example 4.1: ``x+ = 0.8 R(a) x + [0, 1]' u`` with
+    ``a = +pi/3`` when ``x1 >= 0`` and ``-pi/3`` when ``x1 <= 0``, named by ``labels``."""
+    def rot(a):
+        return 0.8 * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+
+    B = np.array([0.0, 1.0])
+    return [PWAMode(rot(np.pi / 3), B, np.zeros(2), [[-1.0, 0.0]], [0.0], [0.0], labels[0]),
+            PWAMode(rot(-np.pi / 3), B, np.zeros(2), [[1.0, 0.0]], [0.0], [0.0], labels[1])]
+
+
 def two_mode_pwa(horizon: int = 4, **overrides) -> HorizonProblem:
     """A two-mode PWA plant (Bemporad & Morari, Automatica 1999, Example 4.1, with |u| <= 1).
 
     ``x+ = 0.8 R(+-pi/3) x + [0, 1] u``: the rotation turns one way when ``x1 >= 0`` and the
     other way when ``x1 <= 0``. Q = I, R = 0.1, Delta = 1, no terminal weight (``P = 0``) or constraint.
     """
-    def rot(a):
-        return 0.8 * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-
-    B = np.array([0.0, 1.0])
-    modes = [
-        PWAMode(rot(np.pi / 3), B, np.zeros(2), [[-1.0, 0.0]], [0.0], [0.0], "x1 >= 0"),
-        PWAMode(rot(-np.pi / 3), B, np.zeros(2), [[1.0, 0.0]], [0.0], [0.0], "x1 <= 0"),
-    ]
+    modes = _rotating_modes(("x1 >= 0", "x1 <= 0"))
     args = dict(Q=np.eye(2), R=0.1, rate_limit=1.0, input_bounds=(-1.0, 1.0), P=0.0)
     args.update(overrides)
     return HorizonProblem(PWASystem(modes), horizon, **args)
@@ -191,14 +195,7 @@ def bemporad_morari1999(horizon: int = 4, **overrides) -> HorizonProblem:
     no terminal weight (``P = 0``) or constraint (that model has N = Inf). :func:`two_mode_pwa` is the same
     plant with R = 0.1, Delta = 1 and no state bounds.
     """
-    def rot(a):
-        return 0.8 * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-
-    B = np.array([0.0, 1.0])
-    modes = [
-        PWAMode(rot(np.pi / 3), B, np.zeros(2), [[-1.0, 0.0]], [0.0], [0.0], "x1 >= 0: a = +pi/3"),
-        PWAMode(rot(-np.pi / 3), B, np.zeros(2), [[1.0, 0.0]], [0.0], [0.0], "x1 <= 0: a = -pi/3"),
-    ]
+    modes = _rotating_modes(("x1 >= 0: a = +pi/3", "x1 <= 0: a = -pi/3"))
     args = dict(Q=np.eye(2), R=1.0, rate_limit=None, input_bounds=(-1.0, 1.0), state_bounds=(-10.0, 10.0),
                 P=0.0, terminal=None)
     args.update(overrides)
