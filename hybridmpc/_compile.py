@@ -20,13 +20,17 @@ import hashlib
 import logging
 import subprocess
 import sys
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from numba.core import event
+from numba import typeof, types as nbt
+from numba.core import cgutils, event
+from numba.extending import intrinsic
 
-__all__ = ["watch_compilation", "compiling", "announce", "compile_aside", "await_aside", "ASIDE_TIMEOUT", "FASTMATH",
-           "purge_stale_cache", "STAMP_NAME"]
+__all__ = ["watch_compilation", "compiling", "announce", "compile_aside", "await_aside", "aside_pending",
+           "ASIDE_TIMEOUT", "FASTMATH", "purge_stale_cache", "STAMP_NAME", "function_type", "function_at",
+           "entry_point"]
 
 #: The file beside numba's cache files that records which sources they were compiled from.
 STAMP_NAME = "hybridmpc-sources.sha256"
@@ -113,55 +117,122 @@ def compiling(what: str, seconds: float, where: Callable[[], str] | str, logger:
     return watch_compilation(lambda: announce(what, seconds, where, logger))
 
 
-#: Child processes compiling a part into numba's on-disk cache, by part (:func:`compile_aside`).
-_ASIDE: dict[str, subprocess.Popen] = {}
-#: Seconds :func:`await_aside` waits for a child before it compiles the part itself.
+#: The line a child process of :func:`compile_aside` prints when it has compiled a part.
+_DONE = "hybridmpc: compiled aside: "
+#: Seconds :func:`await_aside` waits for a part before the caller compiles it itself.
 ASIDE_TIMEOUT = 600.0
 
 
-def compile_aside(part: str, statement: str) -> bool:
-    """Start compiling ``part`` in a child process while this one compiles something else.
+class _Child:
+    """A child process compiling parts in order, and the parts it has reported done."""
+
+    def __init__(self, parts: Sequence[tuple[str, str]]) -> None:
+        code = "\n".join(f"exec({stmt!r})\nprint({_DONE + part!r}, flush=True)" for part, stmt in parts)
+        self.proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                     stderr=subprocess.DEVNULL, text=True)
+        self.done = {part: threading.Event() for part, _ in parts}
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            event_ = self.done.get(line.rstrip("\n").removeprefix(_DONE))
+            if event_ is not None and line.startswith(_DONE):
+                event_.set()
+        self.proc.wait()  # (ended: a part it did not report is the caller's to compile)
+        for event_ in self.done.values():
+            event_.set()
+
+
+#: The child processes of :func:`compile_aside`, by part.
+_ASIDE: dict[str, _Child] = {}
+
+
+def compile_aside(parts: Sequence[tuple[str, str]]) -> bool:
+    """Start compiling ``parts`` in a child process while this one compiles something else.
 
     numba compiles in one thread per process; two parts that do not call each other (the
-    branch and bound's search and its control step) compile on two cores at once when a child
-    process compiles one into numba's on-disk cache, shared through the environment
-    (``NUMBA_CACHE_DIR``), and this process then loads it (:func:`await_aside` first). A child
-    that fails costs nothing but its time: this process compiles what the cache lacks.
+    branch and bound's search and the callees it calls through their addresses) compile on two
+    cores at once when a child process compiles one into numba's on-disk cache, shared through
+    the environment (``NUMBA_CACHE_DIR``), and this process then loads it (:func:`await_aside`
+    first). The child reports each part as it finishes, so a caller waits only for the parts it
+    needs (:func:`aside_pending` asks without waiting). A child that fails costs nothing but its
+    time: this process compiles what the cache lacks.
 
     Parameters
     ----------
-    part : str
-        The part's name (one child per part and process).
-    statement : str
-        Python code that compiles the part, run as ``python -c statement`` with this
-        interpreter and environment; its output is discarded.
+    parts : sequence of (str, str)
+        Each part's name (one child per part and process) and the Python code that compiles it,
+        run in this order in one ``python -c`` process with this interpreter and environment; its
+        output is discarded.
 
     Returns
     -------
     bool
-        Whether a child was started.
+        Whether a child was started (not when one was started for any of the parts before).
     """
-    if part in _ASIDE or not sys.executable:
+    if any(part in _ASIDE for part, _ in parts) or not sys.executable:
         return False
     try:
-        _ASIDE[part] = subprocess.Popen([sys.executable, "-c", statement], stdin=subprocess.DEVNULL,
-                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        child = _Child(parts)
     except OSError:  # pragma: no cover - no interpreter to run (e.g. an embedded Python)
         return False
+    _ASIDE.update((part, child) for part, _ in parts)
     return True
 
 
 def await_aside(part: str) -> None:
-    """Wait for the child process compiling ``part`` (:func:`compile_aside`), if one runs; after
-    :data:`ASIDE_TIMEOUT` seconds it is stopped (the caller compiles what the cache lacks)."""
-    proc = _ASIDE.pop(part, None)
-    if proc is None:
-        return
-    try:
-        proc.wait(ASIDE_TIMEOUT)
-    except subprocess.TimeoutExpired:  # pragma: no cover - a child stuck for 10 minutes
-        proc.kill()
-        proc.wait()
+    """Wait until the child process compiling ``part`` (:func:`compile_aside`), if one was started,
+    has compiled it or ended; after :data:`ASIDE_TIMEOUT` seconds it is stopped (the caller
+    compiles what the cache lacks)."""
+    child = _ASIDE.pop(part, None)
+    if child is not None and not child.done[part].wait(ASIDE_TIMEOUT):  # pragma: no cover - stuck for 10 minutes
+        child.proc.kill()
+
+
+def aside_pending(part: str) -> bool:
+    """Whether a child process is still compiling ``part`` (:func:`compile_aside`; no wait)."""
+    child = _ASIDE.get(part)
+    return child is not None and not child.done[part].is_set()
+
+
+def function_type(restype, *examples) -> nbt.FunctionType:
+    """The numba type of a compiled function that takes arguments of the types of ``examples``
+    (``typeof`` of each: a Python int is an int64) and returns ``restype``."""
+    return nbt.FunctionType(restype(*(typeof(a) for a in examples)))
+
+
+def function_at(fn_type: nbt.FunctionType):
+    """An intrinsic ``at(address)``: in compiled code, the compiled function of type ``fn_type`` at
+    ``address`` (:func:`entry_point`), called by numba's own calling convention.
+
+    numba compiles a jitted callee into each caller's code: the callee's optimised module is
+    linked into the caller's and optimised and emitted again with it, at every level of a call
+    chain. A call through an address links nothing, so the caller compiles without the callee
+    (e.g. in another process, :func:`compile_aside`) and neither is compiled twice.
+    """
+    @intrinsic
+    def at(typingctx, address):
+        def codegen(context, builder, signature, args):
+            fn = cgutils.create_struct_proxy(fn_type)(context, builder)
+            fn.jit_addr = builder.inttoptr(args[0], context.get_value_type(nbt.voidptr))
+            return fn._getvalue()
+        return fn_type(nbt.int64), codegen
+    return at
+
+
+def entry_point(dispatcher, fn_type: nbt.FunctionType) -> int:
+    """The address of ``dispatcher``'s compiled overload for the arguments of ``fn_type`` (compiled
+    or loaded first), numba's own entry point, for :func:`function_at`; its return type is checked
+    against ``fn_type``'s (a ``TypeError`` names both)."""
+    sig = fn_type.signature
+    cres = dispatcher.overloads.get(sig.args)
+    if cres is None:
+        dispatcher.compile(sig.args)
+        cres = dispatcher.overloads[sig.args]
+    if cres.signature.return_type != sig.return_type:
+        raise TypeError(f"{dispatcher.py_func.__qualname__} returns {cres.signature.return_type}, "
+                        f"its address is typed as returning {sig.return_type}")
+    return cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name)
 
 
 def purge_stale_cache(dispatcher, module_file: str | Path, also: tuple[str | Path, ...] = ()) -> bool:

@@ -624,8 +624,9 @@ def test_resumed_node_qps_match_bnb(instances, variant, N, sample):
     """Every node QP (and lifted leaf), resumed from its parent's final state
     (:func:`.activeset.resume`, rows of :func:`.tree.nested_blocks`): the value and feasibility of
     the library's own DAQP solve (:meth:`NodeQP.solve`) and of a cold solve of the same rows."""
-    from hybridmpc.methods.bnb import nodes
+    from hybridmpc.methods.bnb import kernel, nodes
 
+    fns = kernel.callee_addresses()  # (the node QP calls the solver through their addresses)
     p = make_problem(variant, N)
     tree = problem_cache(p)
     prefixes = _prefixes(tree, N, leaves=True)[1:]
@@ -643,14 +644,14 @@ def test_resumed_node_qps_match_bnb(instances, variant, N, sample):
             # the chain of ancestors, each resumed from its parent's slot (slot j = depth j)
             slot = -1
             for k in range(len(prefix)):
-                st, v_k, _, cnt, iq, nea, _ = nodes.node_qp(full, k, slot, *args, np.inf)
+                st, v_k, _, cnt, iq, nea, _ = nodes.node_qp(full, k, slot, *args, np.inf, fns)
                 if st != OPTIMAL:
                     break
                 nodes.save(slots, k, args[-2], w, iq, nea, cnt, v_k)
                 slot = k
             else:
-                st, v, _, _, _, _, _ = nodes.node_qp(full, len(prefix), slot, *args, np.inf)
-                cold, v_cold, _, _, _, _, _ = nodes.node_qp(full, len(prefix), -1, *args, np.inf)
+                st, v, _, _, _, _, _ = nodes.node_qp(full, len(prefix), slot, *args, np.inf, fns)
+                cold, v_cold, _, _, _, _, _ = nodes.node_qp(full, len(prefix), -1, *args, np.inf, fns)
                 assert st in (OPTIMAL, INFEASIBLE) and st == cold, prefix
                 counts["resumed"] += 1
             qp = tree.leaf(prefix, "lifted")
@@ -677,7 +678,7 @@ def test_a_search_without_slots_finds_the_same_optimum(instances):
             theta = p.theta(np.asarray(inst.x0), inst.u_prev)
             none = np.zeros((0, N), dtype=np.int64)
             out = [kernel.search(theta, none, limits(None, None, kernel.CLOCK_ID, slot_bytes), *tree.packed_tables,
-                                 kernel.node_qp_address()) for slot_bytes in (kernel.SLOT_BYTES, 0)]
+                                 kernel.callee_addresses()) for slot_bytes in (kernel.SLOT_BYTES, 0)]
             (code_a, seq_a, _, value_a, _), (code_b, seq_b, _, value_b, _) = out
             assert code_a == code_b == OPTIMAL
             assert value_a == pytest.approx(value_b, rel=1e-10) and np.array_equal(seq_a, seq_b)

@@ -80,7 +80,7 @@ def test_each_compiled_part_is_announced_with_its_measured_duration(fresh_proces
             _fake_compile()
 
     monkeypatch.setattr(kernel, "_compile_search", lambda: _fake_compile())
-    monkeypatch.setattr(kernel, "compile_aside", lambda part, statement: False)  # (no child process)
+    monkeypatch.setattr(kernel, "compile_aside", lambda parts: False)  # (no child process)
     monkeypatch.setattr(compiled_step, "step_signatures", lambda: ((Stub(), ()),))
     with caplog.at_level(logging.WARNING):
         kernel.compile_search()  # the first compiled 'bnb' solve
@@ -257,16 +257,24 @@ def test_a_numba_cache_from_other_sources_is_purged(tmp_path):
     assert (Path(kernel.cache_dir()) / STAMP_NAME).exists()
 
 
-def test_a_part_compiled_aside_runs_in_a_child_that_may_fail(tmp_path):
-    """``compile_aside`` starts one child per part (a second start is refused while it runs or
-    until it is awaited); ``await_aside`` waits for it; a child that fails is only waited for."""
+def test_parts_compiled_aside_run_in_a_child_that_reports_each(tmp_path):
+    """``compile_aside`` runs its parts in order in one child (a second start for any of them is
+    refused); ``await_aside`` waits for one part only, ``aside_pending`` asks without waiting; a
+    child that fails ends the wait for the parts it did not reach (the caller compiles them)."""
     from hybridmpc import _compile
 
-    marker = tmp_path / "ran"
-    assert _compile.compile_aside("test part", f"open({str(marker)!r}, 'w').write('1')")
-    assert not _compile.compile_aside("test part", "pass")  # one child per part
-    _compile.await_aside("test part")
-    assert marker.read_text() == "1"
-    _compile.await_aside("test part")  # nothing to wait for: returns
-    assert _compile.compile_aside("failing part", "raise SystemExit(3)")
-    _compile.await_aside("failing part")  # no error: the caller compiles what the cache lacks
+    first, gate, second = tmp_path / "first", tmp_path / "gate", tmp_path / "second"
+    wait_for_gate = f"import os, time\nwhile not os.path.exists({str(gate)!r}): time.sleep(0.01)"
+    assert _compile.compile_aside((("part 1", f"open({str(first)!r}, 'w').write('1')"),
+                                   ("part 2", f"{wait_for_gate}\nopen({str(second)!r}, 'w').write('2')")))
+    assert not _compile.compile_aside((("part 2", "pass"),))  # one child per part
+    _compile.await_aside("part 1")
+    assert first.read_text() == "1"
+    assert _compile.aside_pending("part 2") and not second.exists()  # (waits for the gate)
+    gate.write_text("")
+    _compile.await_aside("part 2")
+    assert second.read_text() == "2" and not _compile.aside_pending("part 2")
+    _compile.await_aside("part 2")  # nothing to wait for: returns
+    assert _compile.compile_aside((("failing part", "raise SystemExit(3)"), ("never reached", "pass")))
+    _compile.await_aside("never reached")  # no error: the caller compiles what the cache lacks
+    assert not _compile.aside_pending("failing part")

@@ -223,3 +223,25 @@ def test_any_previous_plan_gives_the_optimum_and_a_bad_one_takes_the_full_path()
         assert sol.cost == pytest.approx(ref.cost, rel=1e-12) and np.array_equal(sol.modes, ref.modes)
     for bad in ([1, 1, 4, 1, 1], [1, 1, 1, 1], [1.0, 1.5, 1, 1, 1], [0, 1, 1, 1, 1]):
         assert step(x1, u1, bad) is None, bad  # the full path reports it (BnBSolver)
+
+
+def test_a_step_still_compiling_in_the_child_process_leaves_its_calls_to_the_full_path(monkeypatch):
+    """While the child process of the first compilation still compiles the step
+    (:func:`hybridmpc._compile.aside_pending`), a controller's steps take the full path -- the
+    same answers, without waiting for it; the first call after the child is done loads the
+    compiled step and uses it."""
+    from hybridmpc.methods.bnb import compiled_step
+
+    pending = [True]
+    monkeypatch.setattr(compiled_step, "aside_pending", lambda part: pending[0])
+    problem = examples.seron2005(5)
+    ctrl = BnBController(problem)
+    x0, u_prev = np.asarray(examples.SERON2005_X0, dtype=float), examples.SERON2005_U_PREV
+    early = ctrl(x0, u_prev)
+    assert early.info["path"] == "full" and not ctrl.step._step_ready
+    pending[0] = False
+    ctrl.reset()
+    later = ctrl(x0, u_prev)
+    assert later.info["path"] == "compiled" and ctrl.step._step_ready
+    assert later.solution.cost == pytest.approx(early.solution.cost, rel=1e-12)
+    np.testing.assert_allclose(later.solution.inputs, early.solution.inputs, rtol=0, atol=1e-9)

@@ -43,14 +43,14 @@ from __future__ import annotations
 from collections import namedtuple
 
 import numpy as np
-from numba import njit
+from numba import njit, types as nbt
 
-from .._compile import FASTMATH, purge_stale_cache
+from .._compile import FASTMATH, function_at, function_type, purge_stale_cache
 from ..status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 from .gisteps import DEP_TOL, R_TOL, _add_row, _drop_constraint, _full_step, _main_loop, _objective, _project, row_dot
 
 __all__ = ["DEP_TOL", "QP", "Workspace", "factor", "solve_qp", "solve_qp_warm", "sparse_rows", "workspace",
-           "solve_in", "resume"]
+           "solve_in", "resume", "SOLVE_IN_TYPE", "RESUME_TYPE", "solve_in_at", "resume_at"]
 
 #: A QP over rows of a global table, as :func:`solve_in` and :func:`resume` take it: ``H`` the
 #: (n, n) symmetric positive definite Hessian, ``J0`` its factor (:func:`factor`), ``f`` the (n,)
@@ -444,6 +444,33 @@ def _finish(H, f, rows, w, act, active_out, status, iq, nea, it):
         if j - nea < m_out:
             active_out[j - nea] = rows[act[j]]
     return OPTIMAL, _objective(H, f, w), it, iq - nea, iq, nea
+
+
+# ----------------------------------------------------------------------------------------------
+# solve_in and resume called through their addresses
+# ----------------------------------------------------------------------------------------------
+def _chain_examples():
+    """Example arguments ``(qp, ws, rows, eqrow, w)`` of :func:`solve_in` and :func:`resume` (the
+    types of every caller's; nothing is run on them)."""
+    f1, i1 = np.zeros(1), np.zeros(1, dtype=np.int64)
+    qp = QP(np.zeros((1, 1)), np.zeros((1, 1)), f1, (i1, i1, f1), f1, f1)
+    return qp, workspace.py_func(1, 1), i1, np.zeros(1, dtype=np.bool_), f1
+
+
+def _types():
+    qp, ws, rows, eqrow, w = _chain_examples()
+    out = nbt.Tuple((nbt.int64, nbt.float64, *(nbt.int64,) * 4))
+    return (function_type(out, qp, rows, 0, eqrow, w, rows, 0, rows, ws, 1.0),
+            function_type(out, qp, rows, 0, 0, eqrow, w, rows, ws, 0, 0, 1.0, 1.0))
+
+
+#: The numba types of :func:`solve_in` and :func:`resume` as a caller that holds their addresses
+#: (:func:`hybridmpc._compile.entry_point`) calls them: compiled code that calls them through
+#: :func:`solve_in_at` / :func:`resume_at` compiles without them (the node QPs of method 'bnb').
+SOLVE_IN_TYPE, RESUME_TYPE = _types()
+#: In compiled code, ``solve_in_at(address)`` is :func:`solve_in` at ``address``
+#: (:func:`hybridmpc._compile.function_at`); ``resume_at`` likewise.
+solve_in_at, resume_at = function_at(SOLVE_IN_TYPE), function_at(RESUME_TYPE)
 
 
 # numba does not see a change in gisteps.py in the cached functions of this file that call it

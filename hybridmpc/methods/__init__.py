@@ -231,6 +231,7 @@ def _bnb_step() -> tuple:
     from .bnb import compiled_step, kernel
 
     compiled_step.CompiledStep(examples.seron2005(5))(examples.SERON2005_X0, examples.SERON2005_U_PREV)
+    compiled_step.compile_step()  # (the step above takes the full path while a child still compiles it)
     return compiled_step.COMPILING, compiled_step.COMPILE_SECONDS, kernel.cache_dir()
 
 

@@ -27,7 +27,8 @@ compiled calls:
    solves it again with margins).
 
 Anything outside that path -- another working unit, a search that did not end optimal, a check
-that fails, a state of the wrong shape -- returns None, and the caller takes the full path
+that fails, a state of the wrong shape, a step whose compilation the child process of the first
+compilation has not finished (:meth:`CompiledStep._ready`) -- returns None, and the caller takes the full path
 (``problem.solve(..., method='bnb')``), which is exact and raises the errors. So the answer is
 the same; only the Python around it is gone.
 """
@@ -41,14 +42,14 @@ from collections import namedtuple
 import numpy as np
 from numba import njit, typeof
 
-from ..._compile import await_aside, compiling, watch_compilation
+from ..._compile import aside_pending, await_aside, compiling, watch_compilation
 from ...errors import SolverError
 from ...problem import HorizonProblem, Solution
 from ...status import NAMES, OPTIMAL, USER_LIMIT
 from ...systems import REGION_TOL, BacklashSystem
 from . import rules
-from .kernel import _SEARCH, ASIDE_PART, cache_dir  # (_SEARCH, the search itself: tests may wrap kernel.search)
-from .method import shift_modes
+from .kernel import _SEARCH, cache_dir  # (_SEARCH, the search itself: tests may wrap kernel.search)
+from .method import STEP_PART, shift_modes
 from .packing import pack, positions
 from .readers import scalar, view1, view2, view3
 from .rules import COST_TOL  # (re-exported)
@@ -307,7 +308,7 @@ def compile_step(on_compile=None) -> None:
     :func:`check_plan` inlined) for their one signature each (:func:`step_signatures`), or load
     them from numba's disk cache;
     ``on_compile()`` runs before a compilation (default: the step's notice, once per process)."""
-    await_aside(ASIDE_PART)  # (the first search's compilation may have started it)
+    await_aside(STEP_PART)  # (the first search's compilation may have started it)
     todo = [(fn, sig) for fn, sig in step_signatures() if sig not in fn.overloads]
     if not todo:
         return
@@ -407,8 +408,19 @@ class CompiledStep:
         self._packed = pack(values, STEP_LAYOUT)
         self._tables = tree.packed_tables
         self._limits = rules.limits(None, time_limit, kernel.CLOCK_ID, kernel.SLOT_BYTES)
-        self._node_qp = kernel.node_qp_address()
-        compile_step()
+        self._callees = kernel.callee_addresses()
+        self._step_ready = False
+        self._ready()
+
+    def _ready(self) -> bool:
+        """Whether the step's compiled parts are loaded: compiled, or loaded from numba's cache,
+        now -- unless the child process of the first compilation (:func:`.kernel.compile_search`)
+        is still compiling them, then not yet (the caller takes the full path meanwhile: the same
+        answers, without waiting for the compilation)."""
+        if not self._step_ready and not aside_pending(STEP_PART):
+            compile_step()
+            self._step_ready = True
+        return self._step_ready
 
     def __call__(self, x, u_prev, previous: np.ndarray | None = None) -> Solution | None:
         """The exact 'bnb' Solution at ``(x, u_prev)``, or None where the full path must decide.
@@ -425,7 +437,7 @@ class CompiledStep:
         """
         t0 = time.perf_counter()
         x = np.ascontiguousarray(x, dtype=float)  # (no copy of a float array)
-        if x.shape != (self.nx,):
+        if x.shape != (self.nx,) or not (self._step_ready or self._ready()):
             return None
         if u_prev is None:
             if self._rate_matters:
@@ -448,7 +460,7 @@ class CompiledStep:
         ok, theta, seeds = begin(x, u, prev, previous is not None, *self._packed)
         if not ok:
             return None
-        code, seq, w, value, stats = _SEARCH(theta, seeds, self._limits, *self._tables, self._node_qp)
+        code, seq, w, value, stats = _SEARCH(theta, seeds, self._limits, *self._tables, self._callees)
         if code == USER_LIMIT and not value < np.inf:
             raise SolverError(f"bnb: no feasible mode sequence found within time_limit = {self.time_limit:g} s")
         if (code != OPTIMAL and code != USER_LIMIT) or not value < np.inf:

@@ -21,21 +21,20 @@ import time
 
 import numpy as np
 from numba import njit, typeof, types as nbt
-from numba.core import cgutils
-from numba.extending import intrinsic
 
+from ... import _compile
 from ..._compile import announce, await_aside, compile_aside, purge_stale_cache, watch_compilation
 from ...backends import activeset, gisteps
 from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 from . import nodes, rules
-from .nodes import grow_slots, release, save, slot_arrays
+from .callees import CALLEE, callees, child_bounds_at, examples, match_at, node_qp_at, save_at
+from .nodes import grow_slots, release, slot_arrays
 from .readers import unpack_tables
 from .rules import GUESS_AFTER, GUESS_SHARE  # (re-exported: the search's policy constants)
-from .tables import StateData, example_tables
-from .tree import child_bounds, match
+from .tables import StateData
 
 __all__ = ["search", "HAS_CLOCK", "CLOCK_ID", "GUESS_AFTER", "GUESS_SHARE", "SLOT_BYTES", "compile_search", "cache_dir",
-           "COMPILE_SECONDS", "COMPILING"]
+           "callee_addresses", "compile_callees", "COMPILE_SECONDS", "COMPILING"]
 
 #: A node's QP is deferred once its dual value passes the next node's bound by this fraction of it
 #: (``docs/bnb.md``, "Search"). Measured on the first 5 harness states at N = 10 (``BnBSolver``):
@@ -68,54 +67,16 @@ _clock_gettime = nbt.ExternalFunction("clock_gettime", nbt.intc(nbt.intc, nbt.vo
 
 
 # ----------------------------------------------------------------------------------------------
-# the node QP, called through its address
+# the callees called through their addresses (:mod:`.callees`)
 # ----------------------------------------------------------------------------------------------
-def _examples():
-    """Example arguments of the search's callees: ``(T, ws, qp, at, slots)`` with one variable and
-    one row (their types are those of every problem; nothing is run on them)."""
-    T = example_tables()
-    ws = activeset.workspace.py_func(1, 1)
-    qp = activeset.QP(T.H, T.J0, np.zeros(1), T.Cs, np.zeros(1), np.zeros(1))
-    at = StateData(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1), 1.0, np.zeros((1, 1)))
-    return T, ws, qp, at, nodes.slot_arrays.py_func(1, 1)
-
-
-def _node_qp_signature():
-    T, ws, _, at, slots = _examples()
-    I1, B1, w = np.zeros(2, dtype=np.int64), np.zeros(1, dtype=np.bool_), np.zeros(1)
-    work = (I1, I1, B1, w, I1)
-    args = tuple(typeof(a) for a in (I1, 0, 0, T, at, work, I1, 0, ws, slots, 1.0))
-    return nbt.Tuple((nbt.int64, nbt.float64, *(nbt.int64,) * 5))(*args)
-
-
-#: The one signature of :func:`.nodes.node_qp` (``(prefix, k, slot, T, at, work, guess, n_guess,
-#: ws, slots, cap)`` -> ``(status, value, n_active, n_rows, iq, nea, iterations)``).
-NODE_QP_SIGNATURE = _node_qp_signature()
-_NODE_QP_TYPE = nbt.FunctionType(NODE_QP_SIGNATURE)
-
-
-@intrinsic
-def _node_qp_at(typingctx, address):
-    """The node QP as a first-class function at ``address`` (:func:`node_qp_address`), called by
-    numba's own calling convention. The search calls it there instead of compiling the node QP
-    (and the whole QP solver under it) into its own code a second time: both then compile at once,
-    in two processes."""
-    def codegen(context, builder, signature, args):
-        fn = cgutils.create_struct_proxy(_NODE_QP_TYPE)(context, builder)
-        fn.jit_addr = builder.inttoptr(args[0], context.get_value_type(nbt.voidptr))
-        return fn._getvalue()
-    return _NODE_QP_TYPE(nbt.int64), codegen
-
-
 @functools.cache
-def node_qp_address() -> int:
-    """The address of the compiled :func:`.nodes.node_qp` (compiled, or loaded from numba's cache
-    where a child process compiled it, :func:`compile_search`), the argument ``node_qp`` of
-    :func:`search` (numba's own entry point, the one its compiled callers call)."""
+def callee_addresses() -> np.ndarray:
+    """The addresses of the :class:`.nodes.Callees` (compiled, or loaded from numba's cache where
+    a child process compiled them, :func:`compile_search`), the argument ``fns`` of :func:`search`
+    (numba's own entry points, the ones its compiled callers call)."""
     await_aside(ASIDE_PART)
-    _pin_solver(*_examples())
-    cres = nodes.node_qp.overloads[NODE_QP_SIGNATURE.args]
-    return cres.library.get_pointer_to_function(cres.fndesc.llvm_func_name)
+    _pin_callees(*examples())
+    return np.array([_compile.entry_point(fn, fn_type) for fn, fn_type in callees()], dtype=np.int64)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -173,7 +134,7 @@ def _code(prefix, N, nm):
 
 
 @njit(cache=True)
-def search(theta, seeds, limits, F, I, L, node_qp):
+def search(theta, seeds, limits, F, I, L, fns):
     """The best-first search at ``theta`` (see :func:`hybridmpc.methods.bnb.solve_bnb`).
 
     ``seeds`` (s, N) int64: incumbent sequences (0-based) solved first; ``limits`` a
@@ -184,8 +145,8 @@ def search(theta, seeds, limits, F, I, L, node_qp):
     stopped) -- under a time limit alone only once :data:`GUESS_SHARE` of it has passed;
     ``(F, I, L)`` the problem's tables packed (:meth:`.tables.Tables.packed`; read as the
     :class:`.tables.SearchTables` of :func:`unpack_tables`). Every argument's type is the same for
-    every problem, so one compilation serves them all; ``node_qp`` the address of the compiled
-    :func:`.nodes.node_qp` (:func:`node_qp_address`).
+    every problem, so one compilation serves them all; ``fns`` the addresses of its compiled
+    callees (:func:`callee_addresses`).
 
     Returns ``(code, best_sequence, best_w, best_value, stats)``: ``code`` OPTIMAL, USER_LIMIT,
     INFEASIBLE (no feasible sequence) or SOLVER_ERROR (:mod:`hybridmpc.status`); ``best_w`` the
@@ -204,7 +165,9 @@ def search(theta, seeds, limits, F, I, L, node_qp):
     max_nodes, time_limit, guess_after = limits.max_nodes, limits.time_limit, limits.guess_after
     prune_tol, clock_id, slot_bytes = limits.prune_tol, limits.clock_id, limits.slot_bytes
     T = unpack_tables(F, I, L)
-    node_qp = _node_qp_at(node_qp)
+    node_qp, match, child_bounds = node_qp_at(fns[CALLEE.node_qp]), match_at(fns[CALLEE.match]), child_bounds_at(
+        fns[CALLEE.child_bounds])
+    save = save_at(fns[CALLEE.save])
     N, nm, H, Kf, Yhat, Rt, Fx, Xt, allowed = T.N, T.nm, T.H, T.Kf, T.Yhat, T.Rt, T.Fx, T.Xt, T.allowed
     n = H.shape[0]
     nt1 = theta.shape[0] + 1
@@ -275,7 +238,7 @@ def search(theta, seeds, limits, F, I, L, node_qp):
         if code in solved:
             continue
         solved.add(code)
-        st, value, _, _, _, _, it = node_qp(seeds[s], N, -1, T, at, work, active, 0, ws, slots, cut - offset)
+        st, value, _, _, _, _, it = node_qp(seeds[s], N, -1, T, at, work, active, 0, ws, slots, cut - offset, fns)
         n_qp += 1
         n_iter += it
         if st == SOLVER_ERROR:
@@ -335,7 +298,7 @@ def search(theta, seeds, limits, F, I, L, node_qp):
         if new and k < N and len(heap) > 0 and (n_free > 0 or n_slots < max_slots):
             qcap = min(cut, heap[0][0] + DEFER_MARGIN * abs(heap[0][0]))
         st, value, n_act, cnt, iq, nea, it = node_qp(prefix, k, ps, T, at, work, guesses[node], n_guess, ws, slots,
-                                                     qcap - offset)
+                                                     qcap - offset, fns)
         n_qp += new
         n_iter += it
         n_free = release(sinfo, ps, free, n_free)
@@ -406,7 +369,7 @@ def search(theta, seeds, limits, F, I, L, node_qp):
                 # the leaf's QP overwrites w: keep the node's for its children's bounds
                 _copy(w, wk, n)
                 st, leaf_value, _, _, _, _, it = node_qp(seq, N, ms, T, at, work, node_active, n_act, ws, slots,
-                                                         cut - offset)
+                                                         cut - offset, fns)
                 n_qp += 1
                 n_iter += it
                 if st == SOLVER_ERROR:
@@ -483,8 +446,13 @@ def _pin(fn, *example) -> None:
     """Compile (or load) ``fn`` for the types of the ``example`` arguments only (``typeof`` of
     each: a Python int is an int64, never a literal); later calls with other (e.g. literal)
     argument types are converted to it instead of compiling another specialization."""
+    _pin_types(fn, tuple(typeof(a) for a in example))
+
+
+def _pin_types(fn, types: tuple) -> None:
+    """Compile (or load) ``fn`` for the argument ``types`` only (as :func:`_pin`)."""
     fn.disable_compile(False)  # (another problem's tables may have other types)
-    fn.compile(tuple(typeof(a) for a in example))
+    fn.compile(types)
     fn.disable_compile()
 
 
@@ -498,14 +466,15 @@ def cache_dir() -> str:
         return os.environ.get("NUMBA_CACHE_DIR") or "numba's cache"
 
 
-#: The child process that compiles the node QP and the QP solver under it (:func:`compile_solver_part`)
-#: while this one compiles the search (:func:`hybridmpc._compile.compile_aside`), and its statement.
-ASIDE_PART = "bnb node QPs"
-SOLVER_COMPILATION = "from hybridmpc.methods.bnb import kernel; kernel.compile_solver_part()"
+#: The child process that compiles the search's callees called through their addresses (the
+#: node QP and the QP solver under it, the tree helpers: :func:`compile_callees`) while this one
+#: compiles the search (:func:`hybridmpc._compile.compile_aside`), and its statement.
+ASIDE_PART = "bnb search callees"
+CALLEES_COMPILATION = "from hybridmpc.methods.bnb import kernel; kernel.compile_callees()"
 
 
-def compile_search(tables=None, on_compile=None, also: str | None = None) -> None:
-    """Compile :func:`search` and the node QP it calls (or load them from numba's on-disk cache)
+def compile_search(tables=None, on_compile=None, also: tuple[str, str] | None = None) -> None:
+    """Compile :func:`search` and the callees it calls (or load them from numba's on-disk cache)
     for the types of their arguments, the same for every problem; then call ``tables`` (a
     function, optional: e.g. the problem's tables, whose factorization compiles too) under the
     same notice.
@@ -514,12 +483,14 @@ def compile_search(tables=None, on_compile=None, also: str | None = None) -> Non
     of :func:`hybridmpc._compile.announce`, once per process, quoting :data:`COMPILE_SECONDS`).
 
     The work goes to both cores: numba compiles in one thread per process, and the search calls
-    the node QP through its address (:func:`node_qp_address`), so a child process compiles the
-    node QP and the QP solver under it (:data:`SOLVER_COMPILATION`) while this one compiles the
-    search, then runs the statement ``also`` if given ('bnb' passes its control step's
-    compilation): about as much work as this process has (:func:`hybridmpc._compile.compile_aside`).
+    its heavy callees through their addresses (:class:`.nodes.Callees`, :func:`callee_addresses`),
+    so a child process compiles them (:data:`CALLEES_COMPILATION`) while this one compiles the
+    search, then the part ``also`` if given (``(name, statement)``: 'bnb' passes its control
+    step's compilation) (:func:`hybridmpc._compile.compile_aside`). A call through an address also
+    keeps the callee's code out of the caller's: numba compiles a directly called function into
+    its caller again, at every level of a call chain (:func:`hybridmpc._compile.function_at`).
 
-    Calling the node QP cold would compile its callees several times: numba types a call as
+    Calling a callee cold would compile its own callees several times: numba types a call as
     soon as the argument types are known, and an argument first seen as a literal (``0``, ``-1``)
     compiles a specialization of its own before the loop-carried ``int64`` one (measured: 29
     functions compiled, 35-40 s on 2 shared cores). So each callee is compiled first, for the
@@ -528,7 +499,7 @@ def compile_search(tables=None, on_compile=None, also: str | None = None) -> Non
     arrays), so no other caller is restricted.
     """
     def first_compilation():
-        compile_aside(ASIDE_PART, SOLVER_COMPILATION + (f"; {also}" if also else ""))
+        compile_aside(((ASIDE_PART, CALLEES_COMPILATION),) + ((also,) if also else ()))
         if on_compile is None:
             announce(COMPILING, COMPILE_SECONDS, cache_dir, "hybridmpc.methods.bnb")
         else:
@@ -543,28 +514,35 @@ def compile_search(tables=None, on_compile=None, also: str | None = None) -> Non
 def _compile_search() -> None:
     sig = search_signature()
     if sig not in _SEARCH.overloads:
-        _pin_tree(*_examples())
+        _pin_search_helpers(*examples())
         _SEARCH.compile(sig)
-    node_qp_address()
+    callee_addresses()
 
 
 def search_signature() -> tuple:
     """The numba types of :func:`search`'s arguments (every problem's)."""
     example = (np.zeros(1), np.zeros((0, 1), dtype=np.int64), rules.limits(None, None, CLOCK_ID, SLOT_BYTES),
-               np.zeros(1), np.zeros(1, dtype=np.int64), np.zeros((1, 5), dtype=np.int64), 0)
+               np.zeros(1), np.zeros(1, dtype=np.int64), np.zeros((1, 5), dtype=np.int64),
+               np.zeros(1, dtype=np.int64))
     return tuple(typeof(a) for a in example)
 
 
-def compile_solver_part() -> None:
-    """Compile the node QP and the QP solver under it (:data:`SOLVER_COMPILATION`: run in a child process)."""
-    _pin_solver(*_examples())
+def compile_callees() -> None:
+    """Compile the tables' factorization and row compression (:meth:`.tables.Tables.J0`, ``Cs``:
+    this process needs them only after the search) and the :class:`.nodes.Callees`
+    (:data:`CALLEES_COMPILATION`: run in a child process)."""
+    matrix = (typeof(np.zeros((1, 1))),)
+    activeset.factor.compile(matrix)
+    activeset.sparse_rows.compile(matrix)
+    _pin_callees(*examples())
 
 
-def _pin_solver(T, ws, qp, at, slots) -> None:
-    """Pin :func:`.nodes.node_qp` (:data:`NODE_QP_SIGNATURE`) and the QP solver's functions under
-    it, bottom up, each for the arguments it is passed, given as arrays of the kinds the search
-    allocates (a literal 0 or -1 for an int argument compiled a specialization of its own at each
-    call site: 115 functions, 27-32 s, before these pins)."""
+def _pin_callees(T, ws, qp, at, slots) -> None:
+    """Pin the :class:`.nodes.Callees`: the QP solver's functions bottom up, each for the arguments
+    it is passed, given as arrays of the kinds the search allocates (a literal 0 or -1 for an int
+    argument compiled a specialization of its own at each call site: 115 functions, 27-32 s,
+    before these pins), then the node QP and the tree helpers for their types
+    (:data:`.callees.NODE_QP_TYPE`, ...)."""
     I1, B1 = np.zeros(2, dtype=np.int64), np.zeros(1, dtype=np.bool_)
     w, rows = np.zeros(1), np.zeros(1, dtype=np.int64)
     _pin(gisteps._project, ws.JT, T.Cs, 0, 1.0, 0, ws.R, ws.dv, ws.z, ws.r)
@@ -576,22 +554,16 @@ def _pin_solver(T, ws, qp, at, slots) -> None:
     _pin(activeset._norms, T.Cs, rows, 0, 0, ws.norm, qp.d, qp.tol, B1)
     _pin(activeset._finish, T.H, w, rows, w, ws.act, I1, 0, 0, 0, 0)
     _pin(activeset._loop_and_finish, qp, rows, 0, B1, w, I1, ws, 0, 0, 0, 1.0, 1.0)
-    _pin(activeset.solve_in, qp, rows, 0, B1, w, I1, 0, I1, ws, 1.0)
-    _pin(activeset.resume, qp, rows, 0, 0, B1, w, I1, ws, 0, 0, 1.0, 1.0)
-    nodes.node_qp.disable_compile(False)
-    nodes.node_qp.compile(NODE_QP_SIGNATURE)
-    nodes.node_qp.disable_compile()
+    for fn, fn_type in callees():
+        _pin_types(fn, fn_type.signature.args)
 
 
-def _pin_tree(T, ws, qp, at, slots) -> None:
-    """Pin the search's callees outside the QP solver (the realizability test, the children's
-    bounds, the slots of node QPs) for the types the search passes."""
-    w, I1 = np.zeros(1), np.zeros(1, dtype=np.int64)
-    _pin(match, w, 0, at, T, I1, w, w)
-    _pin(child_bounds, 0, 1.0, w, at, T, w)
+def _pin_search_helpers(T, ws, qp, at, slots) -> None:
+    """Pin the search's directly called helpers (the slots of node QPs, the growing tables) for
+    the types the search passes."""
+    I1 = np.zeros(1, dtype=np.int64)
     _pin(nodes.slot_arrays, 0, 0)
     _pin(nodes.grow_slots, slots, 0, 0)
-    _pin(nodes.save, slots, 0, ws, w, 0, 0, 0, 1.0)
     _pin(nodes.release, slots[5], 0, I1, 0)
     _pin(_grown, np.zeros((1, 1), dtype=np.int64), 0, 0)
 

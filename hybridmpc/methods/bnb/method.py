@@ -44,10 +44,11 @@ MAX_CACHED = 20000
 #: ``Solution.solver`` of the compiled engine: its node QPs are the library's own Goldfarb–Idnani
 #: solver (:mod:`.activeset`).
 ACTIVESET = "hybridmpc-activeset"
-#: The compiled control step's compilation, run by the child process that compiles the node QPs
-#: while the first search compiles (:func:`.kernel.compile_search`; :func:`.compiled_step.compile_step`
-#: waits for it).
+#: The compiled control step's compilation, run by the child process that compiles the search's
+#: callees while the first search compiles, after them (:func:`.kernel.compile_search`;
+#: :func:`.compiled_step.compile_step` waits for it), and its part's name.
 STEP_COMPILATION = "from hybridmpc.methods.bnb.compiled_step import compile_step; compile_step(on_compile=lambda: None)"
+STEP_PART = "bnb control step"
 
 
 @functools.cache
@@ -360,9 +361,10 @@ def _search_compiled(tree: ProblemCache, theta: np.ndarray, seeds: list, max_nod
     slot_bytes = kernel.SLOT_BYTES if slot_bytes is None else slot_bytes
     limits = rules.limits(max_nodes, time_limit, kernel.CLOCK_ID, slot_bytes)
     if not tree.compiled:  # once per problem: compiled (or loaded) for its tables' types
-        kernel.compile_search(lambda: tree.packed_tables, also=STEP_COMPILATION)  # announced once per process
+        # (announced once per process)
+        kernel.compile_search(lambda: tree.packed_tables, also=(STEP_PART, STEP_COMPILATION))
         tree.compiled = True
-    code, seq, w, value, stats = kernel.search(theta, seed_arr, limits, *tree.packed_tables, kernel.node_qp_address())
+    code, seq, w, value, stats = kernel.search(theta, seed_arr, limits, *tree.packed_tables, kernel.callee_addresses())
     nodes, n_qp, child_pruned, root, first_ub, iterations, deferred, proven = stats.tolist()
     root = None if root != root else root
     sequence = inputs = None

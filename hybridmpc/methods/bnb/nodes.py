@@ -13,6 +13,8 @@ node QPs warm-started from the parent's active set.
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 from numba import njit
 
@@ -21,11 +23,17 @@ from ...backends import activeset
 from ...status import INFEASIBLE
 from .tree import blocks_ok, nested_blocks
 
-__all__ = ["node_qp", "save", "slot_arrays", "grow_slots", "release"]
+__all__ = ["node_qp", "save", "slot_arrays", "grow_slots", "release", "Callees", "CALLEE"]
+
+#: The compiled functions that the search and its node QPs call through their addresses, each
+#: compiled once and linked into no caller (:func:`hybridmpc._compile.function_at`): the search's
+#: ``fns`` array holds their addresses at these positions (:func:`.kernel.callee_addresses`).
+Callees = namedtuple("Callees", ("solve_in", "resume", "node_qp", "match", "child_bounds", "save"))
+CALLEE = Callees(*range(len(Callees._fields)))
 
 
 @njit(cache=True, fastmath=FASTMATH, _nrt=False)
-def node_qp(prefix, k, slot, T, at, work, guess, n_guess, ws, slots, cap):
+def node_qp(prefix, k, slot, T, at, work, guess, n_guess, ws, slots, cap, fns):
     """Solve the QP of the node ``prefix[:k]`` (a leaf when ``k == N``) over the rows of
     :func:`nested_blocks`: ``(status, value, n_active, n_rows, iq, nea, iterations)``.
 
@@ -42,6 +50,8 @@ def node_qp(prefix, k, slot, T, at, work, guess, n_guess, ws, slots, cap):
     The solve stops with USER_LIMIT once its dual value reaches ``cap`` (``inf``: never), ``value``
     then the lower bound it reached; the state left in ``ws`` is valid, and the QP goes on where it
     stopped when resumed from a slot it was saved in (no new rows).
+
+    ``fns``: the addresses of :class:`Callees` (the QP solver's ``solve_in`` and ``resume``).
     """
     blk, rows, eqrow, w, active = work
     N, blocks = T.N, T.blocks
@@ -57,7 +67,8 @@ def node_qp(prefix, k, slot, T, at, work, guess, n_guess, ws, slots, cap):
             cnt += 1
     qp = activeset.QP(T.H, T.J0, at.f, T.Cs, at.d, at.tol)
     if slot < 0:
-        st, value, it, n_act, iq, nea = activeset.solve_in(qp, rows, cnt, eqrow, w, guess, n_guess, active, ws, cap)
+        solve_in = activeset.solve_in_at(fns[CALLEE.solve_in])
+        st, value, it, n_act, iq, nea = solve_in(qp, rows, cnt, eqrow, w, guess, n_guess, active, ws, cap)
         return st, value, n_act, cnt, iq, nea, it
     JT, R, u, act = ws.JT, ws.R, ws.u, ws.act
     sJT, sR, sw, su, sact, sinfo, sval = slots
@@ -75,8 +86,8 @@ def node_qp(prefix, k, slot, T, at, work, guess, n_guess, ws, slots, cap):
     for i in range(iq, n + 1):
         u[i] = 0.0
         act[i] = -1
-    st, value, it, n_act, iq, nea = activeset.resume(qp, rows, k_old, cnt, eqrow, w, active, ws, iq, nea, sval[slot],
-                                                    cap)
+    resume = activeset.resume_at(fns[CALLEE.resume])
+    st, value, it, n_act, iq, nea = resume(qp, rows, k_old, cnt, eqrow, w, active, ws, iq, nea, sval[slot], cap)
     return st, value, n_act, cnt, iq, nea, it
 
 
