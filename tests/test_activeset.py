@@ -11,6 +11,7 @@ from numba import njit
 from hybridmpc.backends.activeset import factor, solve_qp, solve_qp_warm
 from hybridmpc.bench.suites import make_problem, sample_instances
 from hybridmpc.methods.bnb.method import problem_cache
+from hybridmpc.methods.bnb.progress import live_array
 from hybridmpc.methods.bnb.tree import blocks_ok, node_blocks
 from hybridmpc.qp import solve_qp as reference_qp
 from hybridmpc.status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
@@ -678,7 +679,7 @@ def test_a_search_without_slots_finds_the_same_optimum(instances):
             theta = p.theta(np.asarray(inst.x0), inst.u_prev)
             none = np.zeros((0, N), dtype=np.int64)
             out = [kernel.search(theta, none, limits(None, None, kernel.CLOCK_ID, slot_bytes), *tree.packed_tables,
-                                 kernel.callee_addresses()) for slot_bytes in (kernel.SLOT_BYTES, 0)]
+                                 kernel.callee_addresses(), live_array()) for slot_bytes in (kernel.SLOT_BYTES, 0)]
             (code_a, seq_a, _, value_a, _), (code_b, seq_b, _, value_b, _) = out
             assert code_a == code_b == OPTIMAL
             assert value_a == pytest.approx(value_b, rel=1e-10) and np.array_equal(seq_a, seq_b)

@@ -35,8 +35,9 @@ def test_no_function_takes_more_than_twelve_parameters():
     wide = sorted((f, name, count) for f, name, count in _functions() if count > MAX_PARAMS)
     assert not wide, wide
     counts = {(f, name): count for f, name, count in _functions()}
-    # (theta, seeds, limits, the tables as one packed bundle F, I, L: .packing, the node QP's address)
-    assert counts[("kernel.py", "search")] <= 7
+    # (theta, seeds, limits, the tables as one packed bundle F, I, L: .packing, its callees' addresses,
+    # the live counters of .progress)
+    assert counts[("kernel.py", "search")] <= 8
 
 
 def test_the_active_set_solver_is_a_backend():

@@ -16,6 +16,7 @@ import hybridmpc
 from hybridmpc import InfeasibleError, ModelError, examples
 from hybridmpc.control import BnBController, RecedingHorizonController
 from hybridmpc.methods.bnb import prepare
+from hybridmpc.methods.bnb.progress import live_array
 from hybridmpc.simulate import simulate
 
 #: The methods this file covers (every fast exact method registered by the library).
@@ -310,7 +311,8 @@ def test_deferred_node_qps_keep_the_nodes_and_the_answer():
         deferred += co.extra["deferred"]
         theta = problem.theta(inst.x0, inst.u_prev) / unit
         runs = [kernel.search(theta, tree.no_seeds, limits(None, None, kernel.CLOCK_ID, slot_bytes),
-                              *tree.packed_tables, kernel.callee_addresses()) for slot_bytes in (kernel.SLOT_BYTES, 0)]
+                              *tree.packed_tables, kernel.callee_addresses(), live_array())
+                for slot_bytes in (kernel.SLOT_BYTES, 0)]
         (code_a, seq_a, _, value_a, stats_a), (code_b, seq_b, _, value_b, stats_b) = runs
         assert code_a == code_b == 0 and np.array_equal(seq_a, seq_b) and value_a == pytest.approx(value_b, rel=1e-10)
         assert stats_b[6] == 0 and stats_a[0] == stats_b[0] == co.extra["nodes"]  # the same nodes popped

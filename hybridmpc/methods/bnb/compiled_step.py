@@ -51,6 +51,7 @@ from . import rules
 from .kernel import _SEARCH, cache_dir  # (_SEARCH, the search itself: tests may wrap kernel.search)
 from .method import STEP_PART, shift_modes
 from .packing import pack, positions
+from .progress import live_array
 from .readers import scalar, view1, view2, view3
 from .rules import COST_TOL  # (re-exported)
 
@@ -409,6 +410,7 @@ class CompiledStep:
         self._tables = tree.packed_tables
         self._limits = rules.limits(None, time_limit, kernel.CLOCK_ID, kernel.SLOT_BYTES)
         self._callees = kernel.callee_addresses()
+        self._live = live_array()  # (no progress reported: nothing reads it)
         self._step_ready = False
         self._ready()
 
@@ -460,7 +462,7 @@ class CompiledStep:
         ok, theta, seeds = begin(x, u, prev, previous is not None, *self._packed)
         if not ok:
             return None
-        code, seq, w, value, stats = _SEARCH(theta, seeds, self._limits, *self._tables, self._callees)
+        code, seq, w, value, stats = _SEARCH(theta, seeds, self._limits, *self._tables, self._callees, self._live)
         if code == USER_LIMIT and not value < np.inf:
             raise SolverError(f"bnb: no feasible mode sequence found within time_limit = {self.time_limit:g} s")
         if (code != OPTIMAL and code != USER_LIMIT) or not value < np.inf:

@@ -29,6 +29,7 @@ from ...status import INFEASIBLE, OPTIMAL, SOLVER_ERROR, USER_LIMIT
 from . import nodes, rules
 from .callees import CALLEE, callees, child_bounds_at, examples, match_at, node_qp_at, save_at
 from .nodes import grow_slots, release, slot_arrays
+from .progress import LIVE
 from .readers import unpack_tables
 from .rules import GUESS_AFTER, GUESS_SHARE  # (re-exported: the search's policy constants)
 from .tables import StateData
@@ -133,8 +134,8 @@ def _code(prefix, N, nm):
     return code
 
 
-@njit(cache=True)
-def search(theta, seeds, limits, F, I, L, fns):
+@njit(cache=True, nogil=True)
+def search(theta, seeds, limits, F, I, L, fns, live):
     """The best-first search at ``theta`` (see :func:`hybridmpc.methods.bnb.solve_bnb`).
 
     ``seeds`` (s, N) int64: incumbent sequences (0-based) solved first; ``limits`` a
@@ -146,7 +147,9 @@ def search(theta, seeds, limits, F, I, L, fns):
     ``(F, I, L)`` the problem's tables packed (:meth:`.tables.Tables.packed`; read as the
     :class:`.tables.SearchTables` of :func:`unpack_tables`). Every argument's type is the same for
     every problem, so one compilation serves them all; ``fns`` the addresses of its compiled
-    callees (:func:`callee_addresses`).
+    callees (:func:`callee_addresses`); ``live`` (:func:`.progress.live_array`) the counters it
+    writes at every node for a watching thread (it releases the GIL) and the stop request it reads
+    (then it stops as a time limit stops it).
 
     Returns ``(code, best_sequence, best_w, best_value, stats)``: ``code`` OPTIMAL, USER_LIMIT,
     INFEASIBLE (no feasible sequence) or SOLVER_ERROR (:mod:`hybridmpc.status`); ``best_w`` the
@@ -278,6 +281,10 @@ def search(theta, seeds, limits, F, I, L, fns):
             if elapsed > time_limit:
                 code_out = USER_LIMIT
                 break
+        live[LIVE.nodes], live[LIVE.incumbent], live[LIVE.bound] = nodes, best_value, bound
+        if live[LIVE.stop] != 0.0:
+            code_out = USER_LIMIT
+            break
         lowest = np.inf  # (the node is taken: its children, or its leaf, carry the bound on)
         prefix = tab[node]  # (the prefix is its first k entries)
         k, ps, n_guess = prefix[N], prefix[N + 1], prefix[N + 2]
@@ -523,7 +530,7 @@ def search_signature() -> tuple:
     """The numba types of :func:`search`'s arguments (every problem's)."""
     example = (np.zeros(1), np.zeros((0, 1), dtype=np.int64), rules.limits(None, None, CLOCK_ID, SLOT_BYTES),
                np.zeros(1), np.zeros(1, dtype=np.int64), np.zeros((1, 5), dtype=np.int64),
-               np.zeros(1, dtype=np.int64))
+               np.zeros(1, dtype=np.int64), np.zeros(1))
     return tuple(typeof(a) for a in example)
 
 

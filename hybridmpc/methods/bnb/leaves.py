@@ -270,3 +270,4 @@ class Outcome:
     iterations: int | None = None  # the Goldfarb-Idnani steps of the compiled search's QPs
     deferred: int | None = None  # its node QPs stopped at the next node's bound and pushed back
     gap: float = 0.0  # the proven relative gap of its answer (:func:`.rules.proven_gap`)
+    stopped: bool = False  # stopped by its ``progress`` function (:mod:`.progress`)

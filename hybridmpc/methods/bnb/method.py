@@ -26,6 +26,7 @@ from ...status import INFEASIBLE, NAMES, SOLVER_ERROR, USER_LIMIT
 from ...systems import BacklashSystem
 from .._common import finish, raise_infeasible
 from . import rules
+from .progress import LIVE, check_progress, live_array, watching
 from .rules import PRUNE_TOL  # (re-exported)
 from .tables import Tables
 
@@ -215,7 +216,7 @@ def _incumbents(problem: HorizonProblem, incumbent) -> list[tuple[int, ...]]:
 
 def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = None,
               incumbent=None, max_nodes: int | None = None, time_limit: float | None = None,
-              leaves: str | None = None, engine: str = "auto") -> Solution:
+              leaves: str | None = None, engine: str = "auto", progress=None, progress_every: float = 1.0) -> Solution:
     """Exact best-first branch and bound over mode prefixes with relaxed-stage QP bounds (``docs/bnb.md``).
 
     Parameters
@@ -246,6 +247,15 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         the search with policies of its own. With a regularised lifted Hessian
         (``docs/bnb.md``) the search ranks leaves by their lifted QPs and the winner is re-solved
         as ``leaves`` says (the condensed QP by default). ``extra['engine']`` is 'compiled'.
+    progress : callable or True, optional
+        While the search runs, every ``progress_every`` seconds: called with a
+        :class:`~hybridmpc.methods.bnb.progress.Progress` (nodes, incumbent, bound, gap, seconds;
+        costs in the units the search works in, the caller's unless the state needed another
+        working unit, :meth:`HorizonProblem.unit_for`); when it returns True the search stops
+        and returns its best answer with its proven gap (status 'user_limit'), as ``time_limit``
+        does. True: log it instead (INFO records of the logger ``hybridmpc.methods.bnb``).
+    progress_every : float
+        Seconds between two reports (default 1).
 
     Returns
     -------
@@ -293,6 +303,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
                          "(engine='compiled', the default); method 'enumerate' is the reference for its answers")
     if engine not in ENGINES:
         raise ModelError(f"engine: expected one of {ENGINES}, got {engine!r}")
+    check_progress(progress, progress_every)
     seeds = _incumbents(problem, incumbent)
     tree = problem_cache(problem)
     if tree.unavailable:
@@ -302,11 +313,13 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     check = isinstance(problem.system, BacklashSystem)
     limit = time_limit
     for slot_bytes in (_kernel().SLOT_BYTES, 0):  # a numerical failure: once more, every node QP cold
-        out = _search_compiled(tree, theta, seeds, max_nodes, limit, leaf_kind, slot_bytes)
+        out = _search_compiled(tree, theta, seeds, max_nodes, limit, leaf_kind, slot_bytes, progress, progress_every)
         if out.status not in (NAMES[SOLVER_ERROR], NAMES[INFEASIBLE]):
             sol = _conclude(problem, tree, theta, out, t0, max_nodes, time_limit, leaf_kind, check)
             if sol is not None:
                 return sol
+        if out.stopped:
+            break
         if time_limit is not None:
             limit = float(time_limit) - (time.perf_counter() - t0)
             if limit <= 0.0:
@@ -333,7 +346,8 @@ def _conclude(problem: HorizonProblem, tree: ProblemCache, theta: np.ndarray, ou
         if out.status == NAMES[USER_LIMIT]:
             limit = f"max_nodes = {max_nodes} nodes" if time_limit is None or out.nodes == max_nodes \
                 else f"time_limit = {time_limit:g} s"
-            raise SolverError(f"bnb: no feasible mode sequence found within {limit}")
+            limit = "before the progress function stopped the search" if out.stopped else f"within {limit}"
+            raise SolverError(f"bnb: no feasible mode sequence found {limit}")
         raise_infeasible(problem, theta, f"branch and bound over the {tree.n_sequences} mode sequences "
                                          f"found none feasible")
     extra = {"nodes": out.nodes, "child_pruned": out.child_pruned, "lower_bound": out.root_bound,
@@ -354,17 +368,22 @@ def _conclude(problem: HorizonProblem, tree: ProblemCache, theta: np.ndarray, ou
 
 
 def _search_compiled(tree: ProblemCache, theta: np.ndarray, seeds: list, max_nodes: int | None,
-                     time_limit: float | None, leaf_kind: str, slot_bytes: int | None = None) -> Outcome:
-    """The search of :mod:`.kernel` (its status 'solver_error' also when the re-solved leaf failed)."""
+                     time_limit: float | None, leaf_kind: str, slot_bytes: int | None = None, progress=None,
+                     progress_every: float = 1.0) -> Outcome:
+    """The search of :mod:`.kernel` (its status 'solver_error' also when the re-solved leaf failed),
+    its progress reported to ``progress`` (:func:`.progress.watching`)."""
     kernel = _kernel()
     seed_arr = np.array(seeds, dtype=np.int64) if seeds else tree.no_seeds
     slot_bytes = kernel.SLOT_BYTES if slot_bytes is None else slot_bytes
-    limits = rules.limits(max_nodes, time_limit, kernel.CLOCK_ID, slot_bytes)
+    limits = rules.limits(max_nodes, time_limit, kernel.CLOCK_ID, slot_bytes, callable(progress))
     if not tree.compiled:  # once per problem: compiled (or loaded) for its tables' types
         # (announced once per process)
         kernel.compile_search(lambda: tree.packed_tables, also=(STEP_PART, STEP_COMPILATION))
         tree.compiled = True
-    code, seq, w, value, stats = kernel.search(theta, seed_arr, limits, *tree.packed_tables, kernel.callee_addresses())
+    live = live_array()
+    with watching(live, progress, progress_every):
+        code, seq, w, value, stats = kernel.search(theta, seed_arr, limits, *tree.packed_tables,
+                                                   kernel.callee_addresses(), live)
     nodes, n_qp, child_pruned, root, first_ub, iterations, deferred, proven = stats.tolist()
     root = None if root != root else root
     sequence = inputs = None
@@ -382,4 +401,5 @@ def _search_compiled(tree: ProblemCache, theta: np.ndarray, seeds: list, max_nod
             n_qp += 1
             solver = f"{ACTIVESET}+{backend}"
     return _leaves().Outcome(NAMES[code], sequence, inputs, value, int(nodes), int(n_qp), int(child_pruned), root,
-                             first_ub, solver, int(iterations), int(deferred), rules.proven_gap(value, proven))
+                             first_ub, solver, int(iterations), int(deferred), rules.proven_gap(value, proven),
+                             bool(live[LIVE.stop]))

@@ -49,10 +49,11 @@ SearchLimits = namedtuple("SearchLimits", ("max_nodes", "time_limit", "guess_aft
                                            "slot_bytes"))
 
 
-def limits(max_nodes, time_limit, clock_id, slot_bytes) -> SearchLimits:
-    """The :class:`SearchLimits` of the options ``max_nodes`` and ``time_limit`` (None: none)."""
-    return SearchLimits(int(max_nodes or 0), time_limit_value(time_limit), guess_after(max_nodes, time_limit),
-                        PRUNE_TOL, int(clock_id), int(slot_bytes))
+def limits(max_nodes, time_limit, clock_id, slot_bytes, stoppable: bool = False) -> SearchLimits:
+    """The :class:`SearchLimits` of the options ``max_nodes`` and ``time_limit`` (None: none);
+    ``stoppable``: a ``progress`` function may stop the search (:mod:`.progress`)."""
+    return SearchLimits(int(max_nodes or 0), time_limit_value(time_limit),
+                        guess_after(max_nodes, time_limit, stoppable), PRUNE_TOL, int(clock_id), int(slot_bytes))
 
 
 def cut(best_value, prune_tol):
@@ -88,13 +89,14 @@ def time_limit_value(time_limit) -> float:
     return float(time_limit)
 
 
-def guess_after(max_nodes, time_limit) -> int:
+def guess_after(max_nodes, time_limit, stoppable: bool = False) -> int:
     """From which node on the search tries guessed leaves: from the root under ``max_nodes``, from
-    node :data:`GUESS_AFTER` under a time limit alone, never when nothing may stop the search (a
-    short search does not pay for them). ``max_nodes`` None or 0, ``time_limit`` None or 0: none."""
+    node :data:`GUESS_AFTER` under a time limit alone or a ``progress`` function that may stop it
+    (``stoppable``), never when nothing may stop the search (a short search does not pay for
+    them). ``max_nodes`` None or 0, ``time_limit`` None or 0: none."""
     if max_nodes:
         return 0
-    return GUESS_AFTER if time_limit else NO_GUESS
+    return GUESS_AFTER if time_limit or stoppable else NO_GUESS
 
 
 def proven_gap(value: float, bound: float) -> float:
