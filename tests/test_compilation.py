@@ -278,3 +278,26 @@ def test_parts_compiled_aside_run_in_a_child_that_reports_each(tmp_path):
     assert _compile.compile_aside((("failing part", "raise SystemExit(3)"), ("never reached", "pass")))
     _compile.await_aside("never reached")  # no error: the caller compiles what the cache lacks
     assert not _compile.aside_pending("failing part")
+
+
+def test_a_function_called_through_its_address_is_typed_as_it_returns():
+    """:func:`hybridmpc._compile.function_at` calls a compiled function by the address
+    :func:`~hybridmpc._compile.entry_point` gives, which checks the return type it is typed with."""
+    from numba import njit, types as nbt
+
+    from hybridmpc import _compile
+
+    @njit
+    def twice(x):
+        return 2.0 * x
+
+    typed = _compile.function_type(nbt.float64, 1.0)
+    at = _compile.function_at(typed)
+
+    @njit
+    def call(address, x):
+        return at(address)(x)
+
+    assert call(_compile.entry_point(twice, typed), 3.0) == 6.0
+    with pytest.raises(TypeError, match="returns float64, its address is typed as returning int64"):
+        _compile.entry_point(twice, _compile.function_type(nbt.int64, 1.0))
