@@ -72,7 +72,6 @@ commit while the checkout is being edited, export it and put it first on the pat
 from __future__ import annotations
 
 import argparse
-import csv
 import subprocess
 import sys
 import time
@@ -80,6 +79,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from flip import _append  # (benchmarks/flip.py: one CSV row appended, the header first)
 
 import hybridmpc as hm
 from hybridmpc import examples as ex
@@ -129,15 +129,6 @@ def _stamp() -> dict:
             "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "command": "python benchmarks/hull_nodes.py " + " ".join(sys.argv[1:])}
 
-
-def _append(path: Path, columns, row: dict) -> None:
-    new = not path.exists()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("a", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=columns)
-        if new:
-            w.writeheader()
-        w.writerow({c: row.get(c, "") for c in columns})
 
 
 def case(name: str, horizon: int, state: int | None):
