@@ -202,7 +202,8 @@ def test_first_compilation_notice_text(caplog, monkeypatch):
         for _ in range(2):  # the second call is silent
             _compile.announce(kernel.COMPILING, kernel.COMPILE_SECONDS, kernel.cache_dir, "hybridmpc.methods.bnb")
     (record,) = caplog.records
-    assert re.fullmatch(r"hybridmpc: compiling the branch and bound's search and control step \(about \d+ s on 2 idle "
+    assert re.fullmatch(r"hybridmpc: compiling the branch and bound's search and, in the background, its control "
+                        r"step \(about \d+ s on 2 idle "
                         r"cores, once; cached in .+; `hybridmpc prepare` compiles every compiled method ahead\)",
                         record.getMessage())
 

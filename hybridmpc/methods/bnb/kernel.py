@@ -438,15 +438,17 @@ def search(theta, seeds, limits, F, I, L, fns, live):
 #: The compiled search itself (tests replace the module attribute ``search`` with wrappers).
 _SEARCH = search
 #: Seconds the first compiled solve takes from an empty cache on the 2-core development machine,
-#: idle (:func:`compile_search`: the search here, the node QPs and then the control step in a child
-#: process), quoted by the first-compilation notice (:func:`hybridmpc._compile.announce`): the first
-#: ``examples.seron2005(5).solve(SERON2005_X0, SERON2005_U_PREV, method='bnb')`` plus the first
-#: ``BnBController`` call took 19.3-24.8 s of wall time in 18 runs (median 20.6 s) with a fresh ``NUMBA_CACHE_DIR``
-#: (issue 26; 44-48 s before the node QP was called through its address, 50.6 s mean before
-#: issue 26's named structures; ``docs/bnb.md``, "Compilation").
+#: idle (:func:`compile_search`: the search here, its callees in a child process, which then goes
+#: on to the control step), quoted by the first-compilation notice (:func:`hybridmpc._compile.announce`):
+#: the first ``examples.seron2005(5).solve(SERON2005_X0, SERON2005_U_PREV, method='bnb')`` plus the
+#: first ``BnBController`` call (the full path while the child compiles the step) took 18.3-22.7 s
+#: of wall time in 6 runs with a fresh ``NUMBA_CACHE_DIR``, and 22.1-27.9 s (median 23.5) in 6
+#: runs alternated with the commit before (25.2-31.4 s, median 27.3) on a slower afternoon of
+#: the shared machine (issue 26; 44-48 s before the node QP was called through its address;
+#: ``docs/bnb.md``, "Compilation").
 COMPILE_SECONDS = 21
 #: The part the notice names.
-COMPILING = "the branch and bound's search and control step"
+COMPILING = "the branch and bound's search and, in the background, its control step"
 
 
 def _pin(fn, *example) -> None:
