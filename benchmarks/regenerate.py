@@ -16,7 +16,7 @@ to each).
 | name | command (``--out DIR --no-progress`` added) | about | feeds in README "## Performance" |
 | --- | --- | --- | --- |
 | results | ``hybridmpc bench --suite all --repeat 5`` | 7.9 min | the full comparison: open loop, closed loop (step median/p99/max), scaling to N = 20, restricted N = 16 |
-| fast_exact | ``hybridmpc bench --suite openloop scaling --horizons 5 10 15 --methods bnb miqp:SCIP miqp:GUROBI:bigm enumerate:daqp --variants exact --instances 15 --time-limit 30 --repeat 5`` | 1.9 min | fast exact control: bnb against CVXPY + Gurobi / SCIP and DAQP enumeration |
+| fast_exact | ``hybridmpc bench --suite openloop scaling --horizons 5 10 15 --methods bnb miqp:SCIP miqp:GUROBI:bigm enumerate:daqp --variants exact --instances 15 --time-limit 30 --repeat 5`` | 1.9 min (10.0 min on 2026-12-24: SCIP at N = 15, median 13.5 s a solve) | fast exact control: bnb against CVXPY + Gurobi / SCIP and DAQP enumeration |
 | peers | ``hybridmpc bench --suite peers --horizons 5 10`` | 3.2 min | native peers on the paper's problem (gurobipy, DAQP's branch and bound), max/median at N = 10 |
 | peers_set | ``hybridmpc bench --suite peers --problem all --horizons 5 10 --instances 5`` | 7.7 min | native peers on the problem set |
 | problem_set | ``hybridmpc bench --suite scaling --problem all --horizons 3 5 8 --instances 5 --methods enumerate:daqp bnb miqp:SCIP --time-limit 10`` | 1.5 min | the problem-set table |

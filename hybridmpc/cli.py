@@ -37,22 +37,23 @@ def _run_reproduce(args, argv) -> int:
 
 
 #: Seconds of ``hybridmpc prepare`` from an empty numba cache on the 2-core development machine when
-#: it is idle: the sum of its parts' constants (the search with its control step 21 + SVD 15 s; the
-#: control step itself is then loaded from what the search's child process compiled).
+#: it is idle: the sum of its parts' constants (the search 21 + SVD 15 s; the control step, compiled
+#: meanwhile by the search's child process, is then loaded). Measured: 43.5 s (2026-12-24, the SVD
+#: construction 19.5 s of it; 48.9 s before the step was moved after the SVD part).
 PREPARE_SECONDS = 36
 
 
 def _prepare_parser(sub) -> None:
     sub.add_parser("prepare", help=f"compile every compiled method ahead (numba, about {PREPARE_SECONDS} s once; "
                                    f"cached for later processes)",
-                   description=f"Compile now what a first session compiles -- method 'bnb' (its search, its "
-                               f"compiled control step, its Python engine's helpers) and method 'svd' (its "
-                               f"construction) -- about {PREPARE_SECONDS} s from an empty cache on 2 idle cores "
-                               f"(longer on a busy machine: 95-143 s measured at load 3-6), once, so that the "
-                               f"first solve or controller of a later process does not wait for it. Run it after "
-                               f"installing or updating the package, or after changing NUMBA_CACHE_DIR. The cache "
-                               f"is numba's: NUMBA_CACHE_DIR, else "
-                               f"__pycache__ next to the package's sources. On a warm cache it takes about a second.")
+                   description=f"Compile now what a first session compiles -- method 'bnb' (its search and "
+                               f"its compiled control step) and method 'svd' (its construction) -- about "
+                               f"{PREPARE_SECONDS} s from an empty cache on 2 idle cores (longer on a busy "
+                               f"machine: 95-143 s measured at load 3-6), once, so that the first solve or "
+                               f"controller of a later process does not wait for it. Run it after installing or "
+                               f"updating the package, or after changing NUMBA_CACHE_DIR. The cache is numba's: "
+                               f"NUMBA_CACHE_DIR, else __pycache__ next to the package's sources. On a warm cache "
+                               f"it takes about a second.")
 
 
 def _run_prepare(args, argv) -> int:

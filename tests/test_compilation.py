@@ -25,10 +25,13 @@ from hybridmpc.methods import COMPILED_PARTS, compile_ahead
 from hybridmpc.methods.bnb import compiled_step, kernel
 from hybridmpc.methods.svd import kernel as svd_kernel
 
-#: (part, seconds, logger) of each compiled part, in the order of ``hybridmpc prepare``.
+#: (part, seconds, logger) of each compiled part, in the order a session meets them.
 PARTS = [(kernel.COMPILING, kernel.COMPILE_SECONDS, "hybridmpc.methods.bnb"),
          (compiled_step.COMPILING, compiled_step.COMPILE_SECONDS, "hybridmpc.methods.bnb"),
          (svd_kernel.COMPILING, svd_kernel.COMPILE_SECONDS, "hybridmpc.methods.svd")]
+#: The same in the order of ``hybridmpc prepare`` (:data:`hybridmpc.methods.COMPILED_PARTS`): the
+#: control step last, compiled meanwhile by the search's child process.
+PREPARED = [PARTS[0], PARTS[2], PARTS[1]]
 NOTICE = re.compile(r"hybridmpc: compiling (.+?) \(about (\d+) s on 2 idle cores, once; cached in (.+); "
                     r"`hybridmpc prepare` compiles every compiled method ahead\)")
 
@@ -97,7 +100,7 @@ def test_compile_ahead_reports_each_part():
     """In-process (compiling what the cache lacks): one Compiled per part, in order; run again,
     every part is already there."""
     parts = compile_ahead()
-    assert [(p.part, p.expected) for p in parts] == [(part, seconds) for part, seconds, _ in PARTS]
+    assert [(p.part, p.expected) for p in parts] == [(part, seconds) for part, seconds, _ in PREPARED]
     assert all(Path(p.cache_dir).is_dir() and p.seconds >= 0 for p in parts)
     seen = []
     again = compile_ahead(progress=seen.append)
@@ -111,7 +114,7 @@ def test_compile_ahead_refuses_an_unknown_part():
 
     with pytest.raises(ModelError, match=r"parts: unknown \['bnbb'\]"):
         compile_ahead(parts=["bnbb"])
-    assert list(COMPILED_PARTS) == ["bnb", "bnb-step", "svd"]
+    assert list(COMPILED_PARTS) == ["bnb", "svd", "bnb-step"]
 
 
 def test_prepare_command_reports_each_part(capsys):
@@ -119,7 +122,7 @@ def test_prepare_command_reports_each_part(capsys):
     out = capsys.readouterr().out.splitlines()
     assert out[0].startswith("hybridmpc prepare: compiling (or loading from numba's cache)")
     assert [re.fullmatch(r"  (.+): (compiled|loaded from the cache) in \d+\.\d s", line).group(1)
-            for line in out[1:-1]] == [part for part, _, _ in PARTS]
+            for line in out[1:-1]] == [part for part, _, _ in PREPARED]
     assert re.fullmatch(r"hybridmpc prepare: ready in \d+\.\d s \(\d of 3 parts compiled; cached in .+\)", out[-1])
 
 

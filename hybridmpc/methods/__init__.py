@@ -218,7 +218,8 @@ class Compiled:
 
 def _bnb_search() -> tuple:
     """The compiled search of 'bnb' (and the tables' factorization): what the full path needs; the
-    first ``problem.solve(..., method='bnb')`` compiles it, then the control step (the next part)."""
+    first ``problem.solve(..., method='bnb')`` compiles it, and a child process then the control
+    step (the part 'bnb-step')."""
     from .. import examples
     from .bnb import kernel
 
@@ -249,8 +250,10 @@ def _svd() -> tuple:
 #: What :func:`compile_ahead` compiles, in order: name -> the solve that compiles the part.
 COMPILED_PARTS: dict[str, Callable[[], tuple]] = {
     "bnb": _bnb_search,  # the search (the first problem.solve(..., method='bnb') compiles both 'bnb' parts)
-    "bnb-step": _bnb_step,  # the compiled control step (BnBController, BnBSolver, the front door)
     "svd": _svd,  # the first problem.solve(..., method='svd') / SVDController
+    # the compiled control step (BnBController, BnBSolver, the front door): compiled by the child
+    # process of the first part meanwhile, so that 'svd' compiles here instead of waiting for it
+    "bnb-step": _bnb_step,
 }
 
 

@@ -441,11 +441,10 @@ _SEARCH = search
 #: idle (:func:`compile_search`: the search here, its callees in a child process, which then goes
 #: on to the control step), quoted by the first-compilation notice (:func:`hybridmpc._compile.announce`):
 #: the first ``examples.seron2005(5).solve(SERON2005_X0, SERON2005_U_PREV, method='bnb')`` plus the
-#: first ``BnBController`` call (the full path while the child compiles the step) took 18.3-22.7 s
-#: of wall time in 6 runs with a fresh ``NUMBA_CACHE_DIR``, and 22.1-27.9 s (median 23.5) in 6
-#: runs alternated with the commit before (25.2-31.4 s, median 27.3) on a slower afternoon of
-#: the shared machine (issue 26; 44-48 s before the node QP was called through its address;
-#: ``docs/bnb.md``, "Compilation").
+#: first ``BnBController`` call (the full path while the child compiles the step) took 15.3-23.3 s
+#: of wall time, median 19.0 s, in 10 runs with a fresh ``NUMBA_CACHE_DIR`` (24.0-29.8 s for the
+#: commit before in the same series; issue 26: 44-48 s before the node QP was called through its
+#: address; ``docs/bnb.md``, "Two cores for the first use").
 COMPILE_SECONDS = 21
 #: The part the notice names.
 COMPILING = "the branch and bound's search and, in the background, its control step"
