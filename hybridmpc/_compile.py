@@ -6,8 +6,9 @@ numba only when a compiled part runs.
 
 Every compilation a session can meet is announced by one mechanism, :func:`compiling`: a
 WARNING record (printed on stderr unless the application configures logging) just before numba
-starts compiling, once per process and part, quoting the part's measured duration and where
-numba caches it. The parts and their constants: the branch and bound's search
+starts compiling, once per process and part, quoting the part's measured durations (the fastest
+and the slowest development machine, :func:`about`) and where numba caches it. The parts and
+their constants: the branch and bound's search
 (:data:`hybridmpc.methods.bnb.kernel.COMPILE_SECONDS`), its compiled control step
 (:data:`hybridmpc.methods.bnb.compiled_step.COMPILE_SECONDS`) and the SVD construction
 (:data:`hybridmpc.methods.svd.kernel.COMPILE_SECONDS`); ``hybridmpc prepare`` compiles all of them ahead
@@ -78,7 +79,19 @@ def watch_compilation(callback):
 _ANNOUNCED: set[str] = set()
 
 
-def announce(what: str, seconds: float, where: Callable[[], str] | str, logger: str = "hybridmpc.methods") -> bool:
+#: A measured duration as the notices quote it: (seconds on the fastest, on the slowest of the 2-core
+#: development machines measured). The machines lent to the project have differed by 2x in
+#: compilation speed (the same first 'bnb' use took a median of 19.0 s on one and 11.4 s on another).
+Seconds = tuple[float, float]
+
+
+def about(seconds: Seconds) -> str:
+    """``seconds`` as the notices quote it: ``"10-23 s"``."""
+    low, high = round(seconds[0]), round(seconds[1])
+    return f"{low} s" if low == high else f"{low}-{high} s"
+
+
+def announce(what: str, seconds: Seconds, where: Callable[[], str] | str, logger: str = "hybridmpc.methods") -> bool:
     """Log the notice that ``what`` is being compiled, unless this process announced it already.
 
     Parameters
@@ -86,8 +99,8 @@ def announce(what: str, seconds: float, where: Callable[[], str] | str, logger: 
     what : str
         The part, as the notice names it (e.g. "the branch and bound's search"); a part is
         announced once per process.
-    seconds : float
-        Its measured duration from an empty cache on the development machine.
+    seconds : Seconds
+        Its measured duration from an empty cache on the development machines (fastest, slowest).
     where : callable or str
         numba's cache directory of the part (a callable is called only when the notice is logged).
     logger : str
@@ -102,13 +115,13 @@ def announce(what: str, seconds: float, where: Callable[[], str] | str, logger: 
         return False
     _ANNOUNCED.add(what)
     logging.getLogger(logger).warning(
-        "hybridmpc: compiling %s (about %d s on 2 idle cores, once; cached in %s; `hybridmpc prepare` "
+        "hybridmpc: compiling %s (about %s on 2 idle cores, once; cached in %s; `hybridmpc prepare` "
         "compiles every compiled method ahead)",
-        what, round(seconds), where() if callable(where) else where)
+        what, about(seconds), where() if callable(where) else where)
     return True
 
 
-def compiling(what: str, seconds: float, where: Callable[[], str] | str, logger: str = "hybridmpc.methods"):
+def compiling(what: str, seconds: Seconds, where: Callable[[], str] | str, logger: str = "hybridmpc.methods"):
     """A context manager under which numba's first compilation is announced (:func:`announce`).
 
     Nothing is logged when everything under it is loaded from numba's on-disk cache or was

@@ -36,19 +36,22 @@ def _run_reproduce(args, argv) -> int:
     return 0
 
 
-#: Seconds of ``hybridmpc prepare`` from an empty numba cache on the 2-core development machine when
-#: it is idle: the sum of its parts' constants (the search 21 + SVD 15 s; the control step, compiled
-#: meanwhile by the search's child process, is then loaded). Measured: 43.5 s (2026-12-24, the SVD
-#: construction 19.5 s of it; 48.9 s before the step was moved after the SVD part).
-PREPARE_SECONDS = 36
+#: Seconds of ``hybridmpc prepare`` from an empty numba cache on the 2-core development machines
+#: when idle (fastest, slowest, as :data:`hybridmpc._compile.Seconds`; not imported here: it
+#: loads numba): the search, then the SVD construction, while the search's child process
+#: compiles the control step, which is then loaded. Measured: 18.2 s (2026-12-24; 9.0 s the
+#: search, 9.1 s the SVD part) and 43.5 s on a slower machine (the SVD construction 19.5 s of it;
+#: 48.9 s before the step was moved after the SVD part).
+PREPARE_SECONDS = (18, 44)
+_PREPARE_ABOUT = f"{PREPARE_SECONDS[0]}-{PREPARE_SECONDS[1]} s"
 
 
 def _prepare_parser(sub) -> None:
-    sub.add_parser("prepare", help=f"compile every compiled method ahead (numba, about {PREPARE_SECONDS} s once; "
+    sub.add_parser("prepare", help=f"compile every compiled method ahead (numba, about {_PREPARE_ABOUT} once; "
                                    f"cached for later processes)",
                    description=f"Compile now what a first session compiles -- method 'bnb' (its search and "
                                f"its compiled control step) and method 'svd' (its construction) -- about "
-                               f"{PREPARE_SECONDS} s from an empty cache on 2 idle cores (longer on a busy "
+                               f"{_PREPARE_ABOUT} from an empty cache on 2 idle cores (longer on a busy "
                                f"machine: 95-143 s measured at load 3-6), once, so that the first solve or "
                                f"controller of a later process does not wait for it. Run it after installing or "
                                f"updating the package, or after changing NUMBA_CACHE_DIR. The cache is numba's: "

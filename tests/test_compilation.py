@@ -32,7 +32,7 @@ PARTS = [(kernel.COMPILING, kernel.COMPILE_SECONDS, "hybridmpc.methods.bnb"),
 #: The same in the order of ``hybridmpc prepare`` (:data:`hybridmpc.methods.COMPILED_PARTS`): the
 #: control step last, compiled meanwhile by the search's child process.
 PREPARED = [PARTS[0], PARTS[2], PARTS[1]]
-NOTICE = re.compile(r"hybridmpc: compiling (.+?) \(about (\d+) s on 2 idle cores, once; cached in (.+); "
+NOTICE = re.compile(r"hybridmpc: compiling (.+?) \(about (\d+-\d+) s on 2 idle cores, once; cached in (.+); "
                     r"`hybridmpc prepare` compiles every compiled method ahead\)")
 
 
@@ -48,6 +48,12 @@ def fresh_process(monkeypatch):
     monkeypatch.setattr(_compile, "_ANNOUNCED", set())
 
 
+def _seconds(quoted: str) -> tuple[int, int]:
+    """The notice's "10-23" as (10, 23)."""
+    low, high = quoted.split("-")
+    return int(low), int(high)
+
+
 def _notices(caplog) -> list[tuple[str, str, str, str]]:
     """(part, seconds, cache dir, logger) of each notice logged."""
     out = []
@@ -60,17 +66,17 @@ def _notices(caplog) -> list[tuple[str, str, str, str]]:
 
 def test_a_compilation_is_announced_once_per_process_and_part(fresh_process, caplog):
     with caplog.at_level(logging.WARNING):
-        with _compile.compiling("part A", 12.4, lambda: "/cache/a"):
+        with _compile.compiling("part A", (8.4, 12.4), lambda: "/cache/a"):
             _fake_compile()
             _fake_compile()  # one compilation after another: one notice
-        with _compile.compiling("part A", 12.4, lambda: "/cache/a"):
+        with _compile.compiling("part A", (8.4, 12.4), lambda: "/cache/a"):
             _fake_compile()  # the same part again: announced already in this process
-        with _compile.compiling("part B", 3, "/cache/b", "hybridmpc.methods.svd"):
+        with _compile.compiling("part B", (2, 3), "/cache/b", "hybridmpc.methods.svd"):
             pass  # nothing compiled (e.g. loaded from the cache): no notice
-        with _compile.compiling("part B", 3, "/cache/b", "hybridmpc.methods.svd"):
+        with _compile.compiling("part B", (2, 3), "/cache/b", "hybridmpc.methods.svd"):
             _fake_compile()
-    assert _notices(caplog) == [("part A", "12", "/cache/a", "hybridmpc.methods"),
-                                ("part B", "3", "/cache/b", "hybridmpc.methods.svd")]
+    assert _notices(caplog) == [("part A", "8-12", "/cache/a", "hybridmpc.methods"),
+                                ("part B", "2-3", "/cache/b", "hybridmpc.methods.svd")]
 
 
 def test_each_compiled_part_is_announced_with_its_measured_duration(fresh_process, caplog, monkeypatch):
@@ -92,7 +98,7 @@ def test_each_compiled_part_is_announced_with_its_measured_duration(fresh_proces
         with svd_kernel.compiling():  # the first 'svd' solve or SVDController
             _fake_compile()
     got = _notices(caplog)
-    assert [(part, int(seconds), logger) for part, seconds, _, logger in got] == PARTS
+    assert [(part, _seconds(seconds), logger) for part, seconds, _, logger in got] == PARTS
     assert [where for _, _, where, _ in got] == [kernel.cache_dir()] * 2 + [svd_kernel.cache_dir()]
 
 
@@ -130,10 +136,11 @@ def test_prepare_help_quotes_the_measured_duration(capsys):
     with pytest.raises(SystemExit):
         main(["prepare", "--help"])
     text = " ".join(capsys.readouterr().out.split())
-    assert f"about {PREPARE_SECONDS} s from an empty cache" in text and "NUMBA_CACHE_DIR" in text
+    about = f"about {PREPARE_SECONDS[0]}-{PREPARE_SECONDS[1]} s"
+    assert f"{about} from an empty cache" in text and "NUMBA_CACHE_DIR" in text
     with pytest.raises(SystemExit):
         main(["--help"])
-    assert f"about {PREPARE_SECONDS} s" in " ".join(capsys.readouterr().out.split())
+    assert about in " ".join(capsys.readouterr().out.split())
 
 
 #: A first session: two 'bnb' solves and controllers on two problems, two 'svd' solves.
@@ -162,7 +169,7 @@ def test_from_an_empty_cache_each_compilation_is_announced_once(tmp_path):
         assert res.returncode == 0, res.stderr
         notices = [m.groups() for m in map(NOTICE.fullmatch, res.stderr.splitlines()) if m]
         assert all(where.startswith(str(tmp_path / "cache")) for _, _, where in notices), notices
-        return res.stdout, [(part, int(seconds)) for part, seconds, _ in notices]
+        return res.stdout, [(part, _seconds(seconds)) for part, seconds, _ in notices]
 
     # (the control step compiles in the search's child process: loaded here, without a notice)
     session = [(part, seconds) for part, seconds, _ in PARTS if part != compiled_step.COMPILING]
@@ -196,6 +203,11 @@ def test_first_compilation_notice_fires_once_and_only_for_a_compilation():
     assert calls == [1]
 
 
+def test_durations_are_quoted_as_the_range_measured():
+    assert _compile.about((9.6, 20.4)) == "10-20 s" and _compile.about((7, 7.2)) == "7 s"
+    assert all(low < high for _, (low, high), _ in PARTS)
+
+
 def test_first_compilation_notice_text(caplog, monkeypatch):
     from hybridmpc import _compile
     from hybridmpc.methods.bnb import kernel
@@ -206,7 +218,7 @@ def test_first_compilation_notice_text(caplog, monkeypatch):
             _compile.announce(kernel.COMPILING, kernel.COMPILE_SECONDS, kernel.cache_dir, "hybridmpc.methods.bnb")
     (record,) = caplog.records
     assert re.fullmatch(r"hybridmpc: compiling the branch and bound's search and, in the background, its control "
-                        r"step \(about \d+ s on 2 idle "
+                        r"step \(about 10-23 s on 2 idle "
                         r"cores, once; cached in .+; `hybridmpc prepare` compiles every compiled method ahead\)",
                         record.getMessage())
 

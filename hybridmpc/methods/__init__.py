@@ -202,9 +202,9 @@ class Compiled:
     compiled : bool
         Whether numba compiled anything (False: every function was loaded from its on-disk cache
         or had been compiled earlier in this process).
-    expected : float
-        The part's measured compilation time from an empty cache on the development machine (the
-        notice's "about N s").
+    expected : tuple of float
+        The part's measured compilation time from an empty cache on the development machines,
+        fastest and slowest (the notice's "about 10-23 s").
     cache_dir : str
         Where numba caches it.
     """
@@ -212,7 +212,7 @@ class Compiled:
     part: str
     seconds: float
     compiled: bool
-    expected: float
+    expected: tuple[float, float]
     cache_dir: str
 
 
@@ -291,7 +291,7 @@ def compile_ahead(parts=None, progress: Callable[[Compiled], None] | None = None
         t0 = time.perf_counter()
         with watch_compilation(lambda: seen.append(True)):
             part, expected, where = COMPILED_PARTS[name]()
-        out.append(Compiled(part, time.perf_counter() - t0, bool(seen), float(expected), str(where)))
+        out.append(Compiled(part, time.perf_counter() - t0, bool(seen), tuple(map(float, expected)), str(where)))
         if progress is not None:
             progress(out[-1])
     return out

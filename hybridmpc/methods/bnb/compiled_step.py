@@ -59,12 +59,14 @@ __all__ = ["CompiledStep", "begin", "finish", "verify", "check_plan", "plan_data
            "STEP_LAYOUT", "FIRST_PLAN", "COST_TOL", "COMPILE_SECONDS", "COMPILING"]
 
 #: Seconds the compilation of the step's parts (:func:`step_signatures`) takes from an empty cache
-#: on the 2-core development machine when this process compiles them (the first compiled solve
-#: leaves them to the child process that compiles the node QPs, :func:`.kernel.compile_search`, and
-#: :func:`compile_step` then loads them): ``python -c "from hybridmpc.methods.bnb.compiled_step
-#: import compile_step; compile_step()"`` with a fresh ``NUMBA_CACHE_DIR`` took 6.5 s (wall and
-#: CPU, idle; ``docs/bnb.md``, "Compilation"), quoted by its notice (:func:`hybridmpc._compile.compiling`).
-COMPILE_SECONDS = 7
+#: on the 2-core development machines (fastest, slowest: :data:`hybridmpc._compile.Seconds`) when
+#: this process compiles them (the first compiled solve leaves them to the child process that
+#: compiles the node QPs, :func:`.kernel.compile_search`, and :func:`compile_step` then loads
+#: them): ``python -c "from hybridmpc.methods.bnb.compiled_step import compile_step;
+#: compile_step()"`` with a fresh ``NUMBA_CACHE_DIR`` took 4.4 s (2026-12-24) and 6.5 s (an earlier
+#: machine; wall and CPU, idle; ``docs/bnb.md``, "Compilation"), quoted by its notice
+#: (:func:`hybridmpc._compile.compiling`).
+COMPILE_SECONDS = (4, 7)
 #: The part the notice names.
 COMPILING = "the branch and bound's compiled control step"
 

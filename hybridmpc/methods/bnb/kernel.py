@@ -437,15 +437,17 @@ def search(theta, seeds, limits, F, I, L, fns, live):
 # ----------------------------------------------------------------------------------------------
 #: The compiled search itself (tests replace the module attribute ``search`` with wrappers).
 _SEARCH = search
-#: Seconds the first compiled solve takes from an empty cache on the 2-core development machine,
+#: Seconds the first compiled solve takes from an empty cache on the 2-core development machines,
 #: idle (:func:`compile_search`: the search here, its callees in a child process, which then goes
-#: on to the control step), quoted by the first-compilation notice (:func:`hybridmpc._compile.announce`):
-#: the first ``examples.seron2005(5).solve(SERON2005_X0, SERON2005_U_PREV, method='bnb')`` plus the
-#: first ``BnBController`` call (the full path while the child compiles the step) took 15.3-23.3 s
-#: of wall time, median 19.0 s, in 10 runs with a fresh ``NUMBA_CACHE_DIR`` (24.0-29.8 s for the
-#: commit before in the same series; issue 26: 44-48 s before the node QP was called through its
-#: address; ``docs/bnb.md``, "Two cores for the first use").
-COMPILE_SECONDS = 21
+#: on to the control step), fastest and slowest machine (:data:`hybridmpc._compile.Seconds`), quoted
+#: by the first-compilation notice (:func:`hybridmpc._compile.announce`): the first
+#: ``examples.seron2005(5).solve(SERON2005_X0, SERON2005_U_PREV, method='bnb')`` plus the first
+#: ``BnBController`` call (the full path while the child compiles the step), 10 runs with a fresh
+#: ``NUMBA_CACHE_DIR`` each: 9.7-13.1 s of wall time, median 11.4 s (2026-12-24, a machine whose
+#: test suite ran in 1 min 41 s), and 15.3-23.3 s, median 19.0 s (a session earlier the same day,
+#: another machine: 3 min 40 s for the suite); issue 26: 44-48 s before the node QP was called
+#: through its address; ``docs/bnb.md``, "Two cores for the first use".
+COMPILE_SECONDS = (10, 23)
 #: The part the notice names.
 COMPILING = "the branch and bound's search and, in the background, its control step"
 

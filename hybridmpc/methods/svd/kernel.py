@@ -356,12 +356,13 @@ def solve_group(theta, rule, margin, min_margin, early_exit, best_value, best_in
 
 
 #: Seconds the compilation of :func:`solve_group` (the construction and the interior-point rules
-#: it calls, :mod:`.centres`) from an empty cache takes on the development machine, quoted by its
-#: notice (:func:`compiling`): the first ``problem.solve(x0, u_prev, method='svd')`` on
-#: ``examples.seron2005(5, restricted=True)`` with a fresh ``NUMBA_CACHE_DIR`` took 22.6 s (wall;
-#: load 3.1), 15.1 s of CPU, and ``SVDController`` 18.8 s (load 3.2), 14.6 s of CPU (commit
-#: 75ac41b; ``docs/bnb.md``, "Compilation").
-COMPILE_SECONDS = 15
+#: it calls, :mod:`.centres`) from an empty cache takes on the 2-core development machines (fastest,
+#: slowest: :data:`hybridmpc._compile.Seconds`), quoted by its notice (:func:`compiling`): the first
+#: ``problem.solve(x0, u_prev, method='svd')`` on ``examples.seron2005(5, restricted=True)`` with a
+#: fresh ``NUMBA_CACHE_DIR`` took 9.0 s and 10.5 s (wall, idle, 2026-12-24), and 19.5 s as a part of
+#: ``hybridmpc prepare`` on a slower machine; 22.6 s at load 3.1 on commit 75ac41b
+#: (``docs/bnb.md``, "Compilation").
+COMPILE_SECONDS = (9, 20)
 #: The part the notice names.
 COMPILING = "the SVD construction"
 
