@@ -14,6 +14,7 @@ Subcommands (each appends to or writes a CSV under ``--out``, default ``benchmar
     python benchmarks/flip.py bnb --horizons 5 8 10 12 15 20 --time-limit 90
     python benchmarks/flip.py source --pympc /work/.mirror/TobiaMarcucci+pympc/repo
     python benchmarks/flip.py bnb --horizons 20 --time-limit 90 --incumbent-from-source
+    python benchmarks/flip.py bnb --probe --horizons 8 10 12 15 20 --time-limit 600
     python benchmarks/flip.py bounds
     python benchmarks/flip.py bnb-rate --horizons 10 20 --max-nodes 20000
     python benchmarks/flip.py notebook
@@ -224,13 +225,16 @@ def run_miqp(horizon: int, formulation: str, time_limit: float, model: str = "op
     return row
 
 
-def run_bnb(horizon: int, time_limit: float, incumbent=None, model: str = "opposing") -> dict:
+def run_bnb(horizon: int, time_limit: float, incumbent=None, model: str = "opposing", probe: bool = False) -> dict:
     """One ``bnb`` solve of the flip through the front door, as a row of ``miqp.csv`` (with
-    ``incumbent``, 1-based modes, passed as bnb's ``incumbent=`` option: formulation 'incumbent')."""
+    ``incumbent``, 1-based modes, passed as bnb's ``incumbent=`` option: formulation 'incumbent';
+    with ``probe``, bnb's option ``probe=True``: formulation 'probe', its probing in the wall time)."""
     problem = flip(horizon, model)
-    row = {"model": model, "method": "bnb", "formulation": "" if incumbent is None else "incumbent", "horizon": horizon,
-           "time_limit_s": time_limit}
+    variant = "+".join(name for name, on in (("incumbent", incumbent is not None), ("probe", probe)) if on)
+    row = {"model": model, "method": "bnb", "formulation": variant, "horizon": horizon, "time_limit_s": time_limit}
     opts = {} if incumbent is None else {"incumbent": list(incumbent)}
+    if probe:
+        opts["probe"] = True
     t0 = time.perf_counter()
     hm.methods.prepare(problem, "bnb")
     row["prepare_time_s"] = time.perf_counter() - t0
@@ -645,6 +649,7 @@ def main(argv=None) -> int:
                     help="a bare clone of TobiaMarcucci/pympc (source)")
     ap.add_argument("--incumbent-from-source", action="store_true",
                     help="bnb: pass the cheapest re-solved sequence of source.csv as incumbent (N = 20 only)")
+    ap.add_argument("--probe", action="store_true", help="bnb: its option probe=True (formulation 'probe')")
     ap.add_argument("--horizons", type=int, nargs="+", default=None)
     ap.add_argument("--formulations", nargs="+", default=list(FORMULATIONS), choices=FORMULATIONS)
     ap.add_argument("--time-limit", type=float, default=150.0)
@@ -680,7 +685,8 @@ def main(argv=None) -> int:
             if args.what == "miqp":
                 row = run_miqp(N, form, args.time_limit, args.model)
             else:
-                row = run_bnb(N, args.time_limit, incumbent if N == ex.FLIP_HORIZON else None, args.model)
+                row = run_bnb(N, args.time_limit, incumbent if N == ex.FLIP_HORIZON else None, args.model,
+                              args.probe)
             row.update(stamp)
             _append(args.out / "miqp.csv", RUN_COLUMNS, row)
             print({k: row.get(k) for k in ("model", "method", "formulation", "horizon", "status", "cost", "bound", "gap",

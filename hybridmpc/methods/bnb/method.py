@@ -28,7 +28,7 @@ from .._common import finish, raise_infeasible
 from . import rules
 from .progress import LIVE, check_progress, live_array, watching
 from .rules import PRUNE_TOL  # (re-exported)
-from .tables import Tables
+from .tables import TP, Tables
 
 if TYPE_CHECKING:  # pragma: no cover
     from .leaves import Outcome, StateTerms
@@ -120,6 +120,16 @@ class ProblemCache:
     def packed_tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The tables packed as :func:`.kernel.search` takes them, ``(F, I, L)`` (:meth:`.tables.Tables.packed`)."""
         return self.tables.packed()
+
+    def packed_allowing(self, allowed: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:attr:`packed_tables` with the search's allowed modes cut down to ``allowed`` ((N, n_modes)
+        bool; the relaxations and row blocks stay those of the problem's allowed modes, valid for
+        any subset)."""
+        F, I, L = self.packed_tables
+        I = I.copy()
+        o, N, nm = L[TP.allowed, 1], L[TP.allowed, 2], L[TP.allowed, 3]
+        I[o:o + N * nm] = (self.tables.allowed & np.asarray(allowed, dtype=bool)).ravel()
+        return F, I, L
 
     def terms(self, theta: np.ndarray) -> StateTerms:
         """The per-state data of every QP of the tree at ``theta``."""
@@ -216,7 +226,8 @@ def _incumbents(problem: HorizonProblem, incumbent) -> list[tuple[int, ...]]:
 
 def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = None,
               incumbent=None, max_nodes: int | None = None, time_limit: float | None = None,
-              leaves: str | None = None, engine: str = "auto", progress=None, progress_every: float = 1.0) -> Solution:
+              leaves: str | None = None, engine: str = "auto", progress=None, progress_every: float = 1.0,
+              probe: bool = False) -> Solution:
     """Exact best-first branch and bound over mode prefixes with relaxed-stage QP bounds (``docs/bnb.md``).
 
     Parameters
@@ -256,6 +267,15 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         does. True: log it instead (INFO records of the logger ``hybridmpc.methods.bnb``).
     progress_every : float
         Seconds between two reports (default 1).
+    probe : bool
+        Before the search, probe every allowed (stage, mode) on the convex hull of the MLD model
+        (:func:`hybridmpc.probing.probe_modes`: one feasibility LP each, HiGHS, in rounds until
+        none is excluded) and search only the modes left; a stage left with none proves the state
+        infeasible without a search. It pays where the node bounds are loose and the constraints
+        tight (the ball-and-paddle flip: its infeasibility at N = 8, 10 and 12 proved in about 0.5,
+        2 and 4 s, ``docs/bnb.md``, "Probing"); it costs tens of milliseconds per (stage, mode), far
+        more than a search on the paper's problem. ``extra['probe']`` holds the
+        :class:`~hybridmpc.probing.Probed` (None without probing).
 
     Returns
     -------
@@ -304,18 +324,30 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     if engine not in ENGINES:
         raise ModelError(f"engine: expected one of {ENGINES}, got {engine!r}")
     check_progress(progress, progress_every)
+    if not isinstance(probe, (bool, np.bool_)):
+        raise ModelError(f"probe: expected True or False, got {probe!r}")
     seeds = _incumbents(problem, incumbent)
     tree = problem_cache(problem)
     if tree.unavailable:
         raise ModelError(f"method 'bnb' does not apply to this problem: {tree.unavailable}")
     leaf_kind = leaves or tree.default_leaves
     t0 = time.perf_counter()
+    probed = None
+    if probe:
+        from ...probing import probe_modes
+
+        probed = probe_modes(problem, theta)
+        if probed.empty_stage is not None:
+            raise_infeasible(problem, theta, f"probing the convex hull of the MLD model ({probed.probes} LPs) "
+                                             f"excluded every mode of stage {probed.empty_stage}")
     check = isinstance(problem.system, BacklashSystem)
-    limit = time_limit
+    # (what probing took is the search's less; a limit it used up stops the search at its first node)
+    limit = None if time_limit is None else max(float(time_limit) - (time.perf_counter() - t0), 1e-9)
     for slot_bytes in (_kernel().SLOT_BYTES, 0):  # a numerical failure: once more, every node QP cold
-        out = _search_compiled(tree, theta, seeds, max_nodes, limit, leaf_kind, slot_bytes, progress, progress_every)
+        out = _search_compiled(tree, theta, seeds, max_nodes, limit, leaf_kind, slot_bytes, progress, progress_every,
+                               None if probed is None else probed.allowed)
         if out.status not in (NAMES[SOLVER_ERROR], NAMES[INFEASIBLE]):
-            sol = _conclude(problem, tree, theta, out, t0, max_nodes, time_limit, leaf_kind, check)
+            sol = _conclude(problem, tree, theta, out, t0, max_nodes, time_limit, leaf_kind, check, probed)
             if sol is not None:
                 return sol
         if out.stopped:
@@ -332,7 +364,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
 
 
 def _conclude(problem: HorizonProblem, tree: ProblemCache, theta: np.ndarray, out: Outcome, t0: float,
-              max_nodes: int | None, time_limit: float | None, leaf_kind: str, check: bool):
+              max_nodes: int | None, time_limit: float | None, leaf_kind: str, check: bool, probed=None):
     """The :class:`Solution` of a search (re-simulated by :func:`finish`), or the error it calls for.
 
     With ``check`` (the backlash) None instead of a Solution the caller should not trust: inputs
@@ -354,7 +386,7 @@ def _conclude(problem: HorizonProblem, tree: ProblemCache, theta: np.ndarray, ou
              "qp_value": out.value, "incumbent_value": out.first_ub, "node_bound": tree.node_bound,
              "regularization": tree.tables.regularization,
              "leaves": leaf_kind, "qp_iterations": out.iterations, "deferred": out.deferred, "engine": "compiled",
-             "path": "full", "gap": out.gap}
+             "path": "full", "gap": out.gap, "probe": probed}
     try:
         sol = finish(problem, theta, out.inputs, out.sequence, method="bnb", solver=out.solver, status=out.status,
                      solve_time=elapsed, n_sequences=tree.n_sequences, n_qp=out.n_qp, extra=extra)
@@ -369,9 +401,10 @@ def _conclude(problem: HorizonProblem, tree: ProblemCache, theta: np.ndarray, ou
 
 def _search_compiled(tree: ProblemCache, theta: np.ndarray, seeds: list, max_nodes: int | None,
                      time_limit: float | None, leaf_kind: str, slot_bytes: int | None = None, progress=None,
-                     progress_every: float = 1.0) -> Outcome:
+                     progress_every: float = 1.0, allowed: np.ndarray | None = None) -> Outcome:
     """The search of :mod:`.kernel` (its status 'solver_error' also when the re-solved leaf failed),
-    its progress reported to ``progress`` (:func:`.progress.watching`)."""
+    its progress reported to ``progress`` (:func:`.progress.watching`); ``allowed`` ((N, n_modes)
+    bool, a subset of the problem's allowed modes, e.g. probing's): the modes its nodes branch on."""
     kernel = _kernel()
     seed_arr = np.array(seeds, dtype=np.int64) if seeds else tree.no_seeds
     slot_bytes = kernel.SLOT_BYTES if slot_bytes is None else slot_bytes
@@ -380,10 +413,10 @@ def _search_compiled(tree: ProblemCache, theta: np.ndarray, seeds: list, max_nod
         # (announced once per process)
         kernel.compile_search(lambda: tree.packed_tables, also=(STEP_PART, STEP_COMPILATION))
         tree.compiled = True
+    F, I, L = tree.packed_tables if allowed is None else tree.packed_allowing(allowed)
     live = live_array()
     with watching(live, progress, progress_every):
-        code, seq, w, value, stats = kernel.search(theta, seed_arr, limits, *tree.packed_tables,
-                                                   kernel.callee_addresses(), live)
+        code, seq, w, value, stats = kernel.search(theta, seed_arr, limits, F, I, L, kernel.callee_addresses(), live)
     nodes, n_qp, child_pruned, root, first_ub, iterations, deferred, proven = stats.tolist()
     root = None if root != root else root
     sequence = inputs = None
