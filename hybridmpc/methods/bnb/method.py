@@ -31,6 +31,7 @@ from .rules import PRUNE_TOL  # (re-exported)
 from .tables import TP, Tables
 
 if TYPE_CHECKING:  # pragma: no cover
+    from ...probing import Probed
     from .leaves import Outcome, StateTerms
     from .tables import SearchTables
 
@@ -272,8 +273,8 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         (:func:`hybridmpc.probing.probe_modes`: one feasibility LP each, HiGHS, in rounds until
         none is excluded) and search only the modes left; a stage left with none proves the state
         infeasible without a search. It pays where the node bounds are loose and the constraints
-        tight (the ball-and-paddle flip: its infeasibility at N = 8, 10 and 12 proved in about 0.5,
-        2 and 4 s, ``docs/bnb.md``, "Probing"); it costs tens of milliseconds per (stage, mode), far
+        tight (the ball-and-paddle flip: its infeasibility at N = 8, 10 and 12 proved in 0.75, 1.7
+        and 4.0 s, ``docs/bnb.md``, "Probing"); it costs tens of milliseconds per (stage, mode), far
         more than a search on the paper's problem. ``extra['probe']`` holds the
         :class:`~hybridmpc.probing.Probed` (None without probing).
 
@@ -364,7 +365,8 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
 
 
 def _conclude(problem: HorizonProblem, tree: ProblemCache, theta: np.ndarray, out: Outcome, t0: float,
-              max_nodes: int | None, time_limit: float | None, leaf_kind: str, check: bool, probed=None):
+              max_nodes: int | None, time_limit: float | None, leaf_kind: str, check: bool,
+              probed: Probed | None = None):
     """The :class:`Solution` of a search (re-simulated by :func:`finish`), or the error it calls for.
 
     With ``check`` (the backlash) None instead of a Solution the caller should not trust: inputs
