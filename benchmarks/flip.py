@@ -266,21 +266,33 @@ def _solve_into(row: dict, problem, method: str, **options):
 
 
 RATE_COLUMNS = ("model", "horizon", "max_nodes", "status", "wall_time_s", "time_per_node_s", "message", "commit", "date",
-                "command")
+                "command", "probe", "probe_s", "modes_left")
 
 
-def run_rate(horizon: int, max_nodes: int, model: str = "opposing") -> dict:
+def run_rate(horizon: int, max_nodes: int, model: str = "opposing", probe: bool = False) -> dict:
     """bnb's time per node on the flip: the front door with ``max_nodes`` (no time limit); a search
     that stops there without a feasible leaf raises a SolverError naming ``max_nodes``, and every
-    one of the ``max_nodes`` nodes was popped, so ``wall / max_nodes`` is the time per node."""
+    one of the ``max_nodes`` nodes was popped, so ``wall / max_nodes`` is the time per node (with
+    ``probe``, bnb's ``probe=True``: its probing is timed apart, ``probe_s``, and not in the rate)."""
     problem = flip(horizon, model)
     hm.methods.prepare(problem, "bnb")
-    row = {"model": model, "horizon": horizon, "max_nodes": max_nodes}
+    row = {"model": model, "horizon": horizon, "max_nodes": max_nodes, "probe": probe}
+    options = {"max_nodes": max_nodes}
+    probe_s = 0.0
+    if probe:
+        from hybridmpc.probing import probe_modes
+
+        probe_modes(problem, problem.theta(np.asarray(ex.FLIP_X0, dtype=float), None))  # (its LP built)
+        t0 = time.perf_counter()
+        probed = probe_modes(problem, problem.theta(np.asarray(ex.FLIP_X0, dtype=float), None))
+        row["probe_s"] = probe_s = time.perf_counter() - t0
+        row["modes_left"] = " ".join(str(int(k)) for k in probed.allowed.sum(axis=1))
+        options["probe"] = True
     t0 = time.perf_counter()
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            sol = problem.solve(ex.FLIP_X0, method="bnb", max_nodes=max_nodes)
+            sol = problem.solve(ex.FLIP_X0, method="bnb", **options)
         row.update(status=sol.status, message=f"nodes {sol.extra.get('nodes')}, cost {sol.cost}")
     except hm.InfeasibleError as exc:
         row.update(status="infeasible", message=str(exc)[-200:])
@@ -288,7 +300,7 @@ def run_rate(horizon: int, max_nodes: int, model: str = "opposing") -> dict:
         row.update(status=_failure(exc), message=str(exc)[:200])
     row["wall_time_s"] = wall = time.perf_counter() - t0
     if "max_nodes" in str(row.get("message", "")):
-        row["time_per_node_s"] = wall / max_nodes
+        row["time_per_node_s"] = (wall - probe_s) / max_nodes
     return row
 
 
@@ -649,7 +661,8 @@ def main(argv=None) -> int:
                     help="a bare clone of TobiaMarcucci/pympc (source)")
     ap.add_argument("--incumbent-from-source", action="store_true",
                     help="bnb: pass the cheapest re-solved sequence of source.csv as incumbent (N = 20 only)")
-    ap.add_argument("--probe", action="store_true", help="bnb: its option probe=True (formulation 'probe')")
+    ap.add_argument("--probe", action="store_true",
+                    help="bnb, bnb-rate: its option probe=True (bnb: formulation 'probe')")
     ap.add_argument("--horizons", type=int, nargs="+", default=None)
     ap.add_argument("--formulations", nargs="+", default=list(FORMULATIONS), choices=FORMULATIONS)
     ap.add_argument("--time-limit", type=float, default=150.0)
@@ -672,7 +685,7 @@ def main(argv=None) -> int:
         return 0
     if args.what == "bnb-rate":
         for N in horizons:
-            row = run_rate(N, args.max_nodes, args.model) | _stamp()
+            row = run_rate(N, args.max_nodes, args.model, args.probe) | _stamp()
             _append(args.out / "bnb_rate.csv", RATE_COLUMNS, row)
             print(row, flush=True)
         return 0
