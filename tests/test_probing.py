@@ -18,6 +18,7 @@ import hybridmpc as hm
 from hybridmpc import examples as ex
 from hybridmpc.bench.problems import sample_instances
 from hybridmpc.condense import condenser
+from hybridmpc.methods.bnb import BnBSolver
 from hybridmpc.probing import Probed, probe_modes
 from hybridmpc.qp import solve_qp
 
@@ -72,6 +73,8 @@ def test_bnb_with_probing_returns_the_optimum(x0, terminal):
     assert isinstance(probed.extra["probe"], Probed) and plain.extra.get("probe") is None
     ev = p.evaluate(x0, None, probed.inputs)
     assert ev.violation <= 1e-6 and ev.cost == pytest.approx(probed.cost, rel=1e-9)
+    solver = BnBSolver(p, probe=True)  # the persistent solver takes it too (on the full path)
+    assert solver(x0).cost == pytest.approx(ref.cost, rel=1e-9, abs=1e-12) and solver.last_path == "full"
 
 
 def test_probing_keeps_the_optimum_on_the_problem_set():
