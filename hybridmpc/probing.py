@@ -31,7 +31,11 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = ["Probed", "probe_modes", "PROBE_SOLVER"]
 
-#: The LP solver of the probes (through CVXPY; ``highspy`` is a dependency).
+#: The LP solver of the probes (through CVXPY; ``highspy`` is a dependency). Measured on the flip
+#: from FLIP_X0 (one core, 2026-12-24): HiGHS alone proves N = 8, 10, 12 infeasible in 0.75, 1.7
+#: and 4.0 s and probes N = 15 in 10.4 s; Clarabel screening each probe with HiGHS confirming its
+#: infeasible verdicts took 1.5, 3.1, 5.2 and 5.9 s (an infeasible probe is solved twice, and the
+#: switch loses HiGHS's warm start).
 PROBE_SOLVER = "HIGHS"
 _CACHE_KEY = "probe:hull"
 
