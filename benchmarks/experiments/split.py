@@ -7,22 +7,11 @@ import warnings
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-import cvxpy as cp  # noqa: E402
 import hull_nodes as H  # noqa: E402
 import numpy as np  # noqa: E402
+from probe import solve  # noqa: E402 (the relaxation re-solved with lo <= delta <= hi)
 
 warnings.simplefilter("ignore")
-
-
-def solve(nb, lo, hi):
-    nb.lo.value, nb.hi.value = lo, hi
-    try:
-        nb.prob.solve(solver="CLARABEL")
-    except cp.error.SolverError:
-        return -np.inf
-    if nb.prob.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
-        return np.inf
-    return nb.prob.value if nb.prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) else -np.inf
 
 
 N, d = int(sys.argv[1]), int(sys.argv[2])
