@@ -202,10 +202,15 @@ class NodeBound:
         self.statuses: dict[str, int] = {}
 
     def bound(self, prefix) -> float:
+        return self.bound_fixed(dict(enumerate(prefix)))
+
+    def bound_fixed(self, fixed: dict) -> float:
+        """The bound with stage ``j`` in mode ``fixed[j]`` (1-based) for each key, the other stages
+        relaxed (:meth:`bound` for a prefix)."""
         import cvxpy as cp
 
         lo, hi = np.zeros((self.N, self.n_modes)), np.ones((self.N, self.n_modes))
-        for j, m in enumerate(prefix):
+        for j, m in fixed.items():
             hi[j] = 0.0
             lo[j, m - 1] = hi[j, m - 1] = 1.0
         self.lo.value, self.hi.value = lo, hi

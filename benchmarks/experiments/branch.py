@@ -4,7 +4,6 @@ import sys
 import time
 from pathlib import Path
 
-import cvxpy as cp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -17,20 +16,9 @@ class NB(H.NodeBound):
         self.delta = [v for v in self.prob.variables() if v.name() == "delta"][0]
 
     def fixed(self, fix):
-        lo, hi = np.zeros((self.N, self.n_modes)), np.ones((self.N, self.n_modes))
-        for j, m in fix.items():
-            hi[j] = 0.0
-            lo[j, m - 1] = hi[j, m - 1] = 1.0
-        self.lo.value, self.hi.value = lo, hi
-        try:
-            self.prob.solve(solver="CLARABEL")
-        except cp.error.SolverError:
-            return -np.inf, None
-        if self.prob.status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
-            return float(self.prob.value) * self.unit**2, np.array(self.delta.value)
-        if self.prob.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
-            return np.inf, None
-        return -np.inf, None
+        """The bound with the stages of ``fix`` fixed, and the relaxed binaries where it is finite."""
+        value = self.bound_fixed(fix)
+        return value, (np.array(self.delta.value) if np.isfinite(value) else None)
 
 
 def pick(rule, fix, delta, N, allowed):
