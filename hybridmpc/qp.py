@@ -66,10 +66,19 @@ def _clarabel(H, f, L, rhs, time_limit):
     if left is not None and left <= 0.0:  # no time for the second solve: the first answer stands
         return first
     s = float(np.exp2(np.round(np.log2(size))))
-    again = _clarabel_once(H, f / s, s * L, rhs, left)
+    try:
+        again = _clarabel_once(H, f / s, s * L, rhs, left)
+    except SolverError:  # (e.g. 'DualInfeasible': the rescaled QP is worse conditioned) the first stands
+        return first
     if again.status != _OPTIMAL:  # the first answer stands
         return first
     w = s * again.w
+    # an answer that is zero up to round-off (not small) scales the rows by ~1e-12: Clarabel then
+    # calls points 'Solved' that violate them by O(1) (measured: 0.5 on a 1-variable QP of the
+    # restricted zero plant, whose answer is u = 0); the first answer stands unless the second
+    # is as feasible
+    if L.shape[0] and np.max(L @ w - rhs) > max(np.max(L @ first.w - rhs), 0.0) + 1e-9 * (1.0 + np.max(np.abs(rhs))):
+        return first
     return QPResult(_OPTIMAL, w, _value(H, f, w))
 
 

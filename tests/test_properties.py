@@ -211,6 +211,24 @@ def test_pwa_boundaries_exact_on_a_grid():
 # ----------------------------------------------------------------------------------------------
 # 2. exact methods agree with enumeration; every returned sequence is feasible
 # ----------------------------------------------------------------------------------------------
+#: Each method accepts the rows of its own formulation within round-off margins of about 1e-9 of
+#: the data (the search's lifted rows, the condensed QP's fixed rows, the MIQP's); an answer that
+#: the true system meets only to within this much (absolute, times the state's scale) is on the
+#: edge of the feasible set, where a method may take it or leave it. Two methods disagree only
+#: there: an answer re-simulated without a violation above round-off is never missed.
+KNIFE_EDGE = 1e-8
+
+
+def _on_the_edge(problem, x0, u_prev, sol):
+    """Whether ``sol`` meets the constraints only within :data:`KNIFE_EDGE` (not to round-off)."""
+    scale = max(1.0, float(np.max(np.abs(x0))), abs(float(u_prev)))
+    violation = problem.evaluate(x0, u_prev, sol.inputs).violation
+    edge = 1e-11 * scale < violation <= KNIFE_EDGE * scale
+    if edge:
+        _event("an answer on the edge of the feasible set")
+    return edge
+
+
 def _check_exact(problem, x0, u_prev, methods):
     ref = outcome(problem, x0, u_prev, "enumerate")
     if isinstance(ref, hm.Solution):
@@ -219,11 +237,18 @@ def _check_exact(problem, x0, u_prev, methods):
     for method in methods:
         sol = outcome(problem, x0, u_prev, method)
         if isinstance(ref, hm.InfeasibleError):
-            assert isinstance(sol, hm.InfeasibleError), f"{method} solved a problem enumeration calls infeasible"
+            assert isinstance(sol, hm.InfeasibleError) or _on_the_edge(problem, x0, u_prev, sol), \
+                f"{method} solved a problem enumeration calls infeasible"
+            continue
+        if isinstance(sol, hm.InfeasibleError) and _on_the_edge(problem, x0, u_prev, ref):
             continue
         assert isinstance(sol, hm.Solution), f"{method} says infeasible, enumeration found cost {ref.cost!r}: {sol}"
         assert sol.status == "optimal"
         assert_feasible(problem, x0, u_prev, sol)
+        cheaper = min((sol, ref), key=lambda a: a.cost)
+        if cheaper.cost < max(sol.cost, ref.cost) - REL * max(1.0, abs(cheaper.cost)) \
+                and _on_the_edge(problem, x0, u_prev, cheaper):
+            continue
         assert_same_cost(sol, ref, method)
 
 
@@ -256,6 +281,28 @@ BUG_MIQP_ACCURACY = (_zero_plant_problem(1.0, -0.1, 2, np.diag([0.0, 1.0, 0.0]))
 #: optimum 2.668 through a sequence infeasible by 2.3e-9. Now such a sequence is excluded by a no-good
 #: cut and the MIQP solved again.
 BUG_MIQP_FEASTOL = (_zero_plant_problem(1.0 + 3e-8, -(1.0 + 3e-8), 1, np.eye(3)), (np.array([1.0, 0.0, 0.0]), 0.0))
+
+
+#: (fixed) bnb: infeasible by 2.3e-9 (u_0 = l = -(1 + 2.3e-9) needed, |du| <= 1, Q = 0): the search's
+#: rows accept the leaf (1) within their round-off margins (about 4e-9 here), its condensed QP, as
+#: enumerate solves it, does not; the winner's failed re-solve was a SolverError. Now the winner is
+#: excluded and the search run again.
+BUG_BNB_MARGIN = (_zero_plant_problem(1.0, -1.000000002302585, 1, np.zeros((3, 3))), (np.array([1.0, 0.0, 0.0]), 0.0))
+#: (fixed) enumerate: the rescaled Clarabel solve of an answer that is zero up to round-off (u_0 =
+#: -7e-12, rows scaled by 2^-37) came back 'Solved' violating the rate limit by 0.5 (SolverError
+#: from finish), or 'DualInfeasible' (SolverError); now the first answer stands unless the second
+#: is as feasible. Both on the restricted problem.
+BUG_ENUM_RESCALE = (_zero_plant_problem(1.0, -1.0, 2, np.diag([0.0, 1.0, 0.0])), (np.array([1.0, 0.0, 0.0]), 1.0))
+BUG_ENUM_DUAL = (_zero_plant_problem(0.1, -1.0, 2, np.diag([0.0, 1.0, 0.0])), (np.array([-1.0, 0.0, 0.0]), -1.0))
+#: (fixed) bnb: independent equalities that fix the lifted w over a regularised Hessian (eigenvalues
+#: 2e-11 and 2) failed DAQP's setup (flag -6), raised as SolverError; Clarabel decides now.
+BUG_BNB_SETUP = (hm.HorizonProblem(hm.BacklashSystem(hm.LinearPlant([[0.0, 0.0], [0.00025, 0.0]], [1.0, 0.0]),
+                                                     hm.Backlash(1.0, 1.0, -1.0)), 1, np.diag([0.0, 0.0, 0.015625]),
+                                   1.0, 1.0), (np.zeros(3), 0.0))
+#: Not a bug: z_0 = 1.2e-9 in the dead zone leaves z_1 = 1.2e-9 against x_N = 0 (12). bnb's lifted
+#: rows accept it (cost 0), the condensed QP's fixed row does not (enumerate: u = -1, cost 1).
+EDGE_CASE = (_zero_plant_problem(1.0, -1.0, 1, np.diag([0.0, 1.0, 0.0])),
+             (np.array([1.1720780595031976e-09, 0.0, 0.0]), 0.0))
 
 
 @settings(max_examples=150, **FAST)
@@ -336,11 +383,46 @@ def test_miqp_excludes_sequences_feasible_only_within_its_tolerance():
     assert sol.extra["excluded_sequences"], "the first sequence SCIP picks is infeasible by 2.3e-9"
 
 
+def test_bnb_excludes_a_winner_feasible_only_within_its_margins():
+    problem, (x0, u_prev) = BUG_BNB_MARGIN
+    _check_exact(problem, x0, u_prev, ("bnb",))
+    with pytest.raises(hm.InfeasibleError, match=r"sequences \[\[1\]\] meet the constraints only within the search"):
+        problem.solve(x0, u_prev, method="bnb")
+    # one step earlier the rate limit allows u_0 = l: the same search, a feasible winner, nothing excluded
+    sol = problem.solve(x0, -0.5, method="bnb")
+    assert sol.modes.tolist() == [1] and sol.extra["excluded_sequences"] == []
+    assert_same_cost(sol, problem.solve(x0, -0.5, method="enumerate"), "bnb")
+
+
+@pytest.mark.parametrize("case", [BUG_ENUM_RESCALE, BUG_ENUM_DUAL], ids=["rescaled-infeasible", "rescaled-dual"])
+def test_enumerate_keeps_its_first_clarabel_answer_when_the_rescaled_one_fails(case):
+    problem, (x0, u_prev) = case
+    _check_exact(problem.restricted(), x0, u_prev, ("bnb", "miqp"))
+
+
+def test_bnb_leaf_with_a_failed_daqp_setup_goes_to_clarabel():
+    problem, (x0, u_prev) = BUG_BNB_SETUP
+    _check_exact(problem.restricted(), x0, u_prev, ("bnb",))
+    assert problem.restricted().solve(x0, u_prev, method="bnb").cost == pytest.approx(1.0, rel=1e-9)
+
+
+def test_methods_differ_only_on_the_edge_of_the_feasible_set():
+    problem, (x0, u_prev) = EDGE_CASE
+    exact, bnb = (problem.solve(x0, u_prev, method=m) for m in ("enumerate", "bnb"))
+    assert exact.cost == pytest.approx(1.0) and bnb.cost < 1e-12  # they differ ...
+    assert _on_the_edge(problem, x0, u_prev, bnb)  # ... where the cheaper answer is on the edge
+    assert not _on_the_edge(problem, x0, u_prev, exact)
+    _check_exact(problem, x0, u_prev, ("bnb",))
+
+
+
 # the long profile starts from the reproducers
 @pytest.mark.slow
 @settings(max_examples=1000, **LONG)
 @given(backlash_problems(horizons=(1, 2, 3, 4)), states())
 @example(*BUG_BNB_DEPENDENT)
+@example(*BUG_BNB_MARGIN)
+@example(*EDGE_CASE)
 def test_exact_methods_agree_with_enumeration_long(problem, state):
     _check_exact(problem, *state, FAST_EXACT)
 
@@ -349,6 +431,8 @@ def test_exact_methods_agree_with_enumeration_long(problem, state):
 @settings(max_examples=400, **LONG)
 @given(backlash_problems(horizons=(2, 3, 4, 5)), states())
 @example(*BUG_BNB_SINGULAR)
+@example(*BUG_ENUM_RESCALE)
+@example(*BUG_ENUM_DUAL)
 def test_exact_methods_agree_on_the_restricted_problem_long(problem, state):
     _check_exact(problem.restricted(), *state, FAST_EXACT)
 
@@ -490,5 +574,7 @@ def test_svd_feasible_and_never_beats_the_exact_optimum(problem, state):
 @settings(max_examples=800, **LONG)
 @given(backlash_problems(horizons=(1, 2, 3, 4, 5)), states())
 @example(_zero_plant_problem(0.1, -0.1, 4, np.zeros((3, 3))), (np.zeros(3), 0.0))
+@example(*BUG_BNB_SETUP)
 def test_svd_feasible_and_never_beats_the_exact_optimum_long(problem, state):
     _check_svd(problem, *state)
+

@@ -489,7 +489,8 @@ class CompiledStep:
                    "incumbent_value": first_ub,
                    "node_bound": self._node_bound, "regularization": self._regularization, "leaves": leaves,
                    "qp_iterations": int(iterations), "deferred": int(deferred), "engine": "compiled",
-                   "path": "compiled step", "gap": rules.proven_gap(value, proven)})
+                   "path": "compiled step", "gap": rules.proven_gap(value, proven),
+                   "excluded_sequences": []})  # (a winner whose re-solve fails goes to the full path)
 
     def _resolved(self, x: np.ndarray, u: np.ndarray, modes: np.ndarray) -> tuple | None:
         """The leaf of ``modes`` (1-based) re-solved as its condensed QP and checked (:func:`finish`):

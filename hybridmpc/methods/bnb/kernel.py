@@ -138,7 +138,8 @@ def _code(prefix, N, nm):
 def search(theta, seeds, limits, F, I, L, fns, live):
     """The best-first search at ``theta`` (see :func:`hybridmpc.methods.bnb.solve_bnb`).
 
-    ``seeds`` (s, N) int64: incumbent sequences (0-based) solved first; ``limits`` a
+    ``seeds`` (s, N) int64: incumbent sequences (0-based) solved first, and from row
+    ``limits.excluded_from`` on leaves never solved nor returned; ``limits`` a
     :class:`.rules.SearchLimits`: ``max_nodes`` <= 0 means no node limit; ``time_limit`` seconds
     (<= 0: none), read from ``clock_gettime(clock_id)`` (:data:`CLOCK_ID`) at every node;
     ``guess_after``: from this many nodes on, while no incumbent is known, solve the leaf that
@@ -235,8 +236,12 @@ def search(theta, seeds, limits, F, I, L, fns, live):
     n_free = 0
     n_slots = 0
 
+    # leaves excluded by the caller (their re-solved QP infeasible) count as solved
+    excluded_from = limits.excluded_from
+    for s in range(min(excluded_from, seeds.shape[0]), seeds.shape[0]):
+        solved.add(_code(seeds[s], N, nm))
     # the incumbents' leaves first (cold QPs: measured faster than resuming them from the root)
-    for s in range(seeds.shape[0]):
+    for s in range(min(excluded_from, seeds.shape[0])):
         code = _code(seeds[s], N, nm)
         if code in solved:
             continue

@@ -148,8 +148,10 @@ class NodeQP:
                 # against a wall at N = 8 from a state outside its feasible set); decided as a solve's
                 # 'infeasible' is (Clarabel confirms it where the Hessian is regularised)
                 return self._failed(terms, rhs, flag)
-            if flag < 0:  # pragma: no cover - H is positive definite by construction
-                raise SolverError(f"DAQP setup failed (flag {flag}) on the QP of {self._name()}")
+            if flag < 0:
+                # independent equalities that fix w, over a regularised Hessian (eigenvalues ~1e-11:
+                # a zero plant with Q = 0 at N = 1) fail DAQP's factorisation (flag -6): Clarabel decides
+                return self._fallback(terms, rhs, flag)
             model.settings = {"primal_tol": PRIMAL_TOL}
             self.model = model
         return self._run(terms, rhs)
@@ -271,3 +273,5 @@ class Outcome:
     deferred: int | None = None  # its node QPs stopped at the next node's bound and pushed back
     gap: float = 0.0  # the proven relative gap of its answer (:func:`.rules.proven_gap`)
     stopped: bool = False  # stopped by its ``progress`` function (:mod:`.progress`)
+    #: winners excluded because their re-solved leaf QP was infeasible (0-based sequences)
+    rejected: tuple = ()

@@ -298,7 +298,9 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         bound the least of the nodes left open: at most :data:`.rules.PRUNE_TOL` for a search that
         ran to its end, the distance to the optimum that is proved when ``max_nodes`` or
         ``time_limit`` stopped it (status 'user_limit'), ``inf`` when it stopped before the root's
-        bound; :func:`.rules.proven_gap`), ``engine``.
+        bound; :func:`.rules.proven_gap`), ``engine``, ``excluded_sequences`` (winners of the search
+        whose leaf QP, re-solved as ``leaves`` asks, was infeasible: excluded and searched again,
+        up to :data:`.rules.MAX_REJECTED`; 1-based).
 
     Raises
     ------
@@ -358,8 +360,11 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
             if limit <= 0.0:
                 break
     if out.status == NAMES[INFEASIBLE]:
+        within = "" if not out.rejected else (
+            f" (the mode sequences {[[m + 1 for m in s] for s in out.rejected]} meet the constraints only within "
+            f"the search's round-off margins: their leaf QPs are infeasible)")
         raise_infeasible(problem, theta, f"branch and bound over the {tree.n_sequences} mode sequences "
-                                         f"found none feasible")
+                                         f"found none feasible{within}")
     raise SolverError(f"bnb: the compiled search failed numerically ({out.status}, or an answer that failed "
                       f"its re-simulation), also with every node QP solved cold")
 
@@ -388,7 +393,8 @@ def _conclude(problem: HorizonProblem, tree: ProblemCache, theta: np.ndarray, ou
              "qp_value": out.value, "incumbent_value": out.first_ub, "node_bound": tree.node_bound,
              "regularization": tree.tables.regularization,
              "leaves": leaf_kind, "qp_iterations": out.iterations, "deferred": out.deferred, "engine": "compiled",
-             "path": "full", "gap": out.gap, "probe": probed}
+             "path": "full", "gap": out.gap, "probe": probed,
+             "excluded_sequences": [tuple(m + 1 for m in s) for s in out.rejected]}
     try:
         sol = finish(problem, theta, out.inputs, out.sequence, method="bnb", solver=out.solver, status=out.status,
                      solve_time=elapsed, n_sequences=tree.n_sequences, n_qp=out.n_qp, extra=extra)
@@ -406,35 +412,57 @@ def _search_compiled(tree: ProblemCache, theta: np.ndarray, seeds: list, max_nod
                      progress_every: float = 1.0, allowed: np.ndarray | None = None) -> Outcome:
     """The search of :mod:`.kernel` (its status 'solver_error' also when the re-solved leaf failed),
     its progress reported to ``progress`` (:func:`.progress.watching`); ``allowed`` ((N, n_modes)
-    bool, a subset of the problem's allowed modes, e.g. probing's): the modes its nodes branch on."""
+    bool, a subset of the problem's allowed modes, e.g. probing's): the modes its nodes branch on.
+
+    The search ranks leaves by their lifted QPs, within its rows' round-off margins; the answer is
+    the leaf QP that ``leaf_kind`` names (the condensed QP (16)-(17), as 'enumerate' solves it).
+    A winner whose re-solved QP is infeasible (a problem infeasible by about 1e-9 of its data) is
+    excluded and the search run again, up to :data:`.rules.MAX_REJECTED` times; the counts are
+    those of every run."""
     kernel = _kernel()
-    seed_arr = np.array(seeds, dtype=np.int64) if seeds else tree.no_seeds
     slot_bytes = kernel.SLOT_BYTES if slot_bytes is None else slot_bytes
-    limits = rules.limits(max_nodes, time_limit, kernel.CLOCK_ID, slot_bytes, callable(progress))
     if not tree.compiled:  # once per problem: compiled (or loaded) for its tables' types
         # (announced once per process)
         kernel.compile_search(lambda: tree.packed_tables, also=(STEP_PART, STEP_COMPILATION))
         tree.compiled = True
     F, I, L = tree.packed_tables if allowed is None else tree.packed_allowing(allowed)
-    live = live_array()
-    with watching(live, progress, progress_every):
-        code, seq, w, value, stats = kernel.search(theta, seed_arr, limits, F, I, L, kernel.callee_addresses(), live)
-    nodes, n_qp, child_pruned, root, first_ub, iterations, deferred, proven = stats.tolist()
-    root = None if root != root else root
-    sequence = inputs = None
-    solver = ACTIVESET
-    if value < np.inf and code != SOLVER_ERROR:
-        sequence = tuple(seq.tolist())
-        inputs = w[:tree.N * tree.tables.nu]  # u_0 .. u_{N-1} stacked; finish reshapes them
-        if leaf_kind != "lifted" or tree.tables.regularization:
-            # the kernel ranks lifted leaves; the answer is the leaf QP the caller asked for
-            res = tree.resolve(theta, sequence, leaf_kind)
-            if res is None:  # (a numerical failure: the search's leaf was feasible)
-                code, sequence, inputs, value, backend = SOLVER_ERROR, None, None, np.inf, "daqp"
-            else:
-                value, inputs, backend = res
-            n_qp += 1
-            solver = f"{ACTIVESET}+{backend}"
-    return _leaves().Outcome(NAMES[code], sequence, inputs, value, int(nodes), int(n_qp), int(child_pruned), root,
-                             first_ub, solver, int(iterations), int(deferred), rules.proven_gap(value, proven),
-                             bool(live[LIVE.stop]))
+    resolves = leaf_kind != "lifted" or tree.tables.regularization
+    t0 = time.perf_counter()
+    rejected: list[tuple[int, ...]] = []
+    counts = np.zeros(4)  # nodes, n_qp, iterations, deferred of the runs before the last
+    first = None  # the first run's root bound and first upper bound
+    while True:
+        seed_arr = np.array(seeds + rejected, dtype=np.int64) if seeds or rejected else tree.no_seeds
+        limit = None if time_limit is None else max(time_limit - (time.perf_counter() - t0), 1e-9)
+        limits = rules.limits(max_nodes, limit, kernel.CLOCK_ID, slot_bytes, callable(progress),
+                              excluded_from=len(seeds) if rejected else rules.NO_GUESS)
+        live = live_array()
+        with watching(live, progress, progress_every):
+            code, seq, w, value, stats = kernel.search(theta, seed_arr, limits, F, I, L, kernel.callee_addresses(),
+                                                       live)
+        nodes, n_qp, child_pruned, root, first_ub, iterations, deferred, proven = stats.tolist()
+        first = (root, first_ub) if first is None else first
+        root, first_ub = first
+        root = None if root != root else root
+        sequence = inputs = None
+        solver = ACTIVESET
+        if value < np.inf and code != SOLVER_ERROR:
+            sequence = tuple(seq.tolist())
+            inputs = w[:tree.N * tree.tables.nu]  # u_0 .. u_{N-1} stacked; finish reshapes them
+            if resolves:
+                # the kernel ranks lifted leaves; the answer is the leaf QP the caller asked for
+                res = tree.resolve(theta, sequence, leaf_kind)
+                n_qp += 1
+                if res is None:  # infeasible by the answer's QP, within the search's margins
+                    if len(rejected) < rules.MAX_REJECTED and not live[LIVE.stop]:
+                        rejected.append(sequence)
+                        counts += (nodes, n_qp, iterations, deferred)
+                        continue
+                    code, sequence, inputs, value, backend = SOLVER_ERROR, None, None, np.inf, "daqp"
+                else:
+                    value, inputs, backend = res
+                solver = f"{ACTIVESET}+{backend}"
+        nodes, n_qp, iterations, deferred = (np.array([nodes, n_qp, iterations, deferred]) + counts).tolist()
+        return _leaves().Outcome(NAMES[code], sequence, inputs, value, int(nodes), int(n_qp), int(child_pruned),
+                                 root, first_ub, solver, int(iterations), int(deferred),
+                                 rules.proven_gap(value, proven), bool(live[LIVE.stop]), tuple(rejected))

@@ -9,7 +9,9 @@ text:
 * the agreement of a re-simulated cost with the search's QP value (:func:`cost_differs`,
   :data:`COST_TOL`), and the proven gap of an answer (:func:`proven_gap`);
 * the ``time_limit`` option (:func:`time_limit_value`) and when guessed leaves start
-  (:func:`guess_after`, :data:`GUESS_AFTER`, :data:`GUESS_SHARE`).
+  (:func:`guess_after`, :data:`GUESS_AFTER`, :data:`GUESS_SHARE`);
+* how many winners the front door may exclude when their re-solved leaf QP is infeasible
+  (:data:`MAX_REJECTED`).
 """
 
 from __future__ import annotations
@@ -20,8 +22,8 @@ import numpy as np
 
 from ...errors import ModelError
 
-__all__ = ["SearchLimits", "limits", "PRUNE_TOL", "COST_TOL", "GUESS_AFTER", "GUESS_SHARE", "NO_GUESS", "cut", "closes",
-           "cost_differs", "proven_gap", "time_limit_value", "guess_after"]
+__all__ = ["SearchLimits", "limits", "PRUNE_TOL", "COST_TOL", "GUESS_AFTER", "GUESS_SHARE", "NO_GUESS", "MAX_REJECTED",
+           "cut", "closes", "cost_differs", "proven_gap", "time_limit_value", "guess_after"]
 
 #: Relative pruning tolerance: a node is pruned when its bound reaches UB - PRUNE_TOL |UB| (UB the
 #: incumbent's cost (13), never negative). Relative only: with the floor max(1, |UB|) it had, at
@@ -39,21 +41,31 @@ GUESS_AFTER = 8
 GUESS_SHARE = 0.1
 #: ``guess_after`` of a search that no limit may stop: never.
 NO_GUESS = 1 << 62
+#: How many winners whose re-solved leaf QP is infeasible the front door excludes before it gives
+#: up (``SolverError``): the search accepts a leaf within its rows' round-off margins, the
+#: answer's leaf QP (the condensed QP of :mod:`hybridmpc.condense`, as ``enumerate`` solves it)
+#: decides; they differ only on problems infeasible by about 1e-9 of their data.
+MAX_REJECTED = 8
 
 
 #: What may stop the compiled search and how it prunes, by field: ``max_nodes`` (<= 0: no limit),
 #: ``time_limit`` (seconds, <= 0: none), ``guess_after`` (:func:`guess_after`), ``prune_tol``
 #: (:data:`PRUNE_TOL`), ``clock_id`` (the clock of ``clock_gettime``), ``slot_bytes`` (the memory
-#: for node QPs' final states, 0: every node QP cold).
+#: for node QPs' final states, 0: every node QP cold), ``excluded_from`` (the rows of the search's
+#: ``seeds`` from this one on are leaves it must not return, not incumbents: see
+#: :data:`MAX_REJECTED`; :data:`NO_GUESS` for none).
 SearchLimits = namedtuple("SearchLimits", ("max_nodes", "time_limit", "guess_after", "prune_tol", "clock_id",
-                                           "slot_bytes"))
+                                           "slot_bytes", "excluded_from"))
 
 
-def limits(max_nodes, time_limit, clock_id, slot_bytes, stoppable: bool = False) -> SearchLimits:
+def limits(max_nodes, time_limit, clock_id, slot_bytes, stoppable: bool = False,
+           excluded_from: int = NO_GUESS) -> SearchLimits:
     """The :class:`SearchLimits` of the options ``max_nodes`` and ``time_limit`` (None: none);
-    ``stoppable``: a ``progress`` function may stop the search (:mod:`.progress`)."""
+    ``stoppable``: a ``progress`` function may stop the search (:mod:`.progress`);
+    ``excluded_from``: the first row of the seeds that lists excluded leaves (default: none)."""
     return SearchLimits(int(max_nodes or 0), time_limit_value(time_limit),
-                        guess_after(max_nodes, time_limit, stoppable), PRUNE_TOL, int(clock_id), int(slot_bytes))
+                        guess_after(max_nodes, time_limit, stoppable), PRUNE_TOL, int(clock_id), int(slot_bytes),
+                        int(excluded_from))
 
 
 def cut(best_value, prune_tol):
