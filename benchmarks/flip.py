@@ -15,6 +15,7 @@ Subcommands (each appends to or writes a CSV under ``--out``, default ``benchmar
     python benchmarks/flip.py source --pympc /work/.mirror/TobiaMarcucci+pympc/repo
     python benchmarks/flip.py bnb --horizons 20 --time-limit 90 --incumbent-from-source
     python benchmarks/flip.py bnb --probe --horizons 8 10 12 15 20 --time-limit 600
+    python benchmarks/flip.py bnb --probe pairs --horizons 13 14 15 20 --time-limit 600
     python benchmarks/flip.py bounds
     python benchmarks/flip.py bnb-rate --horizons 10 20 --max-nodes 20000
     python benchmarks/flip.py notebook
@@ -225,16 +226,18 @@ def run_miqp(horizon: int, formulation: str, time_limit: float, model: str = "op
     return row
 
 
-def run_bnb(horizon: int, time_limit: float, incumbent=None, model: str = "opposing", probe: bool = False) -> dict:
+def run_bnb(horizon: int, time_limit: float, incumbent=None, model: str = "opposing", probe: bool | str = False) -> dict:
     """One ``bnb`` solve of the flip through the front door, as a row of ``miqp.csv`` (with
     ``incumbent``, 1-based modes, passed as bnb's ``incumbent=`` option: formulation 'incumbent';
-    with ``probe``, bnb's option ``probe=True``: formulation 'probe', its probing in the wall time)."""
+    with ``probe`` (True or 'pairs'), bnb's option ``probe``: formulation 'probe' or 'probe-pairs',
+    its probing in the wall time)."""
     problem = flip(horizon, model)
-    variant = "+".join(name for name, on in (("incumbent", incumbent is not None), ("probe", probe)) if on)
+    probe_name = "probe-pairs" if probe == "pairs" else "probe"
+    variant = "+".join(name for name, on in (("incumbent", incumbent is not None), (probe_name, probe)) if on)
     row = {"model": model, "method": "bnb", "formulation": variant, "horizon": horizon, "time_limit_s": time_limit}
     opts = {} if incumbent is None else {"incumbent": list(incumbent)}
     if probe:
-        opts["probe"] = True
+        opts["probe"] = probe
     t0 = time.perf_counter()
     hm.methods.prepare(problem, "bnb")
     row["prepare_time_s"] = time.perf_counter() - t0
@@ -269,11 +272,12 @@ RATE_COLUMNS = ("model", "horizon", "max_nodes", "status", "wall_time_s", "time_
                 "command", "probe", "probe_s", "modes_left")
 
 
-def run_rate(horizon: int, max_nodes: int, model: str = "opposing", probe: bool = False) -> dict:
+def run_rate(horizon: int, max_nodes: int, model: str = "opposing", probe: bool | str = False) -> dict:
     """bnb's time per node on the flip: the front door with ``max_nodes`` (no time limit); a search
     that stops there without a feasible leaf raises a SolverError naming ``max_nodes``, and every
     one of the ``max_nodes`` nodes was popped, so ``wall / max_nodes`` is the time per node (with
-    ``probe``, bnb's ``probe=True``: its probing is timed apart, ``probe_s``, and not in the rate)."""
+    ``probe`` (True or 'pairs'), bnb's option ``probe``: its probing is timed apart, ``probe_s``, and
+    not in the rate)."""
     problem = flip(horizon, model)
     hm.methods.prepare(problem, "bnb")
     row = {"model": model, "horizon": horizon, "max_nodes": max_nodes, "probe": probe}
@@ -282,12 +286,13 @@ def run_rate(horizon: int, max_nodes: int, model: str = "opposing", probe: bool 
     if probe:
         from hybridmpc.probing import probe_modes
 
-        probe_modes(problem, problem.theta(np.asarray(ex.FLIP_X0, dtype=float), None))  # (its LP built)
+        theta = problem.theta(np.asarray(ex.FLIP_X0, dtype=float), None)
+        probe_modes(problem, theta)  # (its LP built)
         t0 = time.perf_counter()
-        probed = probe_modes(problem, problem.theta(np.asarray(ex.FLIP_X0, dtype=float), None))
+        probed = probe_modes(problem, theta, pairs=probe == "pairs")
         row["probe_s"] = probe_s = time.perf_counter() - t0
         row["modes_left"] = " ".join(str(int(k)) for k in probed.allowed.sum(axis=1))
-        options["probe"] = True
+        options["probe"] = probe
     t0 = time.perf_counter()
     try:
         with warnings.catch_warnings():
@@ -661,8 +666,9 @@ def main(argv=None) -> int:
                     help="a bare clone of TobiaMarcucci/pympc (source)")
     ap.add_argument("--incumbent-from-source", action="store_true",
                     help="bnb: pass the cheapest re-solved sequence of source.csv as incumbent (N = 20 only)")
-    ap.add_argument("--probe", action="store_true",
-                    help="bnb, bnb-rate: its option probe=True (bnb: formulation 'probe')")
+    ap.add_argument("--probe", nargs="?", const=True, default=False,
+                    help="bnb, bnb-rate: its option probe=True (bnb: formulation 'probe'); '--probe pairs': "
+                         "probe='pairs' (formulation 'probe-pairs')")
     ap.add_argument("--horizons", type=int, nargs="+", default=None)
     ap.add_argument("--formulations", nargs="+", default=list(FORMULATIONS), choices=FORMULATIONS)
     ap.add_argument("--time-limit", type=float, default=150.0)
@@ -673,6 +679,8 @@ def main(argv=None) -> int:
                          "always uses the source's): 'opposing' (the default) or 'source'")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args(argv)
+    if args.probe not in (False, True, "pairs"):
+        ap.error(f"--probe: expected no value or 'pairs', got {args.probe!r}")
     horizons = args.horizons or [5, 8, 10, 12, 15, 20]
     if args.what == "bounds":
         run_bounds(args.out, args.horizons, tuple(args.relaxations), args.model)

@@ -10,18 +10,30 @@ programming problems", ORSA J. Computing 6(4), 1994), on the convex-hull formula
 relaxation at a fixed mode is the tightest convex one (Marcucci & Tedrake, HSCC 2019). A stage
 left with no mode proves the state infeasible.
 
+With ``pairs=True`` it then fixes two (stage, mode) pairs at once: a pair whose relaxation is
+infeasible is a *conflict* (no trajectory takes both), and the cut ``delta[j, a] + delta[k, b] <=
+1`` joins the LP at once, so later probes see it (the conflict graph of Atamtuerk, Nemhauser &
+Savelsbergh, "Conflict graphs in solving integer programming problems", EJOR 121(1), 2000);
+single probes then run again with the cuts, and the two alternate until neither finds anything.
+A probe whose LP point has both binaries at 1 already witnesses its pair, which is not probed. On
+the ball-and-paddle flip from its state at N = 15, single probes leave every middle stage all 7
+modes, and one round of pairs (1151 conflicts) lets them empty a stage.
+
 Method 'bnb' takes it as its option ``probe`` (:func:`hybridmpc.methods.bnb.solve_bnb`): its node
 bounds relax the later stages far more loosely on general PWA systems (``docs/bnb.md``,
 "Relaxation"), so on the ball-and-paddle flip it proves infeasibility only deep in the tree,
-where one LP per (stage, mode) proves it at the root. Each probe is a feasibility LP solved by
-HiGHS (a simplex: an infeasible verdict is an exact certificate up to its tolerances, not an
-interior-point's inaccurate one); a probe that HiGHS does not decide excludes nothing.
+where one LP per (stage, mode) proves it at the root. Every probe is one LP of a single HiGHS
+model per state (CVXPY's conic data of the relaxation, loaded once; a probe only changes the
+bounds of the binaries' columns and is warm-started from the last basis; a simplex: an
+infeasible verdict is an exact certificate up to its tolerances, not an interior point's
+inaccurate one); a probe that HiGHS does not decide excludes nothing.
 """
 
 from __future__ import annotations
 
+import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -31,12 +43,12 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = ["Probed", "probe_modes", "PROBE_SOLVER"]
 
-#: The LP solver of the probes (through CVXPY; ``highspy`` is a dependency). Measured on the flip
-#: from FLIP_X0 (one core, 2026-12-24): HiGHS alone proves N = 8, 10, 12 infeasible in 0.75, 1.7
-#: and 4.0 s and probes N = 15 in 10.4 s; Clarabel screening each probe with HiGHS confirming its
-#: infeasible verdicts took 1.5, 3.1, 5.2 and 5.9 s (an infeasible probe is solved twice, and the
-#: switch loses HiGHS's warm start).
-PROBE_SOLVER = "HIGHS"
+_LOG = logging.getLogger("hybridmpc.probing")
+
+#: The LP solver of the probes (``highspy``, a dependency). Measured on the flip from FLIP_X0
+#: (one core, 2026-12-24): through CVXPY, a solve per probe, N = 8, 10, 12 were proven infeasible
+#: in 0.50, 1.7 and 3.9 s; with one persistent model per state in 0.16, 0.54 and 1.3 s.
+PROBE_SOLVER = "HiGHS"
 _CACHE_KEY = "probe:hull"
 
 
@@ -52,13 +64,17 @@ class Probed:
     empty_stage : int or None
         A stage with no mode left (the state is infeasible), else None.
     probes : int
-        LPs solved.
+        LPs solved (single and pair probes).
     rounds : int
-        Rounds of probing (the last excluded nothing, or left a stage empty).
+        Rounds of single probes (the last excluded nothing, or left a stage empty).
     seconds : float
         Wall time.
     excluded : int
         (stage, mode) pairs excluded.
+    conflicts : (c, 4) int array
+        The pairs found in conflict, rows ``(j, a, k, b)`` with ``j < k`` (0-based modes): no
+        trajectory takes mode ``a`` at stage ``j`` and mode ``b`` at stage ``k`` (``pairs=True``;
+        none otherwise).
     """
 
     allowed: np.ndarray
@@ -67,11 +83,16 @@ class Probed:
     rounds: int
     seconds: float
     excluded: int
+    conflicts: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), dtype=np.int64))
 
 
-class _Probe:
-    """The feasibility LP of the hull relaxation with ``lo <= delta <= hi`` (parameters), built once per
-    problem (the working one: :meth:`HorizonProblem.working_at`) and re-solved per probe (DPP)."""
+class _HullLP:
+    """The feasibility LP of the hull relaxation at one state as one HiGHS model.
+
+    CVXPY's conic data of the relaxation (``A x + s = b``, ``s`` in the zero cone for the first
+    ``dims.zero`` rows, in the nonnegative orthant for the rest) becomes rows ``A x = b`` and
+    ``A x <= b`` of a ``highspy.Highs`` model with free columns; a probe fixes the columns of
+    ``delta`` (CVXPY's column-major layout) by bounds, a conflict adds a row."""
 
     def __init__(self, working: HorizonProblem) -> None:
         import cvxpy as cp
@@ -80,24 +101,119 @@ class _Probe:
 
         self.mld = model(working, "hull")
         relaxed = self.mld.relaxation
-        delta = next(v for v in relaxed.variables() if v.name() == "delta")
-        self.lo = cp.Parameter(delta.shape, value=np.zeros(delta.shape), name="probe_lo")
-        self.hi = cp.Parameter(delta.shape, value=np.ones(delta.shape), name="probe_hi")
-        self.problem = cp.Problem(cp.Minimize(0), relaxed.constraints + [delta >= self.lo, delta <= self.hi])
+        self.delta = next(v for v in relaxed.variables() if v.name() == "delta")
+        self.problem = cp.Problem(cp.Minimize(0), relaxed.constraints)
+        self.highs = None
+        self.cols = np.empty(0, dtype=np.int32)
 
-    def infeasible(self, lo: np.ndarray, hi: np.ndarray) -> bool:
-        """Whether the relaxation with ``lo <= delta <= hi`` is proven infeasible."""
+    def load(self, theta: np.ndarray, boxes) -> None:
+        """The LP at ``theta`` (working units) with the reachable ``boxes`` (:func:`.bounds.big_m`)."""
         import cvxpy as cp
+        import highspy
 
-        self.lo.value, self.hi.value = lo, hi
-        try:
-            self.problem.solve(solver=PROBE_SOLVER)
-        except cp.error.SolverError:
-            return False
-        return self.problem.status == cp.INFEASIBLE
+        from .errors import ModelError
+
+        self.mld.set_state(theta, boxes)
+        data, _, _ = self.problem.get_problem_data(cp.CLARABEL)
+        A, b, dims = data["A"].tocsc(), np.asarray(data["b"], dtype=float), data["dims"]
+        m, n = A.shape
+        if dims.zero + dims.nonneg != m:  # pragma: no cover - the MLD relaxation is linear
+            raise ModelError("probing: the hull relaxation has rows that are not linear")
+        inf = highspy.kHighsInf
+        lp = highspy.HighsLp()
+        lp.num_col_, lp.num_row_ = n, m
+        lp.col_cost_ = np.zeros(n)
+        lp.col_lower_, lp.col_upper_ = np.full(n, -inf), np.full(n, inf)
+        lp.row_lower_ = np.concatenate([b[:dims.zero], np.full(dims.nonneg, -inf)])
+        lp.row_upper_ = b
+        lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+        lp.a_matrix_.num_col_, lp.a_matrix_.num_row_ = n, m
+        lp.a_matrix_.start_, lp.a_matrix_.index_, lp.a_matrix_.value_ = A.indptr, A.indices, A.data
+        highs = highspy.Highs()
+        highs.setOptionValue("output_flag", False)
+        highs.passModel(lp)
+        self.highs = highs
+        N, nm = self.delta.shape
+        first = data[cp.settings.PARAM_PROB].var_id_to_col[self.delta.id]
+        # (stage, mode) -> column, CVXPY's column-major layout of the (N, nm) variable
+        self.cols = (first + np.arange(N * nm).reshape(nm, N).T).ravel().astype(np.int32)
+
+    def solve(self, allowed: np.ndarray, fixed: list[tuple[int, int]]) -> np.ndarray | None:
+        """The binaries (N, nm) of a feasible point with the modes outside ``allowed`` at 0 and
+        those of ``fixed`` at 1; None when HiGHS proves the LP infeasible (an undecided LP gives
+        no point: an empty array)."""
+        import highspy
+
+        inf = highspy.kHighsInf
+        lo = np.where(allowed.ravel(), -inf, 0.0)
+        hi = np.where(allowed.ravel(), inf, 0.0)
+        nm = allowed.shape[1]
+        for j, i in fixed:
+            lo[j * nm + i] = hi[j * nm + i] = 1.0
+        highs = self.highs
+        highs.changeColsBounds(self.cols.size, self.cols, lo, hi)
+        highs.run()
+        status = highs.getModelStatus()
+        if status == highspy.HighsModelStatus.kInfeasible:
+            return None
+        if status != highspy.HighsModelStatus.kOptimal:
+            return np.empty(0)
+        return np.asarray(highs.getSolution().col_value)[self.cols].reshape(allowed.shape)
+
+    def cut(self, j: int, a: int, k: int, b: int) -> None:
+        """The conflict cut ``delta[j, a] + delta[k, b] <= 1``."""
+        import highspy
+
+        nm = self.delta.shape[1]
+        cols = np.array([self.cols[j * nm + a], self.cols[k * nm + b]], dtype=np.int32)
+        self.highs.addRow(-highspy.kHighsInf, 1.0, 2, cols, np.ones(2))
 
 
-def probe_modes(problem: HorizonProblem, theta: np.ndarray, max_rounds: int = 10) -> Probed:
+def _singles(lp: _HullLP, allowed: np.ndarray, max_rounds: int) -> tuple[int | None, int, int]:
+    """Rounds of single probes on ``allowed`` (changed in place): ``(empty_stage, probes, rounds)``."""
+    N = allowed.shape[0]
+    probes = rounds = 0
+    while rounds < max_rounds:
+        rounds += 1
+        excluded = 0
+        for j in range(N):
+            for i in np.flatnonzero(allowed[j]):
+                probes += 1
+                if lp.solve(allowed, [(j, i)]) is None:
+                    allowed[j, i] = False
+                    excluded += 1
+            if not allowed[j].any():
+                return j, probes, rounds
+        if excluded == 0:
+            break
+    return None, probes, rounds
+
+
+def _pairs(lp: _HullLP, allowed: np.ndarray, conflict: np.ndarray) -> tuple[int, int]:
+    """One round of pair probes on ``allowed``: each new conflict marked in ``conflict`` (N, nm, N,
+    nm) and cut at once; ``(new conflicts, probes)``."""
+    N, nm = allowed.shape
+    witnessed = np.zeros_like(conflict)
+    new = probes = 0
+    for j in range(N):
+        for a in np.flatnonzero(allowed[j]):
+            for k in range(j + 1, N):
+                for b in np.flatnonzero(allowed[k]):
+                    if conflict[j, a, k, b] or witnessed[j, a, k, b]:
+                        continue
+                    probes += 1
+                    point = lp.solve(allowed, [(j, a), (k, b)])
+                    if point is None:
+                        conflict[j, a, k, b] = True
+                        lp.cut(j, a, k, b)
+                        new += 1
+                    elif point.size:  # every pair at 1 in this point is feasible (until the next cut)
+                        at_one = np.flatnonzero(point.ravel() >= 1.0 - 1e-9)
+                        witnessed.reshape(N * nm, N * nm)[np.ix_(at_one, at_one)] = True
+    return new, probes
+
+
+def probe_modes(problem: HorizonProblem, theta: np.ndarray, max_rounds: int = 10, pairs: bool = False) -> Probed:
     """Probe every allowed (stage, mode) of ``problem`` at ``theta`` on the convex hull (module docstring).
 
     Parameters
@@ -106,7 +222,12 @@ def probe_modes(problem: HorizonProblem, theta: np.ndarray, max_rounds: int = 10
     theta : array_like
         ``[u_{-1}; x_0]`` (:meth:`HorizonProblem.theta`), in the caller's units.
     max_rounds : int
-        Rounds at most (each probes every mode still allowed, with the exclusions so far).
+        Rounds of single probes at most, each time they run (each probes every mode still
+        allowed, with the exclusions so far).
+    pairs : bool
+        Then probe pairs of (stage, mode) too, with their conflicts as cuts, alternating with
+        single probes until neither finds anything (a quadratic number of LPs: 3129 at N = 15
+        on the flip, 78 s on one core).
 
     Returns
     -------
@@ -126,27 +247,23 @@ def probe_modes(problem: HorizonProblem, theta: np.ndarray, max_rounds: int = 10
     boxes = big_m(working, th)  # (the hull takes the boxes only, as method 'miqp' gives them)
     if boxes.empty:  # no reachable box: no stage has a mode
         return Probed(np.zeros_like(allowed), 0, 0, 0, time.perf_counter() - t0, total)
-    probe = working.cache.get(_CACHE_KEY)
-    if probe is None:
-        probe = working.cache[_CACHE_KEY] = _Probe(working)
-    probe.mld.set_state(th, boxes)
-    probes, rounds, empty = 0, 0, None
-    while rounds < max_rounds and empty is None:
-        rounds += 1
-        excluded = 0
-        for j in range(N):
-            for i in np.flatnonzero(allowed[j]):
-                hi = allowed.astype(float)
-                lo = np.zeros_like(hi)
-                hi[j] = 0.0
-                lo[j, i] = hi[j, i] = 1.0
-                probes += 1
-                if probe.infeasible(lo, hi):
-                    allowed[j, i] = False
-                    excluded += 1
-            if not allowed[j].any():
-                empty = j
-                break
-        if excluded == 0:
+    lp = working.cache.get(_CACHE_KEY)
+    if lp is None:
+        lp = working.cache[_CACHE_KEY] = _HullLP(working)
+    lp.load(th, boxes)
+    empty, probes, rounds = _singles(lp, allowed, max_rounds)
+    conflict = np.zeros((N, nm, N, nm), dtype=bool)
+    while pairs and empty is None:
+        new, n = _pairs(lp, allowed, conflict)
+        probes += n
+        _LOG.info("probing: %d conflicts among the pairs (%d LPs, %.1f s)", int(conflict.sum()), probes,
+                  time.perf_counter() - t0)
+        if new == 0:
             break
-    return Probed(allowed, empty, probes, rounds, time.perf_counter() - t0, total - int(allowed.sum()))
+        before = int(allowed.sum())
+        empty, n, r = _singles(lp, allowed, max_rounds)
+        probes, rounds = probes + n, rounds + r
+        if int(allowed.sum()) == before:
+            break
+    return Probed(allowed, empty, probes, rounds, time.perf_counter() - t0, total - int(allowed.sum()),
+                  np.argwhere(conflict))

@@ -62,6 +62,35 @@ def test_no_feasible_sequence_takes_an_excluded_mode(x0, terminal):
 
 
 @pytest.mark.parametrize("x0, terminal", CASES)
+def test_no_feasible_sequence_takes_a_conflicting_pair(x0, terminal):
+    p = _flip(3, terminal)
+    theta = p.theta(np.array(x0), None)
+    single, paired = probe_modes(p, theta), probe_modes(p, theta, pairs=True)
+    conflicts = {tuple(row) for row in paired.conflicts.tolist()}
+    assert all(j < k for j, _, k, _ in conflicts)
+    assert bool(conflicts) == (terminal is not None)  # (x_N = 0 makes pairs conflict here)
+    assert not np.any(paired.allowed & ~single.allowed) and paired.probes > single.probes
+    for seq in feasible_sequences(p, x0):
+        assert all(paired.allowed[j, m] for j, m in enumerate(seq)), seq
+        assert not any((j, seq[j], k, seq[k]) in conflicts for j, k in itertools.combinations(range(3), 2)), seq
+    x0 = np.array(x0)
+    sol = p.solve(x0, method="bnb", probe="pairs")
+    assert sol.cost == pytest.approx(p.solve(x0, method="enumerate").cost, rel=1e-9, abs=1e-12)
+    assert len(sol.extra["probe"].conflicts) == len(conflicts)
+
+
+@pytest.mark.slow
+def test_pairs_prove_the_flip_infeasible_where_single_probes_do_not():
+    """The flip from its state at N = 13: single probes leave every stage a mode (3.6 s), pairs empty
+    stage 2 (1576 conflicts, 34 s on one core, 2026-12-24)."""
+    p = _flip(13, "terminal")
+    theta = p.theta(np.asarray(ex.FLIP_X0, dtype=float), None)
+    assert probe_modes(p, theta).empty_stage is None
+    with pytest.raises(hm.InfeasibleError, match="probing the convex hull of the MLD model .* excluded every mode"):
+        p.solve(ex.FLIP_X0, method="bnb", probe="pairs")
+
+
+@pytest.mark.parametrize("x0, terminal", CASES)
 def test_bnb_with_probing_returns_the_optimum(x0, terminal):
     p = _flip(3, terminal)
     x0 = np.array(x0)
@@ -103,5 +132,5 @@ def test_probing_proves_the_flip_infeasible_where_miqp_hull_does():
 
 def test_probe_option_is_checked():
     p = ex.seron2005(3)
-    with pytest.raises(hm.ModelError, match="probe: expected True or False, got 'yes'"):
+    with pytest.raises(hm.ModelError, match="probe: expected True, False or 'pairs', got 'yes'"):
         p.solve(ex.SERON2005_X0, ex.SERON2005_U_PREV, method="bnb", probe="yes")

@@ -228,7 +228,7 @@ def _incumbents(problem: HorizonProblem, incumbent) -> list[tuple[int, ...]]:
 def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = None,
               incumbent=None, max_nodes: int | None = None, time_limit: float | None = None,
               leaves: str | None = None, engine: str = "auto", progress=None, progress_every: float = 1.0,
-              probe: bool = False) -> Solution:
+              probe: bool | str = False) -> Solution:
     """Exact best-first branch and bound over mode prefixes with relaxed-stage QP bounds (``docs/bnb.md``).
 
     Parameters
@@ -268,14 +268,16 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         does. True: log it instead (INFO records of the logger ``hybridmpc.methods.bnb``).
     progress_every : float
         Seconds between two reports (default 1).
-    probe : bool
+    probe : bool or 'pairs'
         Before the search, probe every allowed (stage, mode) on the convex hull of the MLD model
         (:func:`hybridmpc.probing.probe_modes`: one feasibility LP each, HiGHS, in rounds until
         none is excluded) and search only the modes left; a stage left with none proves the state
         infeasible without a search. It pays where the node bounds are loose and the constraints
-        tight (the ball-and-paddle flip: its infeasibility at N = 8, 10 and 12 proved in 0.75, 1.7
-        and 4.0 s, ``docs/bnb.md``, "Probing"); it costs tens of milliseconds per (stage, mode), far
-        more than a search on the paper's problem. ``extra['probe']`` holds the
+        tight (the ball-and-paddle flip: its infeasibility at N = 8, 10 and 12 proved in 0.16, 0.54
+        and 1.3 s, ``docs/bnb.md``, "Probing"); it costs milliseconds per (stage, mode), far
+        more than a search on the paper's problem. ``'pairs'``: pairs of (stage, mode) too, their
+        conflicts cut from the LP (``probe_modes(..., pairs=True)``; a quadratic number of LPs:
+        the flip at N = 15 proved infeasible in 78 s). ``extra['probe']`` holds the
         :class:`~hybridmpc.probing.Probed` (None without probing).
 
     Returns
@@ -327,8 +329,8 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     if engine not in ENGINES:
         raise ModelError(f"engine: expected one of {ENGINES}, got {engine!r}")
     check_progress(progress, progress_every)
-    if not isinstance(probe, (bool, np.bool_)):
-        raise ModelError(f"probe: expected True or False, got {probe!r}")
+    if not isinstance(probe, (bool, np.bool_)) and not (isinstance(probe, str) and probe == "pairs"):
+        raise ModelError(f"probe: expected True, False or 'pairs', got {probe!r}")
     seeds = _incumbents(problem, incumbent)
     tree = problem_cache(problem)
     if tree.unavailable:
@@ -339,9 +341,10 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     if probe:
         from ...probing import probe_modes
 
-        probed = probe_modes(problem, theta)
+        probed = probe_modes(problem, theta, pairs=probe == "pairs")
         if probed.empty_stage is not None:
-            raise_infeasible(problem, theta, f"probing the convex hull of the MLD model ({probed.probes} LPs) "
+            cuts = f", {len(probed.conflicts)} conflicting pairs cut" if len(probed.conflicts) else ""
+            raise_infeasible(problem, theta, f"probing the convex hull of the MLD model ({probed.probes} LPs{cuts}) "
                                              f"excluded every mode of stage {probed.empty_stage}")
     check = isinstance(problem.system, BacklashSystem)
     # (what probing took is the search's less; a limit it used up stops the search at its first node)
