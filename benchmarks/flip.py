@@ -552,8 +552,10 @@ model's construction, `prepare_time_s`)."""),
     ("code", """cols = ["model", "method", "formulation", "horizon", "time_limit_s", "status", "cost", "bound", "nodes",
         "wall_time_s", "prepare_time_s"]
 runs.sort_values(["model", "horizon", "method", "formulation"], na_position="first")[cols]"""),
-    ("md", """`bnb`'s time per node: searches stopped at `max_nodes` without a feasible leaf."""),
-    ("code", """rate[["model", "horizon", "max_nodes", "status", "wall_time_s", "time_per_node_s"]]"""),
+    ("md", """`bnb`'s time per node: searches stopped at `max_nodes` without a feasible leaf (`probe`: bnb's
+option `probe`, its probing timed apart in `probe_s`, the modes it left per stage in `modes_left`)."""),
+    ("code", """rate[["model", "horizon", "max_nodes", "probe", "probe_s", "modes_left", "status", "wall_time_s",
+      "time_per_node_s"]]"""),
     ("md", """## Relaxation bounds as stages are fixed (the source's Figure 6)
 
 The relaxation's value with the modes of stages 0 .. k-1 fixed to those of the reference answer,
@@ -618,9 +620,11 @@ CELLS.append(("md", """## What the committed numbers say
 * **The library's model (`opposing`, friction against the slip) has no overlapping regions, and
   no answer has been found at any horizon.** `bnb` and 'hull' both prove the flip infeasible at
   N = 5, 8 and 10 (bnb in 7 s, 0.7 s, 105 s; hull in 0.2 s, 2.6 s, 9.4 s), 'bigm' at N = 5 and 8;
-  'hull' also at N = 12 (37 s). At N = 15 and 20 'hull' finds nothing in 150 s (SCIP's bound
-  4.16 and 2.96); `bnb` finds
-  nothing at N = 12 or 20 in 120 s.
+  'hull' also at N = 12 (37 s). `bnb` alone finds nothing at N = 12 or 20 in 120 s; with
+  `probe=True` (one HiGHS LP per stage and mode on the hull) it proves N = 8, 10 and 12 infeasible
+  in 0.4-1.6 s, and with `probe='pairs'` (pairs of them, their conflicts cut) N = 13, 14 and 15 in
+  33, 98 and 78 s; SCIP on 'hull' proves N = 15 in 185 s. At N = 20 nothing is decided: `bnb`
+  with pairs finds nothing in 600 s, SCIP on 'hull' nothing in 2400 s (bound 8.05).
 * **In the source's model (`source`) the MIQP peer (SCIP, one core, 200 s per solve) finds no
   answer at N = 15 or 20** with any formulation. It proves the flip infeasible at N = 5 and 8
   with every formulation, and at N = 10 and 12 with 'hull' only (in 4 s and 13 s; 'bigm' and

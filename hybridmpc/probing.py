@@ -14,7 +14,8 @@ With ``pairs=True`` it then fixes two (stage, mode) pairs at once: a pair whose 
 infeasible is a *conflict* (no trajectory takes both), and the cut ``delta[j, a] + delta[k, b] <=
 1`` joins the LP at once, so later probes see it (the conflict graph of Atamtuerk, Nemhauser &
 Savelsbergh, "Conflict graphs in solving integer programming problems", EJOR 121(1), 2000);
-single probes then run again with the cuts, and the two alternate until neither finds anything.
+single probes then run again with the cuts, and the two alternate until a round of pairs finds
+no new conflict or the single probes after it exclude nothing.
 A probe whose LP point has both binaries at 1 already witnesses its pair, which is not probed. On
 the ball-and-paddle flip from its state at N = 15, single probes leave every middle stage all 7
 modes, and one round of pairs (1151 conflicts) lets them empty a stage.
@@ -226,8 +227,9 @@ def probe_modes(problem: HorizonProblem, theta: np.ndarray, max_rounds: int = 10
         allowed, with the exclusions so far).
     pairs : bool
         Then probe pairs of (stage, mode) too, with their conflicts as cuts, alternating with
-        single probes until neither finds anything (a quadratic number of LPs: 3129 at N = 15
-        on the flip, 78 s on one core).
+        single probes until a round of pairs finds no new conflict or the single probes after it
+        exclude nothing (a quadratic number of LPs: 3278 at N = 15 on the flip, 78 s on one
+        core). Each round of pairs is logged (INFO, logger ``hybridmpc.probing``).
 
     Returns
     -------
