@@ -76,6 +76,8 @@ class Probed:
         The pairs found in conflict, rows ``(j, a, k, b)`` with ``j < k`` (0-based modes): no
         trajectory takes mode ``a`` at stage ``j`` and mode ``b`` at stage ``k`` (``pairs=True``;
         none otherwise).
+    complete : bool
+        False when ``time_limit`` stopped the probing: what it found holds, more may be excluded.
     """
 
     allowed: np.ndarray
@@ -85,6 +87,7 @@ class Probed:
     seconds: float
     excluded: int
     conflicts: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), dtype=np.int64))
+    complete: bool = True
 
 
 class _HullLP:
@@ -170,8 +173,21 @@ class _HullLP:
         self.highs.addRow(-highspy.kHighsInf, 1.0, 2, cols, np.ones(2))
 
 
-def _singles(lp: _HullLP, allowed: np.ndarray, max_rounds: int) -> tuple[int | None, int, int]:
-    """Rounds of single probes on ``allowed`` (changed in place): ``(empty_stage, probes, rounds)``."""
+class _Deadline:
+    """A time limit on probing: :meth:`passed` says when no LP should start (and remembers it)."""
+
+    def __init__(self, time_limit: float | None) -> None:
+        self.at = np.inf if time_limit is None else time.perf_counter() + float(time_limit)
+        self.stopped = False
+
+    def passed(self) -> bool:
+        self.stopped = self.stopped or time.perf_counter() > self.at
+        return self.stopped
+
+
+def _singles(lp: _HullLP, allowed: np.ndarray, max_rounds: int, deadline: _Deadline) -> tuple[int | None, int, int]:
+    """Rounds of single probes on ``allowed`` (changed in place) until none excludes a mode or the
+    ``deadline`` passes: ``(empty_stage, probes, rounds)``."""
     N = allowed.shape[0]
     probes = rounds = 0
     while rounds < max_rounds:
@@ -179,6 +195,8 @@ def _singles(lp: _HullLP, allowed: np.ndarray, max_rounds: int) -> tuple[int | N
         excluded = 0
         for j in range(N):
             for i in np.flatnonzero(allowed[j]):
+                if deadline.passed():
+                    return None, probes, rounds
                 probes += 1
                 if lp.solve(allowed, [(j, i)]) is None:
                     allowed[j, i] = False
@@ -190,9 +208,9 @@ def _singles(lp: _HullLP, allowed: np.ndarray, max_rounds: int) -> tuple[int | N
     return None, probes, rounds
 
 
-def _pairs(lp: _HullLP, allowed: np.ndarray, conflict: np.ndarray) -> tuple[int, int]:
-    """One round of pair probes on ``allowed``: each new conflict marked in ``conflict`` (N, nm, N,
-    nm) and cut at once; ``(new conflicts, probes)``."""
+def _pairs(lp: _HullLP, allowed: np.ndarray, conflict: np.ndarray, deadline: _Deadline) -> tuple[int, int]:
+    """One round of pair probes on ``allowed`` (until the ``deadline`` passes): each new
+    conflict marked in ``conflict`` (N, nm, N, nm) and cut at once; ``(new conflicts, probes)``."""
     N, nm = allowed.shape
     witnessed = np.zeros_like(conflict)
     new = probes = 0
@@ -202,6 +220,8 @@ def _pairs(lp: _HullLP, allowed: np.ndarray, conflict: np.ndarray) -> tuple[int,
                 for b in np.flatnonzero(allowed[k]):
                     if conflict[j, a, k, b] or witnessed[j, a, k, b]:
                         continue
+                    if deadline.passed():
+                        return new, probes
                     probes += 1
                     point = lp.solve(allowed, [(j, a), (k, b)])
                     if point is None:
@@ -214,7 +234,8 @@ def _pairs(lp: _HullLP, allowed: np.ndarray, conflict: np.ndarray) -> tuple[int,
     return new, probes
 
 
-def probe_modes(problem: HorizonProblem, theta: np.ndarray, max_rounds: int = 10, pairs: bool = False) -> Probed:
+def probe_modes(problem: HorizonProblem, theta: np.ndarray, max_rounds: int = 10, pairs: bool = False,
+                time_limit: float | None = None) -> Probed:
     """Probe every allowed (stage, mode) of ``problem`` at ``theta`` on the convex hull (module docstring).
 
     Parameters
@@ -230,6 +251,8 @@ def probe_modes(problem: HorizonProblem, theta: np.ndarray, max_rounds: int = 10
         single probes until a round of pairs finds no new conflict or the single probes after it
         exclude nothing (a quadratic number of LPs: 3278 at N = 15 on the flip, 78 s on one
         core). Each round of pairs is logged (INFO, logger ``hybridmpc.probing``).
+    time_limit : float, optional
+        Seconds: no LP starts after them (then ``complete`` is False; what was found holds).
 
     Returns
     -------
@@ -238,6 +261,10 @@ def probe_modes(problem: HorizonProblem, theta: np.ndarray, max_rounds: int = 10
     from .bounds import big_m
 
     t0 = time.perf_counter()
+    if time_limit is not None and (isinstance(time_limit, (bool, np.bool_)) or not time_limit > 0):
+        from .errors import ModelError
+
+        raise ModelError(f"time_limit: expected a positive number of seconds, got {time_limit!r}")
     theta = np.asarray(theta, dtype=float)
     unit = problem.unit_for(theta)
     working, th = problem.working_at(unit), theta / unit
@@ -253,19 +280,20 @@ def probe_modes(problem: HorizonProblem, theta: np.ndarray, max_rounds: int = 10
     if lp is None:
         lp = working.cache[_CACHE_KEY] = _HullLP(working)
     lp.load(th, boxes)
-    empty, probes, rounds = _singles(lp, allowed, max_rounds)
+    deadline = _Deadline(None if time_limit is None else float(time_limit) - (time.perf_counter() - t0))
+    empty, probes, rounds = _singles(lp, allowed, max_rounds, deadline)
     conflict = np.zeros((N, nm, N, nm), dtype=bool)
-    while pairs and empty is None:
-        new, n = _pairs(lp, allowed, conflict)
+    while pairs and empty is None and not deadline.stopped:
+        new, n = _pairs(lp, allowed, conflict, deadline)
         probes += n
         _LOG.info("probing: %d conflicts among the pairs (%d LPs, %.1f s)", int(conflict.sum()), probes,
                   time.perf_counter() - t0)
         if new == 0:
             break
         before = int(allowed.sum())
-        empty, n, r = _singles(lp, allowed, max_rounds)
+        empty, n, r = _singles(lp, allowed, max_rounds, deadline)
         probes, rounds = probes + n, rounds + r
         if int(allowed.sum()) == before:
             break
     return Probed(allowed, empty, probes, rounds, time.perf_counter() - t0, total - int(allowed.sum()),
-                  np.argwhere(conflict))
+                  np.argwhere(conflict), empty is not None or not deadline.stopped)

@@ -130,6 +130,21 @@ def test_probing_proves_the_flip_infeasible_where_miqp_hull_does():
         p.solve(ex.FLIP_X0, method="miqp", formulation="hull", time_limit=60)
 
 
+def test_probing_stops_at_its_time_limit():
+    p = _flip(8, "terminal")
+    theta = p.theta(np.asarray(ex.FLIP_X0, dtype=float), None)
+    stopped = probe_modes(p, theta, pairs=True, time_limit=1e-6)
+    assert not stopped.complete and stopped.probes == 0 and stopped.excluded == 0
+    assert stopped.empty_stage is None and len(stopped.conflicts) == 0
+    full = probe_modes(p, theta)
+    assert full.complete and full.empty_stage is not None
+    # bnb's time limit covers its probing: no proof in 10 ms, and a search stopped at once
+    with pytest.raises(hm.SolverError, match="no feasible mode sequence found within time_limit = 0.01 s"):
+        p.solve(ex.FLIP_X0, method="bnb", probe="pairs", time_limit=0.01)
+    with pytest.raises(hm.ModelError, match="time_limit: expected a positive number of seconds, got 0"):
+        probe_modes(p, theta, time_limit=0)
+
+
 def test_probe_option_is_checked():
     p = ex.seron2005(3)
     with pytest.raises(hm.ModelError, match="probe: expected True, False or 'pairs', got 'yes'"):

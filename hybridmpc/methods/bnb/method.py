@@ -277,7 +277,8 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         and 1.3 s, ``docs/bnb.md``, "Probing"); it costs milliseconds per (stage, mode), far
         more than a search on the paper's problem. ``'pairs'``: pairs of (stage, mode) too, their
         conflicts cut from the LP (``probe_modes(..., pairs=True)``; a quadratic number of LPs:
-        the flip at N = 15 proved infeasible in 78 s). ``extra['probe']`` holds the
+        the flip at N = 15 proved infeasible in 78 s). ``time_limit`` covers the probing (no LP
+        starts after it) and the search gets what is left. ``extra['probe']`` holds the
         :class:`~hybridmpc.probing.Probed` (None without probing).
 
     Returns
@@ -341,7 +342,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     if probe:
         from ...probing import probe_modes
 
-        probed = probe_modes(problem, theta, pairs=probe == "pairs")
+        probed = probe_modes(problem, theta, pairs=probe == "pairs", time_limit=time_limit)
         if probed.empty_stage is not None:
             cuts = f", {len(probed.conflicts)} conflicting pairs cut" if len(probed.conflicts) else ""
             raise_infeasible(problem, theta, f"probing the convex hull of the MLD model ({probed.probes} LPs{cuts}) "
