@@ -16,6 +16,7 @@ Subcommands (each appends to or writes a CSV under ``--out``, default ``benchmar
     python benchmarks/flip.py bnb --horizons 20 --time-limit 90 --incumbent-from-source
     python benchmarks/flip.py bnb --probe --horizons 8 10 12 15 20 --time-limit 600
     python benchmarks/flip.py bnb --probe pairs --horizons 13 14 15 20 --time-limit 600
+    python benchmarks/flip.py bnb --dive --horizons 20 --time-limit 600
     python benchmarks/flip.py bounds
     python benchmarks/flip.py bnb-rate --horizons 10 20 --max-nodes 20000
     python benchmarks/flip.py notebook
@@ -226,24 +227,33 @@ def run_miqp(horizon: int, formulation: str, time_limit: float, model: str = "op
     return row
 
 
-def run_bnb(horizon: int, time_limit: float, incumbent=None, model: str = "opposing", probe: bool | str = False) -> dict:
+def run_bnb(horizon: int, time_limit: float, incumbent=None, model: str = "opposing", probe: bool | str = False,
+            dive: bool = False) -> dict:
     """One ``bnb`` solve of the flip through the front door, as a row of ``miqp.csv`` (with
     ``incumbent``, 1-based modes, passed as bnb's ``incumbent=`` option: formulation 'incumbent';
     with ``probe`` (True or 'pairs'), bnb's option ``probe``: formulation 'probe' or 'probe-pairs',
-    its probing in the wall time)."""
+    its probing in the wall time; with ``dive``, bnb's ``incumbent='dive'``: formulation 'dive')."""
     problem = flip(horizon, model)
     probe_name = "probe-pairs" if probe == "pairs" else "probe"
-    variant = "+".join(name for name, on in (("incumbent", incumbent is not None), (probe_name, probe)) if on)
+    variant = "+".join(name for name, on in (("incumbent", incumbent is not None), (probe_name, probe),
+                                             ("dive", dive)) if on)
     row = {"model": model, "method": "bnb", "formulation": variant, "horizon": horizon, "time_limit_s": time_limit}
     opts = {} if incumbent is None else {"incumbent": list(incumbent)}
     if probe:
         opts["probe"] = probe
+    if dive:
+        opts["incumbent"] = "dive"
     t0 = time.perf_counter()
     hm.methods.prepare(problem, "bnb")
     row["prepare_time_s"] = time.perf_counter() - t0
     sol = _solve_into(row, problem, "bnb", time_limit=time_limit, **opts)
     if sol is not None:
         row.update(nodes=sol.extra.get("nodes"), bound=sol.extra.get("lower_bound"))
+        found = sol.extra.get("dive")
+        if found is not None:
+            row["message"] = (f"dive: {found.lps} LPs, {found.seconds:.1f} s, modes "
+                              f"{None if found.sequence is None else [m + 1 for m in found.sequence]}; "
+                              f"proven gap {sol.extra.get('gap'):.4g}")
     return row
 
 
@@ -673,6 +683,8 @@ def main(argv=None) -> int:
     ap.add_argument("--probe", nargs="?", const=True, default=False,
                     help="bnb, bnb-rate: its option probe=True (bnb: formulation 'probe'); '--probe pairs': "
                          "probe='pairs' (formulation 'probe-pairs')")
+    ap.add_argument("--dive", action="store_true",
+                    help="bnb: its option incumbent='dive' (formulation 'dive')")
     ap.add_argument("--horizons", type=int, nargs="+", default=None)
     ap.add_argument("--formulations", nargs="+", default=list(FORMULATIONS), choices=FORMULATIONS)
     ap.add_argument("--time-limit", type=float, default=150.0)
@@ -683,6 +695,8 @@ def main(argv=None) -> int:
                          "always uses the source's): 'opposing' (the default) or 'source'")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args(argv)
+    if args.dive and args.incumbent_from_source:
+        ap.error("--dive and --incumbent-from-source both give bnb's incumbent: choose one")
     if args.probe not in (False, True, "pairs"):
         ap.error(f"--probe: expected no value or 'pairs', got {args.probe!r}")
     horizons = args.horizons or [5, 8, 10, 12, 15, 20]
@@ -711,7 +725,7 @@ def main(argv=None) -> int:
                 row = run_miqp(N, form, args.time_limit, args.model)
             else:
                 row = run_bnb(N, args.time_limit, incumbent if N == ex.FLIP_HORIZON else None, args.model,
-                              args.probe)
+                              args.probe, args.dive)
             row.update(stamp)
             _append(args.out / "miqp.csv", RUN_COLUMNS, row)
             print({k: row.get(k) for k in ("model", "method", "formulation", "horizon", "status", "cost", "bound", "gap",

@@ -42,7 +42,7 @@ import numpy as np
 if TYPE_CHECKING:  # pragma: no cover
     from .problem import HorizonProblem
 
-__all__ = ["Probed", "probe_modes", "PROBE_SOLVER"]
+__all__ = ["Probed", "probe_modes", "hull_lp", "HullLP", "PROBE_SOLVER"]
 
 _LOG = logging.getLogger("hybridmpc.probing")
 
@@ -90,7 +90,7 @@ class Probed:
     complete: bool = True
 
 
-class _HullLP:
+class HullLP:
     """The feasibility LP of the hull relaxation at one state as one HiGHS model.
 
     CVXPY's conic data of the relaxation (``A x + s = b``, ``s`` in the zero cone for the first
@@ -109,6 +109,7 @@ class _HullLP:
         self.problem = cp.Problem(cp.Minimize(0), relaxed.constraints)
         self.highs = None
         self.cols = np.empty(0, dtype=np.int32)
+        self.theta: np.ndarray | None = None  # the state loaded (its conflict cuts hold there)
 
     def load(self, theta: np.ndarray, boxes) -> None:
         """The LP at ``theta`` (working units) with the reachable ``boxes`` (:func:`.bounds.big_m`)."""
@@ -141,6 +142,7 @@ class _HullLP:
         first = data[cp.settings.PARAM_PROB].var_id_to_col[self.delta.id]
         # (stage, mode) -> column, CVXPY's column-major layout of the (N, nm) variable
         self.cols = (first + np.arange(N * nm).reshape(nm, N).T).ravel().astype(np.int32)
+        self.theta = np.array(theta, dtype=float)
 
     def solve(self, allowed: np.ndarray, fixed: list[tuple[int, int]]) -> np.ndarray | None:
         """The binaries (N, nm) of a feasible point with the modes outside ``allowed`` at 0 and
@@ -173,6 +175,28 @@ class _HullLP:
         self.highs.addRow(-highspy.kHighsInf, 1.0, 2, cols, np.ones(2))
 
 
+def hull_lp(problem: HorizonProblem, theta: np.ndarray, fresh: bool = False) -> HullLP | None:
+    """The hull's feasibility LP of ``problem`` at ``theta`` (caller's units), loaded; None when no
+    box is reachable (no stage has a mode). Kept in the working problem's cache: unless ``fresh``,
+    the model of the last state is reused as it is (with the conflict cuts probing added there,
+    valid at that state); another state's, or with ``fresh``, is loaded afresh."""
+    from .bounds import big_m
+
+    theta = np.asarray(theta, dtype=float)
+    unit = problem.unit_for(theta)
+    working, th = problem.working_at(unit), theta / unit
+    lp = working.cache.get(_CACHE_KEY)
+    if lp is None:
+        lp = working.cache[_CACHE_KEY] = HullLP(working)
+    if not fresh and lp.theta is not None and np.array_equal(lp.theta, th):
+        return lp
+    boxes = big_m(working, th)  # (the hull takes the boxes only, as method 'miqp' gives them)
+    if boxes.empty:
+        return None
+    lp.load(th, boxes)
+    return lp
+
+
 class _Deadline:
     """A time limit on probing: :meth:`passed` says when no LP should start (and remembers it)."""
 
@@ -185,7 +209,7 @@ class _Deadline:
         return self.stopped
 
 
-def _singles(lp: _HullLP, allowed: np.ndarray, max_rounds: int, deadline: _Deadline) -> tuple[int | None, int, int]:
+def _singles(lp: HullLP, allowed: np.ndarray, max_rounds: int, deadline: _Deadline) -> tuple[int | None, int, int]:
     """Rounds of single probes on ``allowed`` (changed in place) until none excludes a mode or the
     ``deadline`` passes: ``(empty_stage, probes, rounds)``."""
     N = allowed.shape[0]
@@ -208,7 +232,7 @@ def _singles(lp: _HullLP, allowed: np.ndarray, max_rounds: int, deadline: _Deadl
     return None, probes, rounds
 
 
-def _pairs(lp: _HullLP, allowed: np.ndarray, conflict: np.ndarray, deadline: _Deadline) -> tuple[int, int]:
+def _pairs(lp: HullLP, allowed: np.ndarray, conflict: np.ndarray, deadline: _Deadline) -> tuple[int, int]:
     """One round of pair probes on ``allowed`` (until the ``deadline`` passes): each new
     conflict marked in ``conflict`` (N, nm, N, nm) and cut at once; ``(new conflicts, probes)``."""
     N, nm = allowed.shape
@@ -258,28 +282,19 @@ def probe_modes(problem: HorizonProblem, theta: np.ndarray, max_rounds: int = 10
     -------
     Probed
     """
-    from .bounds import big_m
-
     t0 = time.perf_counter()
     if time_limit is not None and (isinstance(time_limit, (bool, np.bool_)) or not time_limit > 0):
         from .errors import ModelError
 
         raise ModelError(f"time_limit: expected a positive number of seconds, got {time_limit!r}")
-    theta = np.asarray(theta, dtype=float)
-    unit = problem.unit_for(theta)
-    working, th = problem.working_at(unit), theta / unit
     N, nm = problem.horizon, problem.system.n_modes
     allowed = np.zeros((N, nm), dtype=bool)
     for j in range(N):
         allowed[j, list(problem.allowed_modes(j))] = True
     total = int(allowed.sum())
-    boxes = big_m(working, th)  # (the hull takes the boxes only, as method 'miqp' gives them)
-    if boxes.empty:  # no reachable box: no stage has a mode
+    lp = hull_lp(problem, theta, fresh=True)
+    if lp is None:  # no reachable box: no stage has a mode
         return Probed(np.zeros_like(allowed), 0, 0, 0, time.perf_counter() - t0, total)
-    lp = working.cache.get(_CACHE_KEY)
-    if lp is None:
-        lp = working.cache[_CACHE_KEY] = _HullLP(working)
-    lp.load(th, boxes)
     deadline = _Deadline(None if time_limit is None else float(time_limit) - (time.perf_counter() - t0))
     empty, probes, rounds = _singles(lp, allowed, max_rounds, deadline)
     conflict = np.zeros((N, nm, N, nm), dtype=bool)

@@ -19,7 +19,7 @@ LAYERS = {
     "base": ("errors", "status", "_validate", "_compile"),
     "systems": ("systems", "plant", "boundaries", "terminal"),
     "problem": ("solution", "problem", "examples"),
-    "formulations": ("stages", "condense", "mld", "bounds", "relaxation", "probing"),
+    "formulations": ("stages", "condense", "mld", "bounds", "relaxation", "probing", "diving"),
     "backends": ("qp", "backends"),
     "methods": ("methods",),
     "control": ("control", "svd_control"),

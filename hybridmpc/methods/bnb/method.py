@@ -31,6 +31,7 @@ from .rules import PRUNE_TOL  # (re-exported)
 from .tables import TP, Tables
 
 if TYPE_CHECKING:  # pragma: no cover
+    from ...diving import Dive
     from ...probing import Probed
     from .leaves import Outcome, StateTerms
     from .tables import SearchTables
@@ -197,6 +198,9 @@ def _incumbents(problem: HorizonProblem, incumbent) -> list[tuple[int, ...]]:
     """Validate the ``incumbent`` option: one sequence or several, 1-based modes, allowed ones."""
     if incumbent is None:
         return []
+    if isinstance(incumbent, str):
+        raise ModelError(f"incumbent: expected a mode sequence (N = {problem.horizon} mode numbers), a list of them "
+                         f"or 'dive', got {incumbent!r}")
     arr = incumbent
     if isinstance(arr, np.ndarray):
         arr = arr.tolist()
@@ -236,9 +240,14 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     solver : {'daqp'}, optional
         The QP backend of re-solved leaves (only DAQP: their workspaces are kept between
         solves); the search solves its node QPs itself.
-    incumbent : sequence of int, or list of them, optional
+    incumbent : sequence of int, or list of them, or 'dive', optional
         Mode sequences (1-based modes, length N) solved first for an upper bound, e.g. the
         previous step's optimal sequence shifted by one. They change the work, not the result.
+        ``'dive'``: find one first by a dive on the convex hull's LP
+        (:func:`hybridmpc.diving.dive`, through the modes probing left with ``probe``), for a
+        search that may not find a feasible leaf within its limits (the ball-and-paddle flip at
+        N = 20: a sequence after 1008 LPs, 84 s); ``extra['dive']`` holds the
+        :class:`~hybridmpc.diving.Dive`. ``time_limit`` covers the dive.
     max_nodes : int, optional
         Stop after this many nodes with the best sequence found (status 'user_limit'); a
         :class:`SolverError` if none was found by then.
@@ -301,7 +310,8 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         bound the least of the nodes left open: at most :data:`.rules.PRUNE_TOL` for a search that
         ran to its end, the distance to the optimum that is proved when ``max_nodes`` or
         ``time_limit`` stopped it (status 'user_limit'), ``inf`` when it stopped before the root's
-        bound; :func:`.rules.proven_gap`), ``engine``, ``excluded_sequences`` (winners of the search
+        bound; :func:`.rules.proven_gap`), ``engine``, ``probe`` and ``dive`` (what the options
+        ``probe`` and ``incumbent='dive'`` found, else None), ``excluded_sequences`` (winners of the search
         whose leaf QP, re-solved as ``leaves`` asks, was infeasible: excluded and searched again,
         up to :data:`.rules.MAX_REJECTED`; 1-based).
 
@@ -332,7 +342,8 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     check_progress(progress, progress_every)
     if not isinstance(probe, (bool, np.bool_)) and not (isinstance(probe, str) and probe == "pairs"):
         raise ModelError(f"probe: expected True, False or 'pairs', got {probe!r}")
-    seeds = _incumbents(problem, incumbent)
+    diving = isinstance(incumbent, str) and incumbent == "dive"
+    seeds = [] if diving else _incumbents(problem, incumbent)
     tree = problem_cache(problem)
     if tree.unavailable:
         raise ModelError(f"method 'bnb' does not apply to this problem: {tree.unavailable}")
@@ -347,14 +358,22 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
             cuts = f", {len(probed.conflicts)} conflicting pairs cut" if len(probed.conflicts) else ""
             raise_infeasible(problem, theta, f"probing the convex hull of the MLD model ({probed.probes} LPs{cuts}) "
                                              f"excluded every mode of stage {probed.empty_stage}")
+    dived = None
+    if diving:
+        from ...diving import dive
+
+        left = None if time_limit is None else max(float(time_limit) - (time.perf_counter() - t0), 1e-9)
+        dived = dive(problem, theta, None if probed is None else probed.allowed, time_limit=left)
+        seeds = [] if dived.sequence is None else [dived.sequence]
     check = isinstance(problem.system, BacklashSystem)
-    # (what probing took is the search's less; a limit it used up stops the search at its first node)
+    # (what probing and the dive took is the search's less; a limit they used up stops the search at
+    # its first node)
     limit = None if time_limit is None else max(float(time_limit) - (time.perf_counter() - t0), 1e-9)
     for slot_bytes in (_kernel().SLOT_BYTES, 0):  # a numerical failure: once more, every node QP cold
         out = _search_compiled(tree, theta, seeds, max_nodes, limit, leaf_kind, slot_bytes, progress, progress_every,
                                None if probed is None else probed.allowed)
         if out.status not in (NAMES[SOLVER_ERROR], NAMES[INFEASIBLE]):
-            sol = _conclude(problem, tree, theta, out, t0, max_nodes, time_limit, leaf_kind, check, probed)
+            sol = _conclude(problem, tree, theta, out, t0, max_nodes, time_limit, leaf_kind, check, probed, dived)
             if sol is not None:
                 return sol
         if out.stopped:
@@ -375,7 +394,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
 
 def _conclude(problem: HorizonProblem, tree: ProblemCache, theta: np.ndarray, out: Outcome, t0: float,
               max_nodes: int | None, time_limit: float | None, leaf_kind: str, check: bool,
-              probed: Probed | None = None):
+              probed: Probed | None = None, dived: Dive | None = None):
     """The :class:`Solution` of a search (re-simulated by :func:`finish`), or the error it calls for.
 
     With ``check`` (the backlash) None instead of a Solution the caller should not trust: inputs
@@ -397,7 +416,7 @@ def _conclude(problem: HorizonProblem, tree: ProblemCache, theta: np.ndarray, ou
              "qp_value": out.value, "incumbent_value": out.first_ub, "node_bound": tree.node_bound,
              "regularization": tree.tables.regularization,
              "leaves": leaf_kind, "qp_iterations": out.iterations, "deferred": out.deferred, "engine": "compiled",
-             "path": "full", "gap": out.gap, "probe": probed,
+             "path": "full", "gap": out.gap, "probe": probed, "dive": dived,
              "excluded_sequences": [tuple(m + 1 for m in s) for s in out.rejected]}
     try:
         sol = finish(problem, theta, out.inputs, out.sequence, method="bnb", solver=out.solver, status=out.status,
