@@ -244,9 +244,10 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         Mode sequences (1-based modes, length N) solved first for an upper bound, e.g. the
         previous step's optimal sequence shifted by one. They change the work, not the result.
         ``'dive'``: find one first by a dive on the convex hull's LP
-        (:func:`hybridmpc.diving.dive`, through the modes probing left with ``probe``), for a
-        search that may not find a feasible leaf within its limits (the ball-and-paddle flip at
-        N = 20: a sequence after 1008 LPs, 84 s); ``extra['dive']`` holds the
+        (:func:`hybridmpc.diving.dive`) through the modes that probing leaves (``probe``; the
+        single probes of ``probe=True`` when it is off), for a search that may not find a
+        feasible leaf within its limits (the ball-and-paddle flip at N = 20: a sequence after
+        1008 LPs, 84 s, through the modes the single probes left); ``extra['dive']`` holds the
         :class:`~hybridmpc.diving.Dive`. ``time_limit`` covers the dive.
     max_nodes : int, optional
         Stop after this many nodes with the best sequence found (status 'user_limit'); a
@@ -350,7 +351,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     leaf_kind = leaves or tree.default_leaves
     t0 = time.perf_counter()
     probed = None
-    if probe:
+    if probe or diving:  # (a dive goes through the modes the single probes leave, at least)
         from ...probing import probe_modes
 
         probed = probe_modes(problem, theta, pairs=probe == "pairs", time_limit=time_limit)
