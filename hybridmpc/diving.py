@@ -92,7 +92,7 @@ def dive(problem: HorizonProblem, theta: np.ndarray, allowed: np.ndarray | None 
             allowed[j, list(problem.allowed_modes(j))] = True
     allowed = np.asarray(allowed, dtype=bool)
     deadline = np.inf if time_limit is None else t0 + float(time_limit)
-    lp = hull_lp(problem, theta)
+    lp = hull_lp(problem, theta, fresh=True)  # (a cold model: its LP points, so its path, are reproducible)
     if lp is None:  # no reachable box: no sequence
         return Dive(None, 0, time.perf_counter() - t0, True)
     root = lp.solve(allowed, [])
