@@ -627,8 +627,10 @@ if problem is not None:
 
 CELLS.append(("md", """## What the committed numbers say
 
-* **The library's model (`opposing`, friction against the slip) has no overlapping regions, and
-  no answer has been found at any horizon.** `bnb` and 'hull' both prove the flip infeasible at
+* **The library's model (`opposing`, friction against the slip) has no overlapping regions; its
+  first answer is at N = 20**: `bnb` with `incumbent='dive'` (a dive on the hull LP, then the
+  search) returns a feasible flip of cost 91.18 (re-simulated, `user_limit` after 300 s); at
+  every shorter horizon tried the flip is infeasible. `bnb` and 'hull' both prove the flip infeasible at
   N = 5, 8 and 10 (bnb in 7 s, 0.7 s, 105 s; hull in 0.2 s, 2.6 s, 9.4 s), 'bigm' at N = 5 and 8;
   'hull' also at N = 12 (37 s). `bnb` alone finds nothing at N = 12 or 20 in 120 s; with
   `probe=True` (one HiGHS LP per stage and mode on the hull) it proves N = 8, 10 and 12 infeasible

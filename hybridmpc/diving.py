@@ -12,8 +12,9 @@ tolerance; 'bnb' takes it as an incumbent (its leaf QP, re-simulated) and says n
 it otherwise. A node whose LP takes more than :data:`ITERATION_LIMIT` simplex iterations is
 left (a heuristic makes no claim: a dead end is not a proof).
 
-Measured on the flip from FLIP_X0 at N = 20 (one core, 2026-12-24): a feasible sequence after 1008
-LPs in 84 s, where SCIP on the hull formulation found none in 2400 s (``benchmarks/flip``).
+Measured on the flip from FLIP_X0 at N = 20 (one core, 2026-12-24, ``python benchmarks/flip.py bnb
+--dive --horizons 20 --time-limit 300``): a feasible sequence after 1117 LPs in 54 s, where SCIP on
+the hull formulation found none in 2400 s (``benchmarks/flip``).
 """
 
 from __future__ import annotations
@@ -31,8 +32,8 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = ["Dive", "dive", "ITERATION_LIMIT", "MAX_LPS"]
 
-#: Simplex iterations allowed to one LP of a dive below its root (measured on the flip at N = 20:
-#: the same sequence after the same 1008 LPs in 84 s with 3000, 408 s without a limit, where
+#: Simplex iterations allowed to one LP of a dive below its root (a scratch run on the flip at N =
+#: 20: the same sequence after the same 1008 LPs in 84 s with 3000, 408 s without a limit, where
 #: some feasible LPs took 6000 iterations and 3 s).
 ITERATION_LIMIT = 3000
 #: LPs a dive solves at most by default.

@@ -247,7 +247,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         (:func:`hybridmpc.diving.dive`) through the modes that probing leaves (``probe``; the
         single probes of ``probe=True`` when it is off), for a search that may not find a
         feasible leaf within its limits (the ball-and-paddle flip at N = 20: a sequence after
-        1008 LPs, 84 s, through the modes the single probes left); ``extra['dive']`` holds the
+        1117 LPs, 54 s, where SCIP found none in 2400 s); ``extra['dive']`` holds the
         :class:`~hybridmpc.diving.Dive`. ``time_limit`` covers the dive.
     max_nodes : int, optional
         Stop after this many nodes with the best sequence found (status 'user_limit'); a
