@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .probing import hull_lp
+from .probing import allowed_table, hull_lp
 
 if TYPE_CHECKING:  # pragma: no cover
     from .problem import HorizonProblem
@@ -86,12 +86,8 @@ def dive(problem: HorizonProblem, theta: np.ndarray, allowed: np.ndarray | None 
     Dive
     """
     t0 = time.perf_counter()
-    N, nm = problem.horizon, problem.system.n_modes
-    if allowed is None:
-        allowed = np.zeros((N, nm), dtype=bool)
-        for j in range(N):
-            allowed[j, list(problem.allowed_modes(j))] = True
-    allowed = np.asarray(allowed, dtype=bool)
+    N = problem.horizon
+    allowed = allowed_table(problem) if allowed is None else np.asarray(allowed, dtype=bool)
     deadline = np.inf if time_limit is None else t0 + float(time_limit)
     lp = hull_lp(problem, theta, fresh=True)  # (a cold model: its LP points, so its path, are reproducible)
     if lp is None:  # no reachable box: no sequence

@@ -42,7 +42,7 @@ import numpy as np
 if TYPE_CHECKING:  # pragma: no cover
     from .problem import HorizonProblem
 
-__all__ = ["Probed", "probe_modes", "hull_lp", "HullLP", "PROBE_SOLVER"]
+__all__ = ["Probed", "probe_modes", "hull_lp", "HullLP", "allowed_table", "PROBE_SOLVER"]
 
 _LOG = logging.getLogger("hybridmpc.probing")
 
@@ -175,6 +175,14 @@ class HullLP:
         self.highs.addRow(-highspy.kHighsInf, 1.0, 2, cols, np.ones(2))
 
 
+def allowed_table(problem: HorizonProblem) -> np.ndarray:
+    """The problem's allowed modes as an (N, n_modes) bool table (0-based columns)."""
+    allowed = np.zeros((problem.horizon, problem.system.n_modes), dtype=bool)
+    for j in range(problem.horizon):
+        allowed[j, list(problem.allowed_modes(j))] = True
+    return allowed
+
+
 def hull_lp(problem: HorizonProblem, theta: np.ndarray, fresh: bool = False) -> HullLP | None:
     """The hull's feasibility LP of ``problem`` at ``theta`` (caller's units), loaded; None when no
     box is reachable (no stage has a mode). Kept in the working problem's cache: unless ``fresh``,
@@ -288,9 +296,7 @@ def probe_modes(problem: HorizonProblem, theta: np.ndarray, max_rounds: int = 10
 
         raise ModelError(f"time_limit: expected a positive number of seconds, got {time_limit!r}")
     N, nm = problem.horizon, problem.system.n_modes
-    allowed = np.zeros((N, nm), dtype=bool)
-    for j in range(N):
-        allowed[j, list(problem.allowed_modes(j))] = True
+    allowed = allowed_table(problem)
     total = int(allowed.sum())
     lp = hull_lp(problem, theta, fresh=True)
     if lp is None:  # no reachable box: no stage has a mode
