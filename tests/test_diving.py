@@ -65,7 +65,7 @@ def test_incumbent_option_names_the_dive():
 @pytest.mark.slow
 def test_a_dive_finds_the_flip_at_n_20():
     """The flip from its state at N = 20: SCIP on the hull found no feasible point in 2400 s; a dive
-    finds a sequence (1008 LPs, 84 s on one core, 2026-12-24) that 'bnb' re-simulates and improves."""
+    finds a sequence (1117 LPs, 54 s on one core, 2026-12-24) that 'bnb' solves and re-simulates."""
     p = ex.ball_and_paddle_flip(20)
     sol = p.solve(ex.FLIP_X0, method="bnb", incumbent="dive", time_limit=150)
     assert sol.status == "user_limit" and sol.extra["dive"].sequence is not None
