@@ -47,8 +47,10 @@ __all__ = ["Probed", "probe_modes", "hull_lp", "HullLP", "allowed_table", "PROBE
 _LOG = logging.getLogger("hybridmpc.probing")
 
 #: The LP solver of the probes (``highspy``, a dependency). Measured on the flip from FLIP_X0
-#: (one core, 2026-12-24): through CVXPY, a solve per probe, N = 8, 10, 12 were proven infeasible
-#: in 0.50, 1.7 and 3.9 s; with one persistent model per state in 0.16, 0.54 and 1.3 s.
+#: (one core, 2026-12-24, scratch scripts calling :func:`probe_modes`): through CVXPY, a solve per
+#: probe, N = 8, 10, 12 were proven infeasible in 0.50, 1.7 and 3.9 s; with one persistent model
+#: per state in 0.22, 0.60 and 1.4 s (through bnb's front door, ``benchmarks/flip``: 0.37, 0.59
+#: and 1.6 s).
 PROBE_SOLVER = "HiGHS"
 _CACHE_KEY = "probe:hull"
 

@@ -283,8 +283,8 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         (:func:`hybridmpc.probing.probe_modes`: one feasibility LP each, HiGHS, in rounds until
         none is excluded) and search only the modes left; a stage left with none proves the state
         infeasible without a search. It pays where the node bounds are loose and the constraints
-        tight (the ball-and-paddle flip: its infeasibility at N = 8, 10 and 12 proved in 0.16, 0.54
-        and 1.3 s, ``docs/bnb.md``, "Probing"); it costs milliseconds per (stage, mode), far
+        tight (the ball-and-paddle flip: its infeasibility at N = 8, 10 and 12 proved in 0.37, 0.59
+        and 1.6 s, ``docs/bnb.md``, "Probing"); it costs milliseconds per (stage, mode), far
         more than a search on the paper's problem. ``'pairs'``: pairs of (stage, mode) too, their
         conflicts cut from the LP (``probe_modes(..., pairs=True)``; a quadratic number of LPs:
         the flip at N = 15 proved infeasible in 78 s). ``time_limit`` covers the probing (no LP
