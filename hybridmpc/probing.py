@@ -47,7 +47,7 @@ __all__ = ["Probed", "probe_modes", "hull_lp", "HullLP", "allowed_table", "PROBE
 _LOG = logging.getLogger("hybridmpc.probing")
 
 #: The LP solver of the probes (``highspy``, a dependency). Measured on the flip from FLIP_X0
-#: (one core, 2026-12-24, scratch scripts calling :func:`probe_modes`): through CVXPY, a solve per
+#: (one core, 2026-12-24, scratch scripts calling ``probe_modes``): through CVXPY, a solve per
 #: probe, N = 8, 10, 12 were proven infeasible in 0.50, 1.7 and 3.9 s; with one persistent model
 #: per state in 0.22, 0.60 and 1.4 s (through bnb's front door, ``benchmarks/flip``: 0.37, 0.59
 #: and 1.6 s).
