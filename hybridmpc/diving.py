@@ -89,7 +89,7 @@ def dive(problem: HorizonProblem, theta: np.ndarray, allowed: np.ndarray | None 
     N = problem.horizon
     allowed = allowed_table(problem) if allowed is None else np.asarray(allowed, dtype=bool)
     deadline = np.inf if time_limit is None else t0 + float(time_limit)
-    lp = hull_lp(problem, theta, fresh=True)  # (a cold model: its LP points, so its path, are reproducible)
+    lp = hull_lp(problem, theta)  # (a cold model: its LP points, so its path, are reproducible)
     if lp is None:  # no reachable box: no sequence
         return Dive(None, 0, time.perf_counter() - t0, True)
     root = lp.solve(allowed, [])

@@ -111,7 +111,6 @@ class HullLP:
         self.problem = cp.Problem(cp.Minimize(0), relaxed.constraints)
         self.highs = None
         self.cols = np.empty(0, dtype=np.int32)
-        self.theta: np.ndarray | None = None  # the state loaded (its conflict cuts hold there)
 
     def load(self, theta: np.ndarray, boxes) -> None:
         """The LP at ``theta`` (working units) with the reachable ``boxes`` (:func:`.bounds.big_m`)."""
@@ -144,7 +143,6 @@ class HullLP:
         first = data[cp.settings.PARAM_PROB].var_id_to_col[self.delta.id]
         # (stage, mode) -> column, CVXPY's column-major layout of the (N, nm) variable
         self.cols = (first + np.arange(N * nm).reshape(nm, N).T).ravel().astype(np.int32)
-        self.theta = np.array(theta, dtype=float)
 
     def solve(self, allowed: np.ndarray, fixed: list[tuple[int, int]]) -> np.ndarray | None:
         """The binaries (N, nm) of a feasible point with the modes outside ``allowed`` at 0 and
@@ -185,11 +183,11 @@ def allowed_table(problem: HorizonProblem) -> np.ndarray:
     return allowed
 
 
-def hull_lp(problem: HorizonProblem, theta: np.ndarray, fresh: bool = False) -> HullLP | None:
-    """The hull's feasibility LP of ``problem`` at ``theta`` (caller's units), loaded; None when no
-    box is reachable (no stage has a mode). Kept in the working problem's cache: unless ``fresh``,
-    the model of the last state is reused as it is (with the conflict cuts probing added there,
-    valid at that state); another state's, or with ``fresh``, is loaded afresh."""
+def hull_lp(problem: HorizonProblem, theta: np.ndarray) -> HullLP | None:
+    """The hull's feasibility LP of ``problem`` at ``theta`` (caller's units), loaded afresh (a cold
+    model without cuts: its LP points, so probing's and a dive's results, are reproducible); None
+    when no box is reachable (no stage has a mode). The CVXPY problem is kept in the working
+    problem's cache (one canonicalization per problem), the HiGHS model is rebuilt per call."""
     from .bounds import big_m
 
     theta = np.asarray(theta, dtype=float)
@@ -198,8 +196,6 @@ def hull_lp(problem: HorizonProblem, theta: np.ndarray, fresh: bool = False) -> 
     lp = working.cache.get(_CACHE_KEY)
     if lp is None:
         lp = working.cache[_CACHE_KEY] = HullLP(working)
-    if not fresh and lp.theta is not None and np.array_equal(lp.theta, th):
-        return lp
     boxes = big_m(working, th)  # (the hull takes the boxes only, as method 'miqp' gives them)
     if boxes.empty:
         return None
@@ -300,7 +296,7 @@ def probe_modes(problem: HorizonProblem, theta: np.ndarray, max_rounds: int = 10
     N, nm = problem.horizon, problem.system.n_modes
     allowed = allowed_table(problem)
     total = int(allowed.sum())
-    lp = hull_lp(problem, theta, fresh=True)
+    lp = hull_lp(problem, theta)
     if lp is None:  # no reachable box: no stage has a mode
         return Probed(np.zeros_like(allowed), 0, 0, 0, time.perf_counter() - t0, total)
     deadline = _Deadline(None if time_limit is None else float(time_limit) - (time.perf_counter() - t0))

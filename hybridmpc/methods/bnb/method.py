@@ -459,7 +459,7 @@ def _search_compiled(tree: ProblemCache, theta: np.ndarray, seeds: list, max_nod
         seed_arr = np.array(seeds + rejected, dtype=np.int64) if seeds or rejected else tree.no_seeds
         limit = None if time_limit is None else max(time_limit - (time.perf_counter() - t0), 1e-9)
         limits = rules.limits(max_nodes, limit, kernel.CLOCK_ID, slot_bytes, callable(progress),
-                              excluded_from=len(seeds) if rejected else rules.NO_GUESS)
+                              excluded_from=len(seeds))  # (the rows after the seeds: the rejected)
         live = live_array()
         with watching(live, progress, progress_every):
             code, seq, w, value, stats = kernel.search(theta, seed_arr, limits, F, I, L, kernel.callee_addresses(),
