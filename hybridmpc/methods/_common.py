@@ -88,7 +88,7 @@ def finish(problem: HorizonProblem, theta: np.ndarray, inputs: np.ndarray, seque
     x0, u_prev = problem.split_theta(theta)
     tol = problem.feasibility_tol(x0, u_prev)
     if not problem.system.true_system.continuous:
-        followed, same = _followed_modes(problem, theta, inputs, modes, tol)
+        followed, same = followed_modes(problem, theta, inputs, modes, tol)
         if not same:
             bound = problem.evaluate_theta(theta, inputs, modes).cost if status == NAMES[OPTIMAL] else None
             where = _mismatch(problem, x0, inputs, modes, followed, tol)
@@ -137,7 +137,7 @@ def _mismatch(problem: HorizonProblem, x0: np.ndarray, inputs: np.ndarray, plann
             f"jump there (see Boundaries in hybridmpc.systems)")
 
 
-def _followed_modes(problem: HorizonProblem, theta: np.ndarray, inputs: np.ndarray, planned: np.ndarray,
+def followed_modes(problem: HorizonProblem, theta: np.ndarray, inputs: np.ndarray, planned: np.ndarray,
                     tol: float) -> tuple[np.ndarray, bool]:
     """The modes the true system follows under ``inputs``, and whether its states are the planned
     ones (to ``tol``; they are on a boundary where the modes' dynamics agree)."""

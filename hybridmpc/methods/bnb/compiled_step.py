@@ -490,7 +490,9 @@ class CompiledStep:
                    "node_bound": self._node_bound, "regularization": self._regularization, "leaves": leaves,
                    "qp_iterations": int(iterations), "deferred": int(deferred), "engine": "compiled",
                    "path": "compiled step", "gap": rules.proven_gap(value, proven),
-                   "excluded_sequences": []})  # (a winner whose re-solve fails goes to the full path)
+                   # (a winner whose re-solve fails goes to the full path; a stopped step returns its
+                   # answer at its deadline, without the full path's follow_modes)
+                   "excluded_sequences": [], "follow_qps": 0})
 
     def _resolved(self, x: np.ndarray, u: np.ndarray, modes: np.ndarray) -> tuple | None:
         """The leaf of ``modes`` (1-based) re-solved as its condensed QP and checked (:func:`finish`):

@@ -24,7 +24,7 @@ from ...errors import ModelError, SolverError
 from ...problem import HorizonProblem, Solution
 from ...status import INFEASIBLE, NAMES, SOLVER_ERROR, USER_LIMIT
 from ...systems import BacklashSystem
-from .._common import finish, raise_infeasible
+from .._common import finish, followed_modes, raise_infeasible
 from . import rules
 from .progress import LIVE, check_progress, live_array, watching
 from .rules import PRUNE_TOL  # (re-exported)
@@ -314,7 +314,10 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         bound; :func:`.rules.proven_gap`), ``engine``, ``probe`` and ``dive`` (what the options
         ``probe`` and ``incumbent='dive'`` found, else None), ``excluded_sequences`` (winners of the search
         whose leaf QP, re-solved as ``leaves`` asks, was infeasible: excluded and searched again,
-        up to :data:`.rules.MAX_REJECTED`; 1-based).
+        up to :data:`.rules.MAX_REJECTED`; 1-based), ``follow_qps`` (leaf QPs solved after a search
+        stopped by a limit, along the modes the true system follows under its answer: where they
+        differ from the planned ones at boundaries on which the dynamics agree, their QP is
+        cheaper or equal; :func:`follow_modes`; 0 for a search that ran to its end).
 
     Raises
     ------
@@ -418,7 +421,7 @@ def _conclude(problem: HorizonProblem, tree: ProblemCache, theta: np.ndarray, ou
              "regularization": tree.tables.regularization,
              "leaves": leaf_kind, "qp_iterations": out.iterations, "deferred": out.deferred, "engine": "compiled",
              "path": "full", "gap": out.gap, "probe": probed, "dive": dived,
-             "excluded_sequences": [tuple(m + 1 for m in s) for s in out.rejected]}
+             "excluded_sequences": [tuple(m + 1 for m in s) for s in out.rejected], "follow_qps": out.followed}
     try:
         sol = finish(problem, theta, out.inputs, out.sequence, method="bnb", solver=out.solver, status=out.status,
                      solve_time=elapsed, n_sequences=tree.n_sequences, n_qp=out.n_qp, extra=extra)
@@ -486,7 +489,63 @@ def _search_compiled(tree: ProblemCache, theta: np.ndarray, seeds: list, max_nod
                 else:
                     value, inputs, backend = res
                 solver = f"{ACTIVESET}+{backend}"
+        followed = 0
+        if code == USER_LIMIT and sequence is not None:  # not proven optimal: the true system's modes may be cheaper
+            sequence, inputs, value, followed, backend = follow_modes(tree, theta, sequence, inputs, value, leaf_kind)
+            n_qp += followed
+            if backend is not None:
+                solver = f"{ACTIVESET}+{backend}"
         nodes, n_qp, iterations, deferred = (np.array([nodes, n_qp, iterations, deferred]) + counts).tolist()
         return _leaves().Outcome(NAMES[code], sequence, inputs, value, int(nodes), int(n_qp), int(child_pruned),
                                  root, first_ub, solver, int(iterations), int(deferred),
-                                 rules.proven_gap(value, proven), bool(live[LIVE.stop]), tuple(rejected))
+                                 rules.proven_gap(value, proven), bool(live[LIVE.stop]), tuple(rejected), followed)
+
+
+def follow_modes(tree: ProblemCache, theta: np.ndarray, sequence: tuple[int, ...], inputs: np.ndarray, value: float,
+                 leaf_kind: str, max_steps: int | None = None) -> tuple:
+    """Improve an answer that is not proven optimal by the modes the true system follows.
+
+    At a region boundary where two modes' dynamics agree (a contact about to slide, the ball
+    leaving the paddle) the planned mode and the mode the true system takes give the same
+    states, so the inputs are feasible for the followed sequence too, and its leaf QP (16)-(17)
+    costs at most ``value``, often less: the planned mode's region no longer binds. The leaf QP
+    of the followed modes is solved, and again from its answer, while the true system follows
+    the planned states in other modes and the cost drops by more than :data:`.rules.PRUNE_TOL`
+    relative (at most ``max_steps`` QPs, default N). A candidate whose true states leave its plan
+    (a boundary where the dynamics jump) is not taken.
+
+    Parameters
+    ----------
+    sequence : tuple of int
+        The answer's modes (0-based).
+    inputs : array
+        Its inputs, stacked stage by stage (the working problem's units).
+    value : float
+        Its leaf QP's value.
+
+    Returns
+    -------
+    tuple
+        ``(sequence, inputs, value, steps, backend)``: the cheapest answer found, the number of
+        leaf QPs solved, and the backend of the last one taken (None when ``sequence`` stands).
+    """
+    problem = tree.problem
+    x0, u_prev = problem.split_theta(theta)
+    tol = problem.feasibility_tol(x0, u_prev)
+    allowed = tree.tables.allowed
+    followed, same = followed_modes(problem, theta, problem.input_array(inputs), np.add(sequence, 1), tol)
+    steps, backend = 0, None
+    while same and steps < (tree.N if max_steps is None else max_steps):
+        candidate = tuple(int(m) - 1 for m in followed)
+        if candidate == tuple(sequence) or not all(allowed[j, m] for j, m in enumerate(candidate)):
+            break
+        res = tree.resolve(theta, candidate, leaf_kind)
+        steps += 1
+        if res is None or not res[0] < value - rules.PRUNE_TOL * abs(value):
+            break
+        followed, same = followed_modes(problem, theta, problem.input_array(res[1]), followed, tol)
+        if not same:
+            break
+        value, inputs, backend = res
+        sequence = candidate
+    return sequence, inputs, value, steps, backend
