@@ -253,7 +253,7 @@ def run_bnb(horizon: int, time_limit: float, incumbent=None, model: str = "oppos
         if found is not None:
             row["message"] = (f"dive: {found.lps} LPs, {found.seconds:.1f} s, modes "
                               f"{None if found.sequence is None else [m + 1 for m in found.sequence]}; "
-                              f"proven gap {sol.extra.get('gap'):.4g}")
+                              f"proven gap {sol.extra.get('gap'):.4g}; follow_qps {sol.extra.get('follow_qps')}")
     return row
 
 
@@ -330,12 +330,15 @@ _CONSTANTS: dict = {}
 def mld_relaxation(problem: hm.HorizonProblem, formulation: str, modes, k: int, x0=None) -> tuple[float, str]:
     """The root relaxation of the MLD ``formulation`` at ``x0`` (default :data:`~hybridmpc.examples.FLIP_X0`)
     with ``delta[j, modes[j] - 1] = 1`` for ``j < k`` (1-based modes), solved by Clarabel: (value,
-    CVXPY status). In the caller's units."""
+    CVXPY status). In the caller's units. ``'perspective'``: the 'hull' model with the perspective
+    of the cost on each mode's copies (``benchmarks/hull_nodes.py``'s ``perspective_objective``)."""
     import cvxpy as cp
 
     from hybridmpc.methods.miqp import constants
     from hybridmpc.mld import model
 
+    perspective = formulation == "perspective"
+    formulation = "hull" if perspective else formulation
     theta = problem.theta(ex.FLIP_X0 if x0 is None else x0, None)
     unit = problem.unit_for(theta)
     working, th = problem.working_at(unit), theta / unit
@@ -346,9 +349,15 @@ def mld_relaxation(problem: hm.HorizonProblem, formulation: str, modes, k: int, 
         _CONSTANTS[key] = (working, constants(working, th, formulation))
     mld.set_state(th, _CONSTANTS[key][1])
     relaxed = mld.relaxation
-    delta = next(v for v in relaxed.variables() if v.name() == "delta")
-    fixed = [delta[j, int(modes[j]) - 1] == 1 for j in range(k)]
-    return _clarabel_value(cp.Problem(relaxed.objective, relaxed.constraints + fixed), unit ** 2)
+    var = {v.name(): v for v in relaxed.variables()}
+    fixed = [var["delta"][j, int(modes[j]) - 1] == 1 for j in range(k)]
+    objective = relaxed.objective
+    if perspective:
+        sys.path.insert(0, str(HERE))
+        from hull_nodes import perspective_objective  # (benchmarks/hull_nodes.py)
+
+        objective = cp.Minimize(perspective_objective(mld, var))
+    return _clarabel_value(cp.Problem(objective, relaxed.constraints + fixed), unit ** 2)
 
 
 def _clarabel_value(prob, scale: float = 1.0) -> tuple[float, str]:
@@ -369,7 +378,7 @@ def bnb_relaxation(problem: hm.HorizonProblem, modes, k: int, x0=None) -> tuple[
     """bnb's node bound at the prefix ``modes[:k]`` (1-based), rebuilt in CVXPY: stages ``j < k``
     exact (their mode's region and dynamics), stages ``j >= k`` relaxed over every mode
     (:func:`hybridmpc.relaxation.stage_relaxation`: the agreeing directions kept, the other rows
-    free), input bounds, state bounds on x_1 .. x_N, x_N = 0; the cost (13); from ``x0`` (default
+    free), input bounds, state bounds on x_1 .. x_N, the terminal equality (the flip's x_N = 0); the cost (13); from ``x0`` (default
     :data:`~hybridmpc.examples.FLIP_X0`). (value, status)."""
     import cvxpy as cp
 
@@ -391,7 +400,8 @@ def bnb_relaxation(problem: hm.HorizonProblem, modes, k: int, x0=None) -> tuple[
             v = cp.Variable(rel.nv)
             cons += [x[j + 1] == rel.Ax @ x[j] + rel.Bu @ u[j] + rel.c + rel.Bv @ v, v == rel.S @ x[j + 1]]
         cons += [u[j] >= problem.u_lo, u[j] <= problem.u_hi, x[j + 1] >= problem.x_lo, x[j + 1] <= problem.x_hi]
-    cons.append(problem.terminal @ x[N] == 0)
+    if problem.terminal is not None:
+        cons.append(problem.terminal @ x[N] == 0)
     cost = sum(cp.quad_form(x[j], problem.Q) + cp.quad_form(u[j], problem.Rm) for j in range(N))
     cost = cost + cp.quad_form(x[N], problem.P)
     return _clarabel_value(cp.Problem(cp.Minimize(cost), cons))
@@ -569,32 +579,37 @@ option `probe`, its probing timed apart in `probe_s`, the modes it left per stag
     ("md", """## Relaxation bounds as stages are fixed (the source's Figure 6)
 
 The relaxation's value with the modes of stages 0 .. k-1 fixed to those of the reference answer,
-divided by the reference's cost. The only references are the source's answers (N = 20, the source's
-model): in the library's model no method has found an answer at any horizon measured. 'bnb' is its node QP (relaxed stages keep only the directions in
-which all modes agree), rebuilt from `hybridmpc.relaxation` and checked against bnb's own root
-bound in `tests/test_flip.py`."""),
-    ("code", """styles = {"bigm": ("b", "-"), "bigm-lp": ("c", "--"), "hull": ("r", "-."), "bnb": ("g", ":")}
-horizons = sorted(bounds["horizon"].unique())
-fig, axes = plt.subplots(1, len(horizons), figsize=(6.5 * len(horizons), 4), squeeze=False)
-for ax, N in zip(axes[0], horizons):
-    g = bounds[bounds["horizon"] == N]
+divided by the reference's cost, at N = 20: in the source's model the reference is one of the
+source's answers; in the library's model (`opposing`) it is `bnb`'s answer with `incumbent='dive'`
+(cost 90.17, `user_limit`: not proven optimal, so the ratios are those against an upper bound on
+the optimum). 'bnb' is its node QP (relaxed stages keep only the directions in which all modes
+agree), rebuilt from `hybridmpc.relaxation` and checked against bnb's own root bound in
+`tests/test_flip.py`; 'perspective' is 'hull' with the perspective of the cost on each mode's
+copies (`benchmarks/hull_nodes.py`, `perspective_objective`), the tightest of the source's
+formulations."""),
+    ("code", """styles = {"bigm": ("b", "-"), "bigm-lp": ("c", "--"), "hull": ("r", "-."), "bnb": ("g", ":"),
+          "perspective": ("m", "-")}
+cases = sorted(bounds.groupby(["model", "horizon"]).groups)
+fig, axes = plt.subplots(1, len(cases), figsize=(6.5 * len(cases), 4), squeeze=False)
+for ax, (model, N) in zip(axes[0], cases):
+    g = bounds[(bounds["model"] == model) & (bounds["horizon"] == N)]
     for name, rows in g.groupby("relaxation"):
         c, ls = styles.get(name, ("k", "-"))
         ax.plot(rows["k"], rows["ratio"], color=c, linestyle=ls, linewidth=2.5, label=name)
     ref = g.iloc[0]
     ax.set(xlim=(0, N), ylim=(0, 1.05), xlabel="stages fixed k", ylabel="relaxation / reference cost",
-           title=f"N = {N}: reference {ref['reference']} ({ref['reference_cost']:.6g})")
+           title=f"{model}, N = {N}: {ref['reference']} ({ref['reference_cost']:.6g})")
     ax.set_xticks(range(0, N + 1, 2))
     ax.grid(True)
-    ax.legend(loc="lower right")
+    ax.legend(loc="upper left")
 plt.show()
-bounds.pivot_table(index="k", columns=["horizon", "relaxation"], values="ratio").round(4)"""),
+bounds.pivot_table(index="k", columns=["model", "horizon", "relaxation"], values="ratio").round(4)"""),
     ("md", """## The reference answer, checked
 
 The reference at N = 20 rolled out through its planned modes in the source's model meets the
 bounds and x_N = 0 (the source's MICP admits it); the true system, which takes the first listed
 mode where regions overlap, follows other modes."""),
-    ("code", """ref = bounds[bounds["horizon"] == bounds["horizon"].max()].iloc[0]
+    ("code", """ref = bounds[(bounds["model"] == "source") & (bounds["horizon"] == bounds["horizon"].max())].iloc[0]
 N = int(ref["horizon"])
 _, gurobi, form = ref["reference"].split(":") if ref["reference"].startswith("source:") else (None, None, None)
 row = source[(("gurobi-" + source["gurobi"]) == gurobi) & (source["formulation"] == form)]
@@ -629,7 +644,8 @@ CELLS.append(("md", """## What the committed numbers say
 
 * **The library's model (`opposing`, friction against the slip) has no overlapping regions; its
   first answer is at N = 20**: `bnb` with `incumbent='dive'` (a dive on the hull LP, then the
-  search) returns a feasible flip of cost 91.18 (re-simulated, `user_limit` after 300 s); at
+  search) returns a feasible flip of cost 91.18 (re-simulated, `user_limit` after 300 s), 90.17
+  since a stopped search follows the true system's modes (`follow_modes`, the last `dive` row); at
   every shorter horizon tried the flip is infeasible. `bnb` and 'hull' both prove the flip infeasible at
   N = 5, 8 and 10 (bnb in 7 s, 0.7 s, 105 s; hull in 0.2 s, 2.6 s, 9.4 s), 'bigm' at N = 5 and 8;
   'hull' also at N = 12 (37 s). `bnb` alone finds nothing at N = 12 or 20 in 120 s; with
@@ -649,6 +665,13 @@ CELLS.append(("md", """## What the committed numbers say
   touch of the ceiling, mode 6) is fixed, jumps to 38 % there, creeps to 45 % by k = 13, and
   jumps again when stage 13 (the second ceiling contact) is fixed: as long as a contact stage is
   free, every relaxation here lets the ball's state move freely at almost no cost.
+* **In the library's model the bound is as far from the answer at N = 20**: against `bnb`'s
+  answer (90.17) the root bound is 3.0 % ('bigm' and bnb's node QP), 3.1 % ('hull') and 5.8 %
+  ('perspective'); with half the stages fixed 21-29 %, with 19 fixed 68-73 %. The bound jumps
+  where the ceiling contacts are fixed (k = 6 and 15) and over the last stages, and creeps
+  between: a search must fix most of the stages before any relaxation here prunes, which is what
+  bounds `bnb` at N = 20 (761 555
+  nodes in 300 s, about 0.3 ms each after the probing and the dive, proven gap 0.92).
 * **The reference is an answer of the source's MICP, not of its true system**: its plan meets
   every constraint when rolled out through its own modes, but at stage 3 it plans mode 6
   (sliding on the ceiling) where mode 5's region holds too, and the true system takes mode 5 (at
@@ -691,7 +714,7 @@ def main(argv=None) -> int:
     ap.add_argument("--formulations", nargs="+", default=list(FORMULATIONS), choices=FORMULATIONS)
     ap.add_argument("--time-limit", type=float, default=150.0)
     ap.add_argument("--relaxations", nargs="+", default=["bigm", "bigm-lp", "hull", "bnb"],
-                    choices=["bigm", "bigm-lp", "hull", "bnb"], help="bounds: the relaxations to compute")
+                    choices=["bigm", "bigm-lp", "hull", "bnb", "perspective"], help="bounds: the relaxations to compute")
     ap.add_argument("--model", choices=MODELS, default="opposing",
                     help="the ceiling friction of ball_and_paddle_flip (miqp, bnb, bnb-rate, bounds; 'source' "
                          "always uses the source's): 'opposing' (the default) or 'source'")

@@ -52,7 +52,8 @@ Usage (one core; ``nodes.csv`` gets one row per state and relaxation, appended):
 
 Options of ``run``: ``--relaxations hull bnb`` (default both; also ``hull-sum``, the hull with
 ``T x_N = 0`` on the sum of the copies only, without the terminal rows on each mode's successor
-copy), ``--max-nodes 20000``,
+copy, and ``perspective``, the hull with the perspective of the cost on each mode's copies,
+:func:`perspective_objective`, an SOCP per node), ``--max-nodes 20000``,
 ``--time-limit 300`` (seconds per search), ``--out benchmarks/hull_nodes``. ``equal`` compares,
 on bnb's prefixes k = 0 .. N and ``--random`` random prefixes per state, the 'bigm' relaxation
 with bnb's node QP rebuilt in CVXPY from :func:`hybridmpc.relaxation.stage_relaxation` (as
@@ -90,7 +91,9 @@ PROBLEMS = ("ball_and_paddle", "ball_and_paddle_flip")
 #: relaxation name -> MLD formulation solved for it ('bnb' is bnb's node QP, equal to 'bigm''s;
 #: 'hull-sum' is 'hull' without the terminal rows on each mode's successor copy: ``T x_N = 0`` on
 #: the sum only, to see what those rows do on a problem with a terminal equality).
-FORMULATION = {"hull": "hull", "bnb": "bigm", "hull-sum": "hull"}
+#: 'perspective' is 'hull' with the perspective of the cost on each mode's copies
+#: (:func:`perspective_objective`).
+FORMULATION = {"hull": "hull", "bnb": "bigm", "hull-sum": "hull", "perspective": "hull"}
 #: Relative tolerance of the cut ``bound >= optimum - REL |optimum|``.
 REL = 1e-9
 NODE_COLUMNS = ("problem", "N", "state", "relaxation", "nodes", "capped", "seconds", "ms_per_node", "root_bound",
@@ -168,7 +171,8 @@ class NodeBound:
     0 .. k-1) re-solves it by Clarabel and returns the value in the caller's units, ``inf`` when
     Clarabel reports it infeasible."""
 
-    def __init__(self, problem, formulation: str, x0, u_prev=None, copy_terminal: bool = True) -> None:
+    def __init__(self, problem, formulation: str, x0, u_prev=None, copy_terminal: bool = True,
+                 perspective: bool = False) -> None:
         import cvxpy as cp
 
         from hybridmpc.methods.miqp import constants
@@ -194,7 +198,8 @@ class NodeBound:
         extra = [delta >= self.lo, delta <= self.hi]
         if not copy_terminal and terminal is not None:
             extra.append(terminal @ var["x"][self.N] == 0)
-        self.prob = cp.Problem(relaxed.objective, relaxed.constraints + extra)
+        objective = cp.Minimize(perspective_objective(mld, var)) if perspective else relaxed.objective
+        self.prob = cp.Problem(objective, relaxed.constraints + extra)
         assert self.prob.is_dpp()
         data = self.prob.get_problem_data("CLARABEL")[0]
         self.rows, self.variables = (int(s) for s in data["A"].shape)
@@ -228,6 +233,35 @@ class NodeBound:
         if status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
             return float("inf")
         return -float("inf")  # no answer: never prune on it
+
+
+def perspective_objective(mld, var: dict):
+    """The cost (13) of the 'hull' model ``mld`` with the perspective on each mode's copies.
+
+    The hull charges the cost on the aggregated ``x_j``, ``u_j``; the perspective formulation of
+    Marcucci & Tedrake (HSCC 2019) charges each mode's copy ``(x^i_j, u^i_j)`` (``var``: the
+    relaxation's variables by name, ``x_mode<i>``, ``u_mode<i>``, ``delta``) the perspective
+    ``|F [x^i_j; u^i_j]|^2 / delta_ji`` of the stage cost, an SOC per stage and mode. The state
+    columns that are not disaggregated and ``x_N`` keep the aggregated cost. By convexity the sum
+    of the perspectives is at least the aggregated cost, and equal to it at an integer point: a
+    valid bound, at least the hull's. For diagonal Q, R, P without tracking or soft bounds (the
+    ball and paddle); anything else raises."""
+    import cvxpy as cp
+
+    hp = mld.hp
+    if hp.tracking or np.any(hp.soft) or any(np.count_nonzero(M - np.diag(np.diag(M))) for M in (hp.Q, hp.Rm, hp.P)):
+        raise ValueError("perspective_objective: diagonal Q, R, P only, without tracking or soft bounds")
+    q, r, p = np.diag(hp.Q), np.diag(hp.Rm), np.diag(hp.P)
+    cols = mld.hull_columns
+    rest = np.setdiff1d(np.arange(hp.nx), cols)
+    x, d, N = var["x"], var["delta"], hp.horizon
+    terms = [cp.sum_squares(x[:-1, rest] @ np.diag(np.sqrt(q[rest]))), cp.sum_squares(cp.multiply(np.sqrt(p), x[N]))]
+    for j in range(N):
+        for i in range(hp.system.n_modes):
+            stage = cp.hstack([cp.multiply(np.sqrt(q[cols]), var[f"x_mode{i + 1}"][j]),
+                               cp.multiply(np.sqrt(r), var[f"u_mode{i + 1}"][j])])
+            terms.append(cp.quad_over_lin(stage, d[j, i]))
+    return cp.sum(terms)
 
 
 def search(nb: NodeBound, optimum: float, max_nodes: int, time_limit: float) -> dict:
@@ -281,7 +315,8 @@ def run(args) -> None:
         print(f"{args.problem} N={args.horizon} state={state}: bnb {ans['status']} cost {ans['optimum']:.10g} "
               f"nodes {ans['bnb_nodes']} {ans['bnb_ms']:.1f} ms", flush=True)
         for name in args.relaxations:
-            nb = NodeBound(problem, FORMULATION[name], x0, u_prev, copy_terminal=name != "hull-sum")
+            nb = NodeBound(problem, FORMULATION[name], x0, u_prev, copy_terminal=name != "hull-sum",
+                           perspective=name == "perspective")
             nb.clarabel_s, nb.statuses = 0.0, {}
             res = search(nb, ans["optimum"], args.max_nodes, args.time_limit)
             nodes = res["nodes"]
@@ -394,8 +429,8 @@ def table(args) -> None:
         return fmt.format(v) if isinstance(v, (int, float, np.number)) and np.isfinite(v) else str(v)
 
     print("| problem | N | state | optimum | bnb: nodes, ms | root bnb / hull | nodes bnb | nodes hull | hull / bnb "
-          "| s bnb / hull | ms per node bnb / hull |")
-    print("|" + "---|" * 11)
+          "| s bnb / hull | ms per node bnb / hull | perspective: root, nodes, ms per node |")
+    print("|" + "---|" * 12)
     for _, c in df.sort_values(["order", "N", "state"]).groupby(["order", "N", "state"], sort=False):
         r = {row["relaxation"]: row for _, row in c.iterrows()}
         if not {"bnb", "hull"} <= set(r):
@@ -407,12 +442,15 @@ def table(args) -> None:
         def n(row):
             return f"{int(row['nodes'])}" + (f" (cap: {row['capped']})" if row["capped"] else "")
 
+        def persp(row):
+            return "-" if row is None else f"{g(row['root_bound'])}, {n(row)}, {row['ms_per_node']:.3g}"
+
         ratio = f"{h['nodes'] / b['nodes']:.2g}"  # a capped count is a lower bound on the search's
         ratio = {(True, False): "< " + ratio, (False, True): "> " + ratio, (True, True): "n/a"}.get(
             (bool(b["capped"]), bool(h["capped"])), ratio)
         print(f"| {b['problem']} | {b['N']} | {b['state'] or '-'} | {opt} | {bnb} | {g(b['root_bound'])} / "
               f"{g(h['root_bound'])} | {n(b)} | {n(h)} | {ratio} | {b['seconds']:.4g} / "
-              f"{h['seconds']:.4g} | {b['ms_per_node']:.3g} / {h['ms_per_node']:.3g} |")
+              f"{h['seconds']:.4g} | {b['ms_per_node']:.3g} / {h['ms_per_node']:.3g} | {persp(r.get('perspective'))} |")
 
 
 def main(argv=None) -> int:
