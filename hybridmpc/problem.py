@@ -408,6 +408,15 @@ class HorizonProblem:
         ur = self._reference(u_ref, "u_ref", N, self.nu)
         return np.concatenate([u, x0, xr.ravel(), ur.ravel()])
 
+    def check_theta(self, theta) -> np.ndarray:
+        """``theta`` as the method functions take it (``solve_bnb(problem, theta)``, ...): :attr:`ntheta`
+        finite numbers, as :meth:`theta` builds them; else :class:`ModelError`."""
+        if np.shape(theta) != (self.ntheta,):
+            raise ModelError(f"theta: expected {self.ntheta} entries ([u_(-1); x_0]: nu = {self.nu}, nx = {self.nx}"
+                             f"{', then the references' if self.tracking else ''}), got shape {np.shape(theta)}; "
+                             f"build it with problem.theta(x0, u_prev)")
+        return as_vector(theta, "theta", self.ntheta)
+
     @staticmethod
     def _reference(value, name: str, stages: int, n: int) -> np.ndarray:
         """A reference as a (stages, n) array: None is zero, a constant is repeated."""

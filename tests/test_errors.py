@@ -117,3 +117,23 @@ def test_uninstalled_miqp_solver_names_the_extra():
 def test_controllers_validate_their_method_at_construction(make, match):
     with pytest.raises(hm.ModelError, match=match):
         make(seron2005(2))
+
+
+@pytest.mark.parametrize("module, name", [("hybridmpc.methods.enumerate", "solve_enumerate"),
+                                          ("hybridmpc.methods.miqp", "solve_miqp"),
+                                          ("hybridmpc.methods.bnb", "solve_bnb"),
+                                          ("hybridmpc.methods.svd", "solve_svd")])
+def test_method_functions_check_theta(module, name):
+    import importlib
+
+    solve = getattr(importlib.import_module(module), name)
+    problem = hm.examples.seron2005(3)
+    with pytest.raises(hm.ModelError, match=r"theta: expected 4 entries \(\[u_\(-1\); x_0\]: nu = 1, nx = 3\), "
+                                            r"got shape \(3,\); build it with problem.theta\(x0, u_prev\)"):
+        solve(problem, np.zeros(3))
+    with pytest.raises(hm.ModelError, match="theta: every entry must be finite"):
+        solve(problem, np.array([0.0, np.nan, 0.0, 0.0]))
+    with pytest.raises(hm.ModelError, match="theta: expected a numeric vector"):
+        solve(problem, ["a", "b", "c", "d"])
+    theta = problem.theta([0.0, 1.0, 1.0], 0.0)
+    assert solve(problem, theta).status in ("optimal", "feasible")

@@ -59,6 +59,7 @@ def solve_enumerate(problem: HorizonProblem, theta: np.ndarray, solver: str | No
     the winning sequence's QP was solved again by DAQP (after Clarabel), whose answer is kept
     when it is at least as good.
     """
+    theta = problem.check_theta(theta)
     if time_limit is not None:
         time_limit = as_scalar(time_limit, "time_limit", positive=True)
     solver = solver or "clarabel"

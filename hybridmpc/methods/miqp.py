@@ -165,6 +165,7 @@ def solve_miqp(problem: HorizonProblem, theta: np.ndarray, solver: str | None = 
     :data:`RESCALE_BELOW`, or on SCIP below :data:`RESCALE_OFF` times ``scale``) and, with ``root``,
     ``root_value`` and ``root_gap = (cost - root_value) / max(|cost|, 1e-12)`` of the returned cost (:func:`root_gap`).
     """
+    theta = problem.check_theta(theta)
     if not isinstance(root, (bool, np.bool_)):
         raise ModelError(f"root: expected True or False, got {root!r}")
     name = resolve_solver(solver)

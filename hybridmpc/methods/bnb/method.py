@@ -330,6 +330,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         When the search failed numerically twice, or stopped (``max_nodes``, ``time_limit``)
         before it found a feasible sequence.
     """
+    theta = problem.check_theta(theta)
     if solver not in (None, "daqp"):
         raise ModelError(f"solver: expected 'daqp' (or None) for method 'bnb', got {solver!r}")
     if max_nodes is not None and (isinstance(max_nodes, (bool, np.bool_))

@@ -510,6 +510,7 @@ def solve_svd(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     InfeasibleError
         If no sequence is admissible (``zeta`` not in Z_N of Definition 1).
     """
+    theta = problem.check_theta(theta)
     options = {"interior": interior, "no_deadzone": no_deadzone, "min_radius": min_radius, "margin": margin,
                "early_exit": early_exit}
     work, solver, min_radius, rule, margin, early_exit = _resolve(problem, solver, options, names=False)
