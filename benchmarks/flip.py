@@ -232,7 +232,8 @@ def run_bnb(horizon: int, time_limit: float, incumbent=None, model: str = "oppos
     """One ``bnb`` solve of the flip through the front door, as a row of ``miqp.csv`` (with
     ``incumbent``, 1-based modes, passed as bnb's ``incumbent=`` option: formulation 'incumbent';
     with ``probe`` (True or 'pairs'), bnb's option ``probe``: formulation 'probe' or 'probe-pairs',
-    its probing in the wall time; with ``dive``, bnb's ``incumbent='dive'``: formulation 'dive')."""
+    its probing in the wall time; with ``dive``, bnb's ``incumbent='dive'``: formulation 'dive', and
+    'dive+improve' where bnb's option ``improve`` (on by default with a dive) ran)."""
     problem = flip(horizon, model)
     probe_name = "probe-pairs" if probe == "pairs" else "probe"
     variant = "+".join(name for name, on in (("incumbent", incumbent is not None), (probe_name, probe),
@@ -254,6 +255,11 @@ def run_bnb(horizon: int, time_limit: float, incumbent=None, model: str = "oppos
             row["message"] = (f"dive: {found.lps} LPs, {found.seconds:.1f} s, modes "
                               f"{None if found.sequence is None else [m + 1 for m in found.sequence]}; "
                               f"proven gap {sol.extra.get('gap'):.4g}; follow_qps {sol.extra.get('follow_qps')}")
+        better = sol.extra.get("improve")
+        if better is not None:  # (bnb's option improve: on by default with a dive)
+            row["formulation"] += "+improve"
+            row["message"] = (row.get("message", "") + f"; improve: {better.start:.6g} -> {better.value:.6g} in "
+                              f"{better.seconds:.1f} s, {better.windows} windows, {better.sweeps} sweeps")
     return row
 
 

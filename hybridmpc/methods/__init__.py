@@ -94,7 +94,7 @@ REGISTRY: dict[str, Method] = {m.name: m for m in (
            variant_option="formulation"),
     Method("bnb", True, "best-first branch and bound over mode prefixes (compiled)",
            {"incumbent": None, "max_nodes": None, "leaves": None, "engine": "auto", "progress": None,
-            "progress_every": 1.0, "probe": False}, True, ".bnb",
+            "progress_every": 1.0, "probe": False, "improve": None}, True, ".bnb",
            "solve_bnb", "prepare", ("daqp",)),
     Method("svd", False, "the SVD control-vector construction of Section 3 (feasible, suboptimal)",
            {"interior": "analytic", "no_deadzone": None, "min_radius": 1e-8, "margin": 0.1, "early_exit": True},

@@ -24,8 +24,9 @@ from ...errors import ModelError, SolverError
 from ...problem import HorizonProblem, Solution
 from ...status import INFEASIBLE, NAMES, SOLVER_ERROR, USER_LIMIT
 from ...systems import BacklashSystem
-from .._common import finish, followed_modes, raise_infeasible
+from .._common import finish, raise_infeasible
 from . import rules
+from .improve import follow_modes
 from .progress import LIVE, check_progress, live_array, watching
 from .rules import PRUNE_TOL  # (re-exported)
 from .tables import TP, Tables
@@ -33,6 +34,7 @@ from .tables import TP, Tables
 if TYPE_CHECKING:  # pragma: no cover
     from ...diving import Dive
     from ...probing import Probed
+    from .improve import Improved
     from .leaves import Outcome, StateTerms
     from .tables import SearchTables
 
@@ -229,10 +231,23 @@ def _incumbents(problem: HorizonProblem, incumbent) -> list[tuple[int, ...]]:
     return out
 
 
+def _improve_width(improve, diving: bool) -> int:
+    """The window of the ``improve`` option (0: off); None is on with a dive."""
+    if improve is None:
+        improve = diving
+    if isinstance(improve, (bool, np.bool_)):
+        from .improve import WIDTH
+
+        return WIDTH if improve else 0
+    if not isinstance(improve, (int, np.integer)) or improve < 1:
+        raise ModelError(f"improve: expected True, False or a window width (a positive integer), got {improve!r}")
+    return int(improve)
+
+
 def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = None,
               incumbent=None, max_nodes: int | None = None, time_limit: float | None = None,
               leaves: str | None = None, engine: str = "auto", progress=None, progress_every: float = 1.0,
-              probe: bool | str = False) -> Solution:
+              probe: bool | str = False, improve: bool | int | None = None) -> Solution:
     """Exact best-first branch and bound over mode prefixes with relaxed-stage QP bounds (``docs/bnb.md``).
 
     Parameters
@@ -290,6 +305,14 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         the flip at N = 15 proved infeasible in 78 s). ``time_limit`` covers the probing (no LP
         starts after it) and the search gets what is left. ``extra['probe']`` holds the
         :class:`~hybridmpc.probing.Probed` (None without probing).
+    improve : bool or int, optional
+        Before the search, improve the first incumbent (the ``incumbent`` option's first sequence,
+        or the dive's) by a local search (:func:`.improve.improve`): every window of ``improve``
+        consecutive stages (:data:`.improve.WIDTH` = 2 for True) searched exactly with the other
+        stages' modes fixed, an improvement taken at once, in sweeps until one improves nothing;
+        the search then starts from the improved sequence. Default: on with ``incumbent='dive'``
+        (the flip at N = 20: the dive's 90.17 to 80.09 in 4.2 s), off otherwise. ``time_limit``
+        covers it. ``extra['improve']`` holds the :class:`~.improve.Improved` (None without it).
 
     Returns
     -------
@@ -312,7 +335,8 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         ran to its end, the distance to the optimum that is proved when ``max_nodes`` or
         ``time_limit`` stopped it (status 'user_limit'), ``inf`` when it stopped before the root's
         bound; :func:`.rules.proven_gap`), ``engine``, ``probe`` and ``dive`` (what the options
-        ``probe`` and ``incumbent='dive'`` found, else None), ``excluded_sequences`` (winners of the search
+        ``probe`` and ``incumbent='dive'`` found, else None), ``improve`` (what the option ``improve``
+        did, else None), ``excluded_sequences`` (winners of the search
         whose leaf QP, re-solved as ``leaves`` asks, was infeasible: excluded and searched again,
         up to :data:`.rules.MAX_REJECTED`; 1-based), ``follow_qps`` (leaf QPs solved after a search
         stopped by a limit, along the modes the true system follows under its answer: where they
@@ -348,6 +372,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     if not isinstance(probe, (bool, np.bool_)) and not (isinstance(probe, str) and probe == "pairs"):
         raise ModelError(f"probe: expected True, False or 'pairs', got {probe!r}")
     diving = isinstance(incumbent, str) and incumbent == "dive"
+    width = _improve_width(improve, diving)
     seeds = [] if diving else _incumbents(problem, incumbent)
     tree = problem_cache(problem)
     if tree.unavailable:
@@ -370,6 +395,18 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         left = None if time_limit is None else max(float(time_limit) - (time.perf_counter() - t0), 1e-9)
         dived = dive(problem, theta, None if probed is None else probed.allowed, time_limit=left)
         seeds = [] if dived.sequence is None else [dived.sequence]
+    improved = None
+    if width and seeds:
+        from .improve import improve as local_search
+
+        def search(s, allowed, limit):
+            return _search_compiled(tree, theta, s, None, limit, leaf_kind, allowed=allowed)
+
+        left = None if time_limit is None else max(float(time_limit) - (time.perf_counter() - t0), 1e-9)
+        improved = local_search(tree, theta, seeds[0], None, search, None if probed is None else probed.allowed,
+                                width, left, leaf_kind)
+        if improved.value < np.inf:
+            seeds = [improved.sequence] + [q for q in seeds if q != improved.sequence]
     check = isinstance(problem.system, BacklashSystem)
     # (what probing and the dive took is the search's less; a limit they used up stops the search at
     # its first node)
@@ -378,7 +415,8 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         out = _search_compiled(tree, theta, seeds, max_nodes, limit, leaf_kind, slot_bytes, progress, progress_every,
                                None if probed is None else probed.allowed)
         if out.status not in (NAMES[SOLVER_ERROR], NAMES[INFEASIBLE]):
-            sol = _conclude(problem, tree, theta, out, t0, max_nodes, time_limit, leaf_kind, check, probed, dived)
+            sol = _conclude(problem, tree, theta, out, t0, max_nodes, time_limit, leaf_kind, check, probed, dived,
+                            improved)
             if sol is not None:
                 return sol
         if out.stopped:
@@ -399,7 +437,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
 
 def _conclude(problem: HorizonProblem, tree: ProblemCache, theta: np.ndarray, out: Outcome, t0: float,
               max_nodes: int | None, time_limit: float | None, leaf_kind: str, check: bool,
-              probed: Probed | None = None, dived: Dive | None = None):
+              probed: Probed | None = None, dived: Dive | None = None, improved: Improved | None = None):
     """The :class:`Solution` of a search (re-simulated by :func:`finish`), or the error it calls for.
 
     With ``check`` (the backlash) None instead of a Solution the caller should not trust: inputs
@@ -421,7 +459,7 @@ def _conclude(problem: HorizonProblem, tree: ProblemCache, theta: np.ndarray, ou
              "qp_value": out.value, "incumbent_value": out.first_ub, "node_bound": tree.node_bound,
              "regularization": tree.tables.regularization,
              "leaves": leaf_kind, "qp_iterations": out.iterations, "deferred": out.deferred, "engine": "compiled",
-             "path": "full", "gap": out.gap, "probe": probed, "dive": dived,
+             "path": "full", "gap": out.gap, "probe": probed, "dive": dived, "improve": improved,
              "excluded_sequences": [tuple(m + 1 for m in s) for s in out.rejected], "follow_qps": out.followed}
     try:
         sol = finish(problem, theta, out.inputs, out.sequence, method="bnb", solver=out.solver, status=out.status,
@@ -501,52 +539,3 @@ def _search_compiled(tree: ProblemCache, theta: np.ndarray, seeds: list, max_nod
                                  root, first_ub, solver, int(iterations), int(deferred),
                                  rules.proven_gap(value, proven), bool(live[LIVE.stop]), tuple(rejected), followed)
 
-
-def follow_modes(tree: ProblemCache, theta: np.ndarray, sequence: tuple[int, ...], inputs: np.ndarray, value: float,
-                 leaf_kind: str, max_steps: int | None = None) -> tuple:
-    """Improve an answer that is not proven optimal by the modes the true system follows.
-
-    At a region boundary where two modes' dynamics agree (a contact about to slide, the ball
-    leaving the paddle) the planned mode and the mode the true system takes give the same
-    states, so the inputs are feasible for the followed sequence too, and its leaf QP (16)-(17)
-    costs at most ``value``, often less: the planned mode's region no longer binds. The leaf QP
-    of the followed modes is solved, and again from its answer, while the true system follows
-    the planned states in other modes and the cost drops by more than :data:`.rules.PRUNE_TOL`
-    relative (at most ``max_steps`` QPs, default N). A candidate whose true states leave its plan
-    (a boundary where the dynamics jump) is not taken.
-
-    Parameters
-    ----------
-    sequence : tuple of int
-        The answer's modes (0-based).
-    inputs : array
-        Its inputs, stacked stage by stage (the working problem's units).
-    value : float
-        Its leaf QP's value.
-
-    Returns
-    -------
-    tuple
-        ``(sequence, inputs, value, steps, backend)``: the cheapest answer found, the number of
-        leaf QPs solved, and the backend of the last one taken (None when ``sequence`` stands).
-    """
-    problem = tree.problem
-    x0, u_prev = problem.split_theta(theta)
-    tol = problem.feasibility_tol(x0, u_prev)
-    allowed = tree.tables.allowed
-    followed, same = followed_modes(problem, theta, problem.input_array(inputs), np.add(sequence, 1), tol)
-    steps, backend = 0, None
-    while same and steps < (tree.N if max_steps is None else max_steps):
-        candidate = tuple(int(m) - 1 for m in followed)
-        if candidate == tuple(sequence) or not all(allowed[j, m] for j, m in enumerate(candidate)):
-            break
-        res = tree.resolve(theta, candidate, leaf_kind)
-        steps += 1
-        if res is None or not res[0] < value - rules.PRUNE_TOL * abs(value):
-            break
-        followed, same = followed_modes(problem, theta, problem.input_array(res[1]), followed, tol)
-        if not same:
-            break
-        value, inputs, backend = res
-        sequence = candidate
-    return sequence, inputs, value, steps, backend
