@@ -7,6 +7,8 @@ trajectory closes it; a leaf is the QP (16)-(17) of its sequence. Modules, one j
 
 * :mod:`.method` -- :func:`solve_bnb`, :func:`prepare`: options, incumbents, the per-problem
   cache, re-simulation checks;
+* :mod:`.improve` -- improving a feasible answer: the modes the true system follows after a
+  stopped search, windows of stages searched exactly around an incumbent (option ``improve``);
 * :mod:`.tables` -- the lifted tables of a problem, packed for the compiled search
   (:mod:`.packing`: named constants as three arrays; :mod:`.readers`: their compiled readers);
 * :mod:`.tree`, :mod:`.nodes` -- the tree logic (node rows, child bounds, realizability) and the
