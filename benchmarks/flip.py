@@ -587,7 +587,7 @@ option `probe`, its probing timed apart in `probe_s`, the modes it left per stag
 The relaxation's value with the modes of stages 0 .. k-1 fixed to those of the reference answer,
 divided by the reference's cost, at N = 20: in the source's model the reference is one of the
 source's answers; in the library's model (`opposing`) it is `bnb`'s answer with `incumbent='dive'`
-(cost 90.17, `user_limit`: not proven optimal, so the ratios are those against an upper bound on
+(cost 80.09, `user_limit`: not proven optimal, so the ratios are those against an upper bound on
 the optimum). 'bnb' is its node QP (relaxed stages keep only the directions in which all modes
 agree), rebuilt from `hybridmpc.relaxation` and checked against bnb's own root bound in
 `tests/test_flip.py`; 'perspective' is 'hull' with the perspective of the cost on each mode's
@@ -651,7 +651,8 @@ CELLS.append(("md", """## What the committed numbers say
 * **The library's model (`opposing`, friction against the slip) has no overlapping regions; its
   first answer is at N = 20**: `bnb` with `incumbent='dive'` (a dive on the hull LP, then the
   search) returns a feasible flip of cost 91.18 (re-simulated, `user_limit` after 300 s), 90.17
-  since a stopped search follows the true system's modes (`follow_modes`, the last `dive` row); at
+  since a stopped search follows the true system's modes (`follow_modes`), 80.09 since bnb improves
+  the dive's sequence by windows of stages searched exactly (`improve`, the `dive+improve` row); at
   every shorter horizon tried the flip is infeasible. `bnb` and 'hull' both prove the flip infeasible at
   N = 5, 8 and 10 (bnb in 7 s, 0.7 s, 105 s; hull in 0.2 s, 2.6 s, 9.4 s), 'bigm' at N = 5 and 8;
   'hull' also at N = 12 (37 s). `bnb` alone finds nothing at N = 12 or 20 in 120 s; with
@@ -672,12 +673,12 @@ CELLS.append(("md", """## What the committed numbers say
   jumps again when stage 13 (the second ceiling contact) is fixed: as long as a contact stage is
   free, every relaxation here lets the ball's state move freely at almost no cost.
 * **In the library's model the bound is as far from the answer at N = 20**: against `bnb`'s
-  answer (90.17) the root bound is 3.0 % ('bigm' and bnb's node QP), 3.1 % ('hull') and 5.8 %
-  ('perspective'); with half the stages fixed 21-29 %, with 19 fixed 68-73 %. The bound jumps
+  answer (80.09) the root bound is 3.4 % ('bigm', bnb's node QP and 'hull') and 6.6 %
+  ('perspective'); with half the stages fixed 20-30 %, with 19 fixed 68-85 %. The bound jumps
   where the ceiling contacts are fixed (k = 6 and 15) and over the last stages, and creeps
   between: a search must fix most of the stages before any relaxation here prunes, which is what
-  bounds `bnb` at N = 20 (761 555
-  nodes in 300 s, about 0.3 ms each after the probing and the dive, proven gap 0.92).
+  bounds `bnb` at N = 20 (748 676 nodes in 300 s, about 0.3 ms each after the probing, the dive
+  and `improve`, proven gap 0.91).
 * **The reference is an answer of the source's MICP, not of its true system**: its plan meets
   every constraint when rolled out through its own modes, but at stage 3 it plans mode 6
   (sliding on the ceiling) where mode 5's region holds too, and the true system takes mode 5 (at

@@ -30,7 +30,8 @@ from . import rules
 __all__ = ["follow_modes", "improve", "Improved", "WIDTH"]
 
 #: The window of :func:`improve` when the option is True: 2 stages (the flip at N = 20 from the
-#: dive's answer: 90.17 -> 80.09 in 4.2 s with 2, the same 80.09 in 4.9 s with 3 and 21 s with 4).
+#: dive's sequence: 91.18 -> 80.09 in 1.1 s through the front door; from its followed modes, in a
+#: scratch run, 90.17 -> 80.09 in 4.2 s with 2, the same 80.09 in 4.9 s with 3 and 21 s with 4).
 WIDTH = 2
 
 

@@ -311,7 +311,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         consecutive stages (:data:`.improve.WIDTH` = 2 for True) searched exactly with the other
         stages' modes fixed, an improvement taken at once, in sweeps until one improves nothing;
         the search then starts from the improved sequence. Default: on with ``incumbent='dive'``
-        (the flip at N = 20: the dive's 90.17 to 80.09 in 4.2 s), off otherwise. ``time_limit``
+        (the flip at N = 20: the dive's 91.18 to 80.09 in 1.1 s), off otherwise. ``time_limit``
         covers it. ``extra['improve']`` holds the :class:`~.improve.Improved` (None without it).
 
     Returns
