@@ -17,11 +17,14 @@ def _state(index):
 
 
 def _sequence_cost(problem, theta, modes):
-    """The condensed QP (16)-(17) of ``modes`` (1-based) solved by Clarabel: its optimal value."""
+    """The condensed QP (16)-(17) of ``modes`` (1-based) solved by Clarabel: its optimal value (inf
+    when infeasible, also where rows without a free input, e.g. x_0's region, exclude it)."""
     from hybridmpc.condense import condenser
     from hybridmpc.qp import solve_qp
 
     qp = condenser(problem).qp(tuple(int(m) - 1 for m in modes))
+    if not qp.admits(theta):
+        return np.inf
     res = solve_qp(qp.H, qp.linear_term(theta), qp.L, qp.rhs(theta), solver="clarabel")
     return res.value + qp.offset(theta)
 
@@ -116,3 +119,34 @@ def test_improve_option_is_checked(bad):
     problem = hm.examples.ball_and_paddle(3)
     with pytest.raises(hm.ModelError, match=r"improve: expected True, False or a window width \(a positive integer\)"):
         problem.solve(_state(2), method="bnb", improve=bad)
+
+
+@pytest.mark.parametrize("name", sorted(hm.examples.PROBLEMS))
+def test_improve_against_enumeration(name):
+    """On every problem of the set at N = 3: from the cheapest other feasible sequence an improved
+    answer is never below enumeration's optimum and its reported modes' QP is its cost; a window as
+    wide as the horizon is the whole search and finds the optimum."""
+    problem = hm.examples.problem(name, 3)
+    ran = 0
+    for inst in sample_instances(2, problem=name):
+        x0, u_prev = np.asarray(inst.x0), inst.u_prev
+        exact = problem.solve(x0, u_prev, method="enumerate", solver="daqp")
+        theta = problem.theta(x0, u_prev)
+        start = None
+        for j in range(3):  # one stage moved off the optimum's mode, where that stays feasible
+            for m in problem.allowed_modes(j):
+                trial = [int(v) for v in exact.modes]
+                if m + 1 != trial[j]:
+                    trial[j] = m + 1
+                    if np.isfinite(_sequence_cost(problem, theta, trial)):
+                        start = start or trial
+        if start is None:
+            continue
+        ran += 1
+        for width in (True, 3):
+            sol = problem.solve(x0, u_prev, method="bnb", incumbent=start, max_nodes=1, improve=width)
+            assert sol.cost >= exact.cost * (1 - 1e-7) - 1e-9, (name, inst.index, width)
+            assert sol.cost == pytest.approx(_sequence_cost(problem, theta, sol.modes), rel=1e-6, abs=1e-9)
+            if width == 3:
+                assert sol.cost == pytest.approx(exact.cost, rel=1e-6, abs=1e-9), (name, inst.index)
+    assert ran >= 1, name
