@@ -66,15 +66,18 @@ def test_incumbent_option_names_the_dive():
 def test_a_dive_finds_the_flip_at_n_20():
     """The flip from its state at N = 20: SCIP on the hull found no feasible point in 2400 s; a dive
     finds a sequence (1117 LPs, 54 s on one core, 2026-12-24) that 'bnb' solves, follows
-    (:func:`~hybridmpc.methods.bnb.method.follow_modes`) and re-simulates."""
+    (:func:`~hybridmpc.methods.bnb.improve.follow_modes`) and re-simulates."""
     p = ex.ball_and_paddle_flip(20)
     sol = p.solve(ex.FLIP_X0, method="bnb", incumbent="dive", time_limit=150)
     assert sol.status == "user_limit" and sol.extra["dive"].sequence is not None
     ev = p.evaluate(ex.FLIP_X0, None, sol.inputs)
     assert ev.violation <= 1e-6 and ev.cost == pytest.approx(sol.cost, rel=1e-9)
+    done = sol.extra["improve"]  # (on with a dive)
+    assert done is not None and done.value <= done.start and sol.extra["qp_value"] <= done.value * (1 + 1e-9)
     assert sol.cost <= sol.extra["incumbent_value"] * (1 + 1e-9)
-    # a stopped search follows the true system's modes (method.follow_modes): the QP of the modes
-    # reported is no cheaper than the answer (on 2026-12-24: 91.1767 -> 90.7526 -> 90.1703)
+    # the dive's sequence improved by windows (option improve, on with a dive: 91.1767 -> 80.0861 on
+    # 2026-12-24) and a stopped search's answer followed (improve.follow_modes): the QP of the modes
+    # reported is no cheaper than the answer
     from hybridmpc.methods.bnb.method import problem_cache
 
     followed = problem_cache(p).resolve(p.theta(ex.FLIP_X0), tuple(int(m) - 1 for m in sol.modes), "lifted")

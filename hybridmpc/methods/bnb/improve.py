@@ -7,7 +7,7 @@ long horizons: the ball-and-paddle flip, ``docs/bnb.md``):
 * :func:`follow_modes` -- after a search stopped by a limit: the leaf QP of the modes the true
   system follows under the answer, where they differ from the planned ones on a boundary with
   the same dynamics (cheaper or equal);
-* :func:`improve` -- before the search (option ``improve`` of :func:`.method.solve_bnb`): a local
+* :func:`local_search` -- before the search (option ``improve`` of :func:`.method.solve_bnb`): a local
   search around a feasible sequence in which every window of ``width`` consecutive stages is
   searched exactly by the compiled search, the other stages fixed, and an improvement taken at
   once, in sweeps until one improves nothing.
@@ -27,9 +27,9 @@ import numpy as np
 from .._common import followed_modes
 from . import rules
 
-__all__ = ["follow_modes", "improve", "Improved", "WIDTH"]
+__all__ = ["follow_modes", "local_search", "Improved", "WIDTH"]
 
-#: The window of :func:`improve` when the option is True: 2 stages (the flip at N = 20 from the
+#: The window of :func:`local_search` when the option is True: 2 stages (the flip at N = 20 from the
 #: dive's sequence: 91.18 -> 80.09 in 1.1 s through the front door; from its followed modes, in a
 #: scratch run, 90.17 -> 80.09 in 4.2 s with 2, the same 80.09 in 4.9 s with 3 and 21 s with 4).
 WIDTH = 2
@@ -37,7 +37,7 @@ WIDTH = 2
 
 @dataclass(frozen=True)
 class Improved:
-    """What :func:`improve` did: the start and final leaf values, the final sequence (0-based),
+    """What :func:`local_search` did: the start and final leaf values, the final sequence (0-based),
     sweeps over the windows, windows searched, the compiled search's nodes, seconds, and whether
     the last sweep ran to its end without an improvement (False: stopped by the time limit)."""
 
@@ -51,7 +51,7 @@ class Improved:
     complete: bool
 
 
-def improve(tree, theta: np.ndarray, sequence: tuple[int, ...], value: float | None, search: Callable,
+def local_search(tree, theta: np.ndarray, sequence: tuple[int, ...], value: float | None, search: Callable,
             allowed: np.ndarray | None = None, width: int = WIDTH, time_limit: float | None = None,
             leaf_kind: str = "lifted") -> Improved:
     """A local search around the feasible ``sequence`` (0-based; its leaf QP's value ``value``, or

@@ -275,5 +275,5 @@ class Outcome:
     stopped: bool = False  # stopped by its ``progress`` function (:mod:`.progress`)
     #: winners excluded because their re-solved leaf QP was infeasible (0-based sequences)
     rejected: tuple = ()
-    #: leaf QPs solved after the search along the modes the true system follows (:func:`.method.follow_modes`)
+    #: leaf QPs solved after the search along the modes the true system follows (:func:`.improve.follow_modes`)
     followed: int = 0

@@ -26,7 +26,7 @@ from ...status import INFEASIBLE, NAMES, SOLVER_ERROR, USER_LIMIT
 from ...systems import BacklashSystem
 from .._common import finish, raise_infeasible
 from . import rules
-from .improve import follow_modes
+from .improve import WIDTH, follow_modes, local_search
 from .progress import LIVE, check_progress, live_array, watching
 from .rules import PRUNE_TOL  # (re-exported)
 from .tables import TP, Tables
@@ -236,8 +236,6 @@ def _improve_width(improve, diving: bool) -> int:
     if improve is None:
         improve = diving
     if isinstance(improve, (bool, np.bool_)):
-        from .improve import WIDTH
-
         return WIDTH if improve else 0
     if not isinstance(improve, (int, np.integer)) or improve < 1:
         raise ModelError(f"improve: expected True, False or a window width (a positive integer), got {improve!r}")
@@ -307,7 +305,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         :class:`~hybridmpc.probing.Probed` (None without probing).
     improve : bool or int, optional
         Before the search, improve the first incumbent (the ``incumbent`` option's first sequence,
-        or the dive's) by a local search (:func:`.improve.improve`): every window of ``improve``
+        or the dive's) by a local search (:func:`.improve.local_search`): every window of ``improve``
         consecutive stages (:data:`.improve.WIDTH` = 2 for True) searched exactly with the other
         stages' modes fixed, an improvement taken at once, in sweeps until one improves nothing;
         the search then starts from the improved sequence. Default: on with ``incumbent='dive'``
@@ -397,8 +395,6 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         seeds = [] if dived.sequence is None else [dived.sequence]
     improved = None
     if width and seeds:
-        from .improve import improve as local_search
-
         def search(s, allowed, limit):
             return _search_compiled(tree, theta, s, None, limit, leaf_kind, allowed=allowed)
 
@@ -538,4 +534,3 @@ def _search_compiled(tree: ProblemCache, theta: np.ndarray, seeds: list, max_nod
         return _leaves().Outcome(NAMES[code], sequence, inputs, value, int(nodes), int(n_qp), int(child_pruned),
                                  root, first_ub, solver, int(iterations), int(deferred),
                                  rules.proven_gap(value, proven), bool(live[LIVE.stop]), tuple(rejected), followed)
-
