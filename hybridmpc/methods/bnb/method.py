@@ -310,7 +310,9 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         stages' modes fixed, an improvement taken at once, in sweeps until one improves nothing;
         the search then starts from the improved sequence. Default: on with ``incumbent='dive'``
         (the flip at N = 20: the dive's 91.18 to 80.09 in 1.1 s), off otherwise. ``time_limit``
-        covers it. ``extra['improve']`` holds the :class:`~.improve.Improved` (None without it).
+        covers it; ``max_nodes`` counts the main search's nodes only (the windows' are in
+        ``extra['improve'].nodes``). ``extra['improve']`` holds the :class:`~.improve.Improved`
+        (None without it).
 
     Returns
     -------
