@@ -384,8 +384,8 @@ def bnb_relaxation(problem: hm.HorizonProblem, modes, k: int, x0=None) -> tuple[
     """bnb's node bound at the prefix ``modes[:k]`` (1-based), rebuilt in CVXPY: stages ``j < k``
     exact (their mode's region and dynamics), stages ``j >= k`` relaxed over every mode
     (:func:`hybridmpc.relaxation.stage_relaxation`: the agreeing directions kept, the other rows
-    free), input bounds, state bounds on x_1 .. x_N, the terminal equality (the flip's x_N = 0); the cost (13); from ``x0`` (default
-    :data:`~hybridmpc.examples.FLIP_X0`). (value, status)."""
+    free), input bounds, state bounds on x_1 .. x_N, the terminal equality (the flip's x_N = 0); the
+    cost (13); from ``x0`` (default :data:`~hybridmpc.examples.FLIP_X0`). (value, status)."""
     import cvxpy as cp
 
     from hybridmpc.relaxation import stage_relaxation
