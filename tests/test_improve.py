@@ -155,3 +155,11 @@ def test_improve_against_enumeration(name):
                 assert sol.cost == pytest.approx(exact.cost, rel=1e-6, abs=1e-9), (name, inst.index)
     if not ran:  # (the guard against a test that checks nothing)
         pytest.skip(f"{name}: at these states every feasible sequence is optimal, nothing to improve")
+
+
+def test_improve_is_logged(caplog):
+    problem = hm.examples.ball_and_paddle(5)
+    with caplog.at_level("INFO", logger="hybridmpc.methods.bnb"):
+        problem.solve(_state(5), method="bnb", incumbent=[2, 1, 3, 2, 2], max_nodes=1, improve=True)
+    lines = [r.getMessage() for r in caplog.records if r.name == "hybridmpc.methods.bnb"]
+    assert any(m.startswith("bnb: improve 18.0278 -> 11.758 in ") and "windows of 2 stages" in m for m in lines), lines

@@ -27,7 +27,7 @@ from ...systems import BacklashSystem
 from .._common import finish, raise_infeasible
 from . import rules
 from .improve import WIDTH, follow_modes, local_search
-from .progress import LIVE, check_progress, live_array, watching
+from .progress import _LOG, LIVE, check_progress, live_array, watching  # (_LOG: the dive's, improve's results too)
 from .rules import PRUNE_TOL  # (re-exported)
 from .tables import TP, Tables
 
@@ -312,7 +312,8 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         (the flip at N = 20: the dive's 91.18 to 80.09 in 1.1 s), off otherwise. ``time_limit``
         covers it; ``max_nodes`` counts the main search's nodes only (the windows' are in
         ``extra['improve'].nodes``). ``extra['improve']`` holds the :class:`~.improve.Improved`
-        (None without it).
+        (None without it). The dive's and the improvement's results are logged (INFO, logger
+        ``hybridmpc.methods.bnb``, as ``progress=True`` logs the search's progress).
 
     Returns
     -------
@@ -395,6 +396,8 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         left = None if time_limit is None else max(float(time_limit) - (time.perf_counter() - t0), 1e-9)
         dived = dive(problem, theta, None if probed is None else probed.allowed, time_limit=left)
         seeds = [] if dived.sequence is None else [dived.sequence]
+        _LOG.info("bnb: the dive %s after %d LPs, %.1f s", "found a sequence" if seeds else "found none", dived.lps,
+                  dived.seconds)
     improved = None
     if width and seeds:
         def search(s, allowed, limit):
@@ -405,6 +408,8 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
                                 width, left, leaf_kind)
         if improved.value < np.inf:
             seeds = [improved.sequence] + [q for q in seeds if q != improved.sequence]
+        _LOG.info("bnb: improve %.6g -> %.6g in %.1f s (%d windows of %d stages, %d sweeps)", improved.start,
+                  improved.value, improved.seconds, improved.windows, width, improved.sweeps)
     check = isinstance(problem.system, BacklashSystem)
     # (what probing and the dive took is the search's less; a limit they used up stops the search at
     # its first node)
