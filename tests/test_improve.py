@@ -114,6 +114,14 @@ def test_improve_stops_at_the_time_limit():
     assert sol.cost <= done.start * (1 + 1e-9)
 
 
+def test_improve_needs_an_incumbent():
+    problem = hm.examples.ball_and_paddle(3)
+    with pytest.raises(hm.ModelError, match=r"improve: improves an incumbent; give one \(incumbent= a mode "
+                                            r"sequence, or 'dive'\)"):
+        problem.solve(_state(2), method="bnb", improve=True)
+    assert problem.solve(_state(2), method="bnb", improve=False).extra["improve"] is None
+
+
 @pytest.mark.parametrize("bad", [0, -2, 1.5, "yes"])
 def test_improve_option_is_checked(bad):
     problem = hm.examples.ball_and_paddle(3)

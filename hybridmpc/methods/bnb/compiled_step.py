@@ -492,7 +492,7 @@ class CompiledStep:
                    "path": "compiled step", "gap": rules.proven_gap(value, proven),
                    # (a winner whose re-solve fails goes to the full path; a stopped step returns its
                    # answer at its deadline, without the full path's follow_modes)
-                   "excluded_sequences": [], "follow_qps": 0})
+                   "excluded_sequences": [], "follow_qps": 0, "probe": None, "dive": None, "improve": None})
 
     def _resolved(self, x: np.ndarray, u: np.ndarray, modes: np.ndarray) -> tuple | None:
         """The leaf of ``modes`` (1-based) re-solved as its condensed QP and checked (:func:`finish`):

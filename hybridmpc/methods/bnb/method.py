@@ -375,6 +375,8 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
     diving = isinstance(incumbent, str) and incumbent == "dive"
     width = _improve_width(improve, diving)
     seeds = [] if diving else _incumbents(problem, incumbent)
+    if width and not diving and not seeds:
+        raise ModelError("improve: improves an incumbent; give one (incumbent= a mode sequence, or 'dive')")
     tree = problem_cache(problem)
     if tree.unavailable:
         raise ModelError(f"method 'bnb' does not apply to this problem: {tree.unavailable}")
