@@ -305,7 +305,7 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         :class:`~hybridmpc.probing.Probed` (None without probing).
     improve : bool or int, optional
         Before the search, improve the first incumbent (the ``incumbent`` option's first sequence,
-        or the dive's) by a local search (:func:`.improve.local_search`): every window of ``improve``
+        or the dive's; a :class:`ModelError` without either) by a local search (:func:`.improve.local_search`): every window of ``improve``
         consecutive stages (:data:`.improve.WIDTH` = 2 for True) searched exactly with the other
         stages' modes fixed, an improvement taken at once, in sweeps until one improves nothing;
         the search then starts from the improved sequence. Default: on with ``incumbent='dive'``
