@@ -305,10 +305,11 @@ def solve_bnb(problem: HorizonProblem, theta: np.ndarray, solver: str | None = N
         :class:`~hybridmpc.probing.Probed` (None without probing).
     improve : bool or int, optional
         Before the search, improve the first incumbent (the ``incumbent`` option's first sequence,
-        or the dive's; a :class:`ModelError` without either) by a local search (:func:`.improve.local_search`): every window of ``improve``
-        consecutive stages (:data:`.improve.WIDTH` = 2 for True) searched exactly with the other
-        stages' modes fixed, an improvement taken at once, in sweeps until one improves nothing;
-        the search then starts from the improved sequence. Default: on with ``incumbent='dive'``
+        or the dive's; a :class:`ModelError` without either) by a local search
+        (:func:`.improve.local_search`): every window of ``improve`` consecutive stages
+        (:data:`.improve.WIDTH` = 2 for True) searched exactly with the other stages' modes fixed,
+        an improvement taken at once, in sweeps until one improves nothing; the search then
+        starts from the improved sequence. Default: on with ``incumbent='dive'``
         (the flip at N = 20: the dive's 91.18 to 80.09 in 1.1 s), off otherwise. ``time_limit``
         covers it; ``max_nodes`` counts the main search's nodes only (the windows' are in
         ``extra['improve'].nodes``). ``extra['improve']`` holds the :class:`~.improve.Improved`
