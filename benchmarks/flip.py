@@ -359,7 +359,8 @@ def mld_relaxation(problem: hm.HorizonProblem, formulation: str, modes, k: int, 
     fixed = [var["delta"][j, int(modes[j]) - 1] == 1 for j in range(k)]
     objective = relaxed.objective
     if perspective:
-        sys.path.insert(0, str(HERE))
+        if str(HERE) not in sys.path:
+            sys.path.insert(0, str(HERE))
         from hull_nodes import perspective_objective  # (benchmarks/hull_nodes.py)
 
         objective = cp.Minimize(perspective_objective(mld, var))

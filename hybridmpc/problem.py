@@ -409,13 +409,13 @@ class HorizonProblem:
         return np.concatenate([u, x0, xr.ravel(), ur.ravel()])
 
     def check_theta(self, theta) -> np.ndarray:
-        """``theta`` as the method functions take it (``solve_bnb(problem, theta)``, ...): :attr:`ntheta`
-        finite numbers, as :meth:`theta` builds them; else :class:`ModelError`."""
-        if np.shape(theta) != (self.ntheta,):
+        """``theta`` for the method functions (``solve_bnb(problem, theta)``, ...), as :meth:`theta` builds it."""
+        arr = as_vector(theta, "theta")  # (a ModelError for text, a ragged or 2-D array, a non-finite entry)
+        if arr.shape != (self.ntheta,):
+            refs = ", then the references" if self.tracking else ""
             raise ModelError(f"theta: expected {self.ntheta} entries ([u_(-1); x_0]: nu = {self.nu}, nx = {self.nx}"
-                             f"{', then the references' if self.tracking else ''}), got shape {np.shape(theta)}; "
-                             f"build it with problem.theta(x0, u_prev)")
-        return as_vector(theta, "theta", self.ntheta)
+                             f"{refs}), got shape {arr.shape}; build it with problem.theta(x0, u_prev)")
+        return arr
 
     @staticmethod
     def _reference(value, name: str, stages: int, n: int) -> np.ndarray:

@@ -71,10 +71,15 @@ def local_search(tree, theta: np.ndarray, sequence: tuple[int, ...], value: floa
     window_modes = problem_allowed if allowed is None else problem_allowed & np.asarray(allowed, dtype=bool)
     width = max(1, min(int(width), N))
     sweeps, windows, nodes, complete = 0, 0, 0, False
+
+    def only(seq) -> np.ndarray:
+        """The allowed table of ``seq`` alone."""
+        table = np.zeros_like(problem_allowed)
+        table[np.arange(N), list(seq)] = True
+        return table
+
     if value is None:  # the sequence's own leaf: the search on it alone
-        only = np.zeros_like(problem_allowed)
-        only[np.arange(N), list(sequence)] = True
-        out = search([tuple(sequence)], only, time_limit)
+        out = search([tuple(sequence)], only(sequence), time_limit)
         nodes += out.nodes
         if out.sequence is None:
             return Improved(np.inf, np.inf, tuple(sequence), 0, 0, nodes, time.perf_counter() - t0, False)
@@ -88,8 +93,7 @@ def local_search(tree, theta: np.ndarray, sequence: tuple[int, ...], value: floa
             if left is not None and left <= 0.0:
                 return Improved(start, value, tuple(sequence), sweeps, windows, nodes, time.perf_counter() - t0,
                                 False)
-            fixed = np.zeros_like(problem_allowed)
-            fixed[np.arange(N), list(sequence)] = True
+            fixed = only(sequence)
             fixed[j:j + width] = window_modes[j:j + width]
             out = search([tuple(sequence)], fixed, left)
             windows += 1
